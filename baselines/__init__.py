@@ -1,0 +1,1 @@
+"""Baseline methods compared against MC-Fusion: ORB monocular VO, DeepVO, EKF fusion."""

@@ -1,0 +1,5 @@
+import sys
+
+from vobench.cli import main
+
+sys.exit(main())

@@ -1,0 +1,201 @@
+"""Trajectory files: TUM, KITTI and EuRoC, read and written exactly as evo 1.38.1 does.
+
+* **TUM**: ``timestamp tx ty tz qx qy qz qw`` per line, separated by exactly one space (evo
+  reads with ``csv.reader(delimiter=' ')``: double spaces, tabs or a trailing space are errors),
+  lines starting with ``#`` skipped. Quaternion order in the file is **x,y,z,w**; quaternions
+  are normalised when turned into matrices (as evo does).
+* **KITTI**: 12 values per line, the row-major 3x4 ``[R | t]`` of ``T_world_body``; no timestamps.
+* **EuRoC** ground-truth csv: comma-separated, ``#`` header, >= 8 columns: ``t[ns]``,
+  ``p_x p_y p_z``, then the quaternion in **w,x,y,z** order (not TUM's order).
+
+Readers raise :class:`vobench.errors.FileFormatError` naming the file, the line number (1-based)
+and what was expected. Writers write atomically (temporary file + rename).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from vobench import geometry
+from vobench.errors import FileFormatError, TrajectoryError
+from vobench.trajectory import Trajectory
+
+__all__ = [
+    "FORMATS",
+    "read_tum",
+    "write_tum",
+    "read_kitti",
+    "write_kitti",
+    "read_euroc",
+    "read_trajectory",
+    "write_trajectory",
+    "atomic_write_text",
+    "atomic_write_bytes",
+]
+
+FORMATS = ("tum", "kitti", "euroc")
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and an atomic rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def atomic_write_text(path, text: str) -> Path:
+    """Atomic text write (UTF-8); see :func:`atomic_write_bytes`."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _read_lines(path):
+    """Data lines as ``(line_number, text)``, skipping ``#`` comments and a UTF-8 BOM (as evo)."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FileFormatError(path, None, "file not found") from None
+    except OSError as exc:
+        raise FileFormatError(path, None, f"cannot read file ({exc.strerror})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, None, f"not UTF-8 text (byte {exc.start})") from None
+    lines = text.splitlines()
+    numbers = [k + 1 for k, line in enumerate(lines) if line and not line.startswith("#")]
+    return [lines[k - 1] for k in numbers], numbers
+
+
+def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, what: str) -> np.ndarray:
+    """Parse ``lines`` into a float64 ``(n, n_fields)`` array; on any problem name the first bad line."""
+    if sep == " ":
+        counts = [line.count(" ") + 1 for line in lines]
+    else:
+        counts = [line.count(sep) + 1 for line in lines]
+    for line, number, count in zip(lines, numbers, counts):
+        if (count != n_fields) if exact else (count < n_fields):
+            raise FileFormatError(
+                path, number, f"expected {'exactly' if exact else 'at least'} {n_fields} "
+                f"{'single-space' if sep == ' ' else repr(sep)}-separated fields ({what}), got {count}: {line[:80]!r}"
+            )
+    if not lines:
+        return np.zeros((0, n_fields))
+    try:
+        if exact:
+            # One split over the whole text is much faster than a per-line float conversion.
+            joined = " ".join(lines) if sep == " " else sep.join(lines)
+            data = np.array(joined.split(sep), dtype=np.float64).reshape(len(lines), n_fields)
+        else:
+            data = np.array([line.split(sep)[:n_fields] for line in lines], dtype=np.float64)
+    except ValueError:
+        for line, number in zip(lines, numbers):
+            parts = line.split(sep)[:n_fields]
+            for col, part in enumerate(parts):
+                try:
+                    float(part)
+                except ValueError:
+                    raise FileFormatError(
+                        path, number, f"field {col + 1} is not a number ({part!r}); expected {what}"
+                    ) from None
+        raise  # pragma: no cover - every ValueError above names its line
+    if not np.all(np.isfinite(data)):
+        row = int(np.flatnonzero(~np.isfinite(data).all(axis=1))[0])
+        raise FileFormatError(path, numbers[row], f"non-finite value (nan or inf); expected finite {what}")
+    return data
+
+
+def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
+    try:
+        return Trajectory(poses, stamps, name=name)
+    except TrajectoryError as exc:
+        msg = str(exc)
+        # Map "index k" back to a line of the file.
+        m = re.search(r"(?:pose|indices|index) (\d+)", msg)
+        line = numbers[int(m.group(1))] if m and int(m.group(1)) < len(numbers) else None
+        raise FileFormatError(path, line, msg.split(": ", 1)[-1]) from None
+
+
+def read_tum(path, name: str | None = None) -> Trajectory:
+    """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**)."""
+    lines, numbers = _read_lines(path)
+    data = _parse_table(path, lines, numbers, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
+    if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
+        row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
+        raise FileFormatError(path, numbers[row], "zero quaternion; expected a rotation qx qy qz qw")
+    poses = geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
+    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem)
+
+
+def read_kitti(path, name: str | None = None) -> Trajectory:
+    """Read a KITTI pose file (12 values per line: row-major 3x4 ``[R | t]``); no timestamps."""
+    lines, numbers = _read_lines(path)
+    data = _parse_table(path, lines, numbers, " ", 12, True, "12 values of a row-major 3x4 pose")
+    poses = np.zeros((len(data), 4, 4))
+    poses[:, :3, :] = data.reshape(-1, 3, 4)
+    poses[:, 3, 3] = 1.0
+    return _trajectory(path, numbers, poses, None, name if name is not None else Path(path).stem)
+
+
+def read_euroc(path, name: str | None = None) -> Trajectory:
+    """Read a EuRoC ground-truth csv (``t[ns], px, py, pz, qw, qx, qy, qz, ...``)."""
+    lines, numbers = _read_lines(path)
+    data = _parse_table(path, lines, numbers, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
+    if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
+        row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
+        raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")
+    poses = geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
+    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem)
+
+
+def _format_rows(data: np.ndarray) -> str:
+    """Rows joined by single spaces with ``%.18e`` (np.savetxt's default, what evo writes)."""
+    fmt = " ".join(["%.18e"] * data.shape[1])
+    return "".join(fmt % tuple(row) + "\n" for row in data)
+
+
+def write_tum(path, traj: Trajectory) -> Path:
+    """Write ``traj`` as TUM (needs timestamps), atomically, with evo's number format."""
+    if traj.timestamps is None:
+        raise TrajectoryError(f"{path}: TUM files need timestamps; this trajectory has none (write KITTI instead)")
+    q = geometry.matrix_to_quat_xyzw(traj.rotations) if len(traj) else np.zeros((0, 4))
+    data = np.column_stack([traj.timestamps, traj.positions, q]) if len(traj) else np.zeros((0, 8))
+    return atomic_write_text(path, _format_rows(data))
+
+
+def write_kitti(path, traj: Trajectory) -> Path:
+    """Write ``traj`` as a KITTI pose file (row-major 3x4), atomically; timestamps are not stored."""
+    return atomic_write_text(path, _format_rows(traj.poses[:, :3, :].reshape(-1, 12)))
+
+
+def read_trajectory(path, fmt: str, name: str | None = None) -> Trajectory:
+    """Read ``path`` in format ``fmt`` (``tum``, ``kitti`` or ``euroc``)."""
+    readers = {"tum": read_tum, "kitti": read_kitti, "euroc": read_euroc}
+    if fmt not in readers:
+        raise FileFormatError(path, None, f"unknown trajectory format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    return readers[fmt](path, name)
+
+
+def write_trajectory(path, traj: Trajectory, fmt: str) -> Path:
+    """Write ``traj`` to ``path`` as ``tum`` or ``kitti``."""
+    writers = {"tum": write_tum, "kitti": write_kitti}
+    if fmt not in writers:
+        raise FileFormatError(path, None, f"cannot write format {fmt!r}; expected tum or kitti")
+    return writers[fmt](path, traj)

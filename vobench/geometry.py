@@ -1,0 +1,322 @@
+"""Vectorised SE(3) / SO(3) helpers: the single place where vobench does rigid-body maths.
+
+Conventions (used everywhere in vobench):
+
+* A pose is a 4x4 homogeneous matrix ``T_a_b`` mapping points in frame ``b`` to frame ``a``
+  (``p_a = T_a_b @ p_b``). Arrays of poses have shape ``(N, 4, 4)``; functions also accept a
+  single ``(4, 4)`` pose where noted, and broadcast over leading dimensions.
+* All geometry is float64.
+* Quaternion order is always in the function name: ``wxyz`` (nuScenes, evo's internal order,
+  EuRoC files) or ``xyzw`` (TUM files, scipy).
+* Twists ``xi = (v, w)`` have shape ``(..., 6)``: translational part ``v`` (m) first, rotational
+  part ``w`` (rad, a rotation vector) second. ``se3_exp``/``se3_log`` are the exact exponential
+  map (not the "translation + rotvec" shortcut); ``adjoint`` uses the same ordering.
+* Euler angles are ``(roll, pitch, yaw)`` in rad with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``
+  (extrinsic x-y-z, scipy ``"xyz"``; equivalently intrinsic Z-Y'-X'').
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from vobench.errors import GeometryError
+
+__all__ = [
+    "as_poses",
+    "make_poses",
+    "identity",
+    "inverse",
+    "compose",
+    "relative_poses",
+    "consecutive_relative_poses",
+    "chain_relative_poses",
+    "skew",
+    "so3_exp",
+    "so3_log",
+    "se3_exp",
+    "se3_log",
+    "adjoint",
+    "rotation_angle",
+    "is_so3",
+    "check_so3",
+    "quat_wxyz_to_matrix",
+    "quat_xyzw_to_matrix",
+    "matrix_to_quat_wxyz",
+    "matrix_to_quat_xyzw",
+    "euler_rpy_to_matrix",
+    "matrix_to_euler_rpy",
+    "poses_from_translation_quat_wxyz",
+    "poses_to_translation_quat_wxyz",
+    "poses_from_translation_euler_rpy",
+    "poses_to_translation_euler_rpy",
+    "SO3_TOLERANCE",
+]
+
+#: Tolerance of :func:`is_so3` (same as evo's ``lie_algebra.is_so3``).
+SO3_TOLERANCE = 1e-6
+
+_SMALL_ANGLE = 1e-6
+
+
+def as_poses(poses, name: str = "poses") -> np.ndarray:
+    """Return ``poses`` as a float64 array of shape ``(N, 4, 4)`` (a single pose becomes N = 1).
+
+    Raises:
+        GeometryError: wrong shape, non-finite values, or a last row other than ``[0, 0, 0, 1]``.
+    """
+    arr = np.asarray(poses, dtype=np.float64)
+    if arr.ndim == 2:
+        arr = arr[None]
+    if arr.ndim != 3 or arr.shape[1:] != (4, 4):
+        raise GeometryError(f"{name}: expected shape (N, 4, 4), got {np.shape(poses)}")
+    if not np.all(np.isfinite(arr)):
+        bad = int(np.flatnonzero(~np.isfinite(arr).all(axis=(1, 2)))[0])
+        raise GeometryError(f"{name}: pose {bad} has non-finite values")
+    if not np.allclose(arr[:, 3, :], [0.0, 0.0, 0.0, 1.0], atol=1e-12, rtol=0.0):
+        raise GeometryError(f"{name}: last row of every pose must be [0, 0, 0, 1]")
+    return arr
+
+
+def make_poses(rotations, translations) -> np.ndarray:
+    """Build poses from rotation matrices ``(..., 3, 3)`` and translations ``(..., 3)`` (m)."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    translations = np.asarray(translations, dtype=np.float64)
+    shape = np.broadcast_shapes(rotations.shape[:-2], translations.shape[:-1])
+    out = np.zeros(shape + (4, 4))
+    out[..., :3, :3] = rotations
+    out[..., :3, 3] = translations
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def identity(n: int) -> np.ndarray:
+    """``n`` identity poses, shape ``(n, 4, 4)``."""
+    return np.tile(np.eye(4), (n, 1, 1))
+
+
+def inverse(poses) -> np.ndarray:
+    """Exact rigid inverse ``[R^T, -R^T t]`` of poses ``(..., 4, 4)`` (no general matrix inverse)."""
+    poses = np.asarray(poses, dtype=np.float64)
+    rt = np.swapaxes(poses[..., :3, :3], -1, -2)
+    return make_poses(rt, -np.einsum("...ij,...j->...i", rt, poses[..., :3, 3]))
+
+
+def compose(a, b) -> np.ndarray:
+    """``a @ b`` for poses ``(..., 4, 4)``, broadcasting leading dimensions."""
+    return np.matmul(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+
+
+def relative_poses(poses, i, j) -> np.ndarray:
+    """Relative poses ``inv(T_i) @ T_j`` for index arrays ``i``, ``j``: pose of ``j`` in frame ``i``.
+
+    Args:
+        poses: ``(N, 4, 4)`` world <- body poses.
+        i, j: integer index arrays of equal shape ``(K,)``.
+
+    Returns:
+        ``(K, 4, 4)`` poses ``T_(body_i) <- (body_j)``.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    return compose(inverse(poses[np.asarray(i)]), poses[np.asarray(j)])
+
+
+def consecutive_relative_poses(poses) -> np.ndarray:
+    """``inv(T_(k-1)) @ T_k`` for k = 1..N-1: ``(N-1, 4, 4)`` motions expressed in the frame of k-1."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return compose(inverse(poses[:-1]), poses[1:])
+
+
+def chain_relative_poses(relative, start=None) -> np.ndarray:
+    """Compose relative motions ``(K, 4, 4)`` into ``K + 1`` absolute poses.
+
+    ``out[0] = start`` (identity by default) and ``out[k] = out[k-1] @ relative[k-1]``, i.e. the
+    inverse of :func:`consecutive_relative_poses`. The running product is sequential by nature;
+    it is done in blocks of matrix products (a prefix scan), not a per-frame Python loop.
+    """
+    relative = np.asarray(relative, dtype=np.float64)
+    k = relative.shape[0]
+    out = np.empty((k + 1, 4, 4))
+    out[0] = np.eye(4) if start is None else np.asarray(start, dtype=np.float64)
+    if k == 0:
+        return out
+    # Hillis-Steele inclusive scan: log2(K) rounds of batched matmuls.
+    prefix = relative.copy()
+    step = 1
+    while step < k:
+        prefix[step:] = np.matmul(prefix[:-step], prefix[step:])
+        step *= 2
+    out[1:] = np.matmul(out[0], prefix)
+    return out
+
+
+def skew(v) -> np.ndarray:
+    """Skew-symmetric matrices ``[v]_x`` of shape ``(..., 3, 3)`` from vectors ``(..., 3)``."""
+    v = np.asarray(v, dtype=np.float64)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -v[..., 2], v[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = v[..., 2], -v[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -v[..., 1], v[..., 0]
+    return out
+
+
+def so3_exp(rotvec) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` from rotation vectors ``(..., 3)`` (rad)."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    flat = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix()
+    return flat.reshape(rotvec.shape[:-1] + (3, 3))
+
+
+def so3_log(rotations) -> np.ndarray:
+    """Rotation vectors ``(..., 3)`` (rad, norm in [0, pi]) of rotation matrices ``(..., 3, 3)``."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    flat = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_rotvec()
+    return flat.reshape(rotations.shape[:-2] + (3,))
+
+
+def _left_jacobian_coeffs(theta):
+    """Coefficients a = (1 - cos)/th^2, b = (th - sin)/th^3 of the SO(3) left Jacobian (Taylor near 0)."""
+    small = theta < _SMALL_ANGLE
+    th = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(th)) / th**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (th - np.sin(th)) / th**3)
+    return a, b
+
+
+def se3_exp(twists) -> np.ndarray:
+    """Poses ``(..., 4, 4)`` from twists ``(..., 6)`` ordered ``(v, w)`` (exact exponential map)."""
+    twists = np.asarray(twists, dtype=np.float64)
+    v, w = twists[..., :3], twists[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    a, b = _left_jacobian_coeffs(theta)
+    k = skew(w)
+    jac = np.eye(3) + a[..., None, None] * k + b[..., None, None] * (k @ k)
+    return make_poses(so3_exp(w), np.einsum("...ij,...j->...i", jac, v))
+
+
+def se3_log(poses) -> np.ndarray:
+    """Twists ``(..., 6)`` ``(v, w)`` of poses ``(..., 4, 4)``; inverse of :func:`se3_exp`."""
+    poses = np.asarray(poses, dtype=np.float64)
+    w = so3_log(poses[..., :3, :3])
+    theta = np.linalg.norm(w, axis=-1)
+    k = skew(w)
+    small = theta < _SMALL_ANGLE
+    th = np.where(small, 1.0, theta)
+    # V^-1 = I - K/2 + c K^2 with c = (1 - th sin th / (2 (1 - cos th))) / th^2
+    c = np.where(
+        small,
+        1.0 / 12.0 + theta**2 / 720.0,
+        (1.0 - th * np.sin(th) / (2.0 * (1.0 - np.cos(th)))) / th**2,
+    )
+    jac_inv = np.eye(3) - 0.5 * k + c[..., None, None] * (k @ k)
+    v = np.einsum("...ij,...j->...i", jac_inv, poses[..., :3, 3])
+    return np.concatenate([v, w], axis=-1)
+
+
+def adjoint(poses) -> np.ndarray:
+    """Adjoint ``(..., 6, 6)`` of poses for twists ordered ``(v, w)``: ``[[R, [t]x R], [0, R]]``.
+
+    ``se3_exp(adjoint(T) @ xi) == T @ se3_exp(xi) @ inverse(T)``; a covariance of a twist in frame
+    ``b`` maps to frame ``a`` as ``Ad(T_a_b) @ C @ Ad(T_a_b)^T``.
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    r, t = poses[..., :3, :3], poses[..., :3, 3]
+    out = np.zeros(poses.shape[:-2] + (6, 6))
+    out[..., :3, :3] = r
+    out[..., :3, 3:] = skew(t) @ r
+    out[..., 3:, 3:] = r
+    return out
+
+
+def rotation_angle(rotations) -> np.ndarray:
+    """Rotation angle (rad, in [0, pi]) of matrices ``(..., 3, 3)``: ``|so3_log(R)|`` as evo computes it."""
+    return np.linalg.norm(so3_log(rotations), axis=-1)
+
+
+def is_so3(rotations, tol: float = SO3_TOLERANCE) -> np.ndarray:
+    """Boolean ``(...)``: ``|det R - 1| <= tol`` and ``max |R^T R - I| <= tol`` (evo's test)."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    det_ok = np.abs(np.linalg.det(rotations) - 1.0) <= tol
+    rtr = np.swapaxes(rotations, -1, -2) @ rotations
+    orth_ok = np.max(np.abs(rtr - np.eye(3)), axis=(-1, -2)) <= tol
+    return det_ok & orth_ok
+
+
+def check_so3(rotations, name: str = "rotations", tol: float = SO3_TOLERANCE) -> None:
+    """Raise :class:`GeometryError` naming the first index whose matrix is not a rotation."""
+    ok = np.atleast_1d(is_so3(rotations, tol))
+    if not ok.all():
+        bad = int(np.flatnonzero(~ok)[0])
+        raise GeometryError(f"{name}: entry {bad} is not a rotation matrix (not orthonormal or det != 1)")
+
+
+def _normalised_quats(q, name: str) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q, axis=-1, keepdims=True)
+    if q.shape[-1] != 4:
+        raise GeometryError(f"{name}: expected quaternions of shape (..., 4), got {q.shape}")
+    if not np.all(np.isfinite(q)) or np.any(norm < 1e-12):
+        raise GeometryError(f"{name}: quaternions must be finite and non-zero")
+    return q / norm
+
+
+def quat_xyzw_to_matrix(q) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` in x,y,z,w order (normalised first)."""
+    q = _normalised_quats(q, "quaternion (x, y, z, w)")
+    flat = Rotation.from_quat(q.reshape(-1, 4)).as_matrix()
+    return flat.reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_wxyz_to_matrix(q) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` in w,x,y,z order (normalised first)."""
+    q = np.asarray(q, dtype=np.float64)
+    return quat_xyzw_to_matrix(np.roll(q, -1, axis=-1))
+
+
+def matrix_to_quat_xyzw(rotations) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` in x,y,z,w order with ``w >= 0``, from matrices ``(..., 3, 3)``."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    q = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_quat(canonical=True)
+    return q.reshape(rotations.shape[:-2] + (4,))
+
+
+def matrix_to_quat_wxyz(rotations) -> np.ndarray:
+    """Unit quaternions ``(..., 4)`` in w,x,y,z order with ``w >= 0``, from matrices ``(..., 3, 3)``."""
+    return np.roll(matrix_to_quat_xyzw(rotations), 1, axis=-1)
+
+
+def euler_rpy_to_matrix(rpy) -> np.ndarray:
+    """Matrices ``(..., 3, 3)`` from ``(roll, pitch, yaw)`` (rad): ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    rpy = np.asarray(rpy, dtype=np.float64)
+    flat = Rotation.from_euler("xyz", rpy.reshape(-1, 3)).as_matrix()
+    return flat.reshape(rpy.shape[:-1] + (3, 3))
+
+
+def matrix_to_euler_rpy(rotations) -> np.ndarray:
+    """``(roll, pitch, yaw)`` (rad, pitch in [-pi/2, pi/2]) of matrices ``(..., 3, 3)``; inverse of
+    :func:`euler_rpy_to_matrix` away from the pitch = +-pi/2 singularity."""
+    rotations = np.asarray(rotations, dtype=np.float64)
+    flat = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_euler("xyz")
+    return flat.reshape(rotations.shape[:-2] + (3,))
+
+
+def poses_from_translation_quat_wxyz(translations, quats_wxyz) -> np.ndarray:
+    """Poses ``(..., 4, 4)`` from translations ``(..., 3)`` (m) and quaternions ``(..., 4)`` w,x,y,z."""
+    return make_poses(quat_wxyz_to_matrix(quats_wxyz), translations)
+
+
+def poses_to_translation_quat_wxyz(poses):
+    """Split poses ``(..., 4, 4)`` into translations ``(..., 3)`` and quaternions ``(..., 4)`` w,x,y,z."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return poses[..., :3, 3].copy(), matrix_to_quat_wxyz(poses[..., :3, :3])
+
+
+def poses_from_translation_euler_rpy(translations, rpy) -> np.ndarray:
+    """Poses from translations ``(..., 3)`` (m) and ``(roll, pitch, yaw)`` ``(..., 3)`` (rad)."""
+    return make_poses(euler_rpy_to_matrix(rpy), translations)
+
+
+def poses_to_translation_euler_rpy(poses):
+    """Split poses ``(..., 4, 4)`` into translations ``(..., 3)`` and ``(roll, pitch, yaw)`` ``(..., 3)``."""
+    poses = np.asarray(poses, dtype=np.float64)
+    return poses[..., :3, 3].copy(), matrix_to_euler_rpy(poses[..., :3, :3])

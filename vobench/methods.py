@@ -1,0 +1,90 @@
+"""The single registry of methods (nerfstudio style: a dataclass config + one entry per method).
+
+A method turns one :class:`vobench.data.Sequence` into a :class:`MethodResult`. Each method
+module defines a config dataclass (fields with defaults, named presets) and a ``run_sequence``
+function; this registry maps the method name to them, so adding a method is one file plus one
+entry in :data:`REGISTRY`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from dataclasses import dataclass, field
+
+from vobench.errors import ConfigError
+from vobench.trajectory import Trajectory
+
+__all__ = ["STATUSES", "MethodResult", "MethodSpec", "REGISTRY", "get_method", "config_from_dict"]
+
+#: ``complete``: a full estimate; ``NR``: no result by the method's own stated rule (reason given);
+#: ``failed``: the method crashed (the error message is the reason).
+STATUSES = ("complete", "NR", "failed")
+
+
+@dataclass
+class MethodResult:
+    """What a method returns for one sequence.
+
+    Attributes:
+        estimate: world <- vehicle estimate at (a subset of) the ground-truth frame times; for
+            monocular methods up to scale (the evaluator aligns with Sim(3)). None when NR/failed.
+        status: one of :data:`STATUSES`.
+        reason: why NR/failed (empty when complete).
+        frames_total: frames of the sequence the method was given.
+        frames_tracked: frames with an estimate.
+        info: method-specific numbers (re-initialisations, inliers, ...), JSON-serialisable.
+    """
+
+    estimate: Trajectory | None
+    status: str = "complete"
+    reason: str = ""
+    frames_total: int = 0
+    frames_tracked: int = 0
+    info: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if self.status not in STATUSES:
+            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """Registry entry: where the config class and the per-sequence function live."""
+
+    name: str
+    module: str
+    config_class: str
+    run_function: str = "run_sequence"
+    #: alignment the evaluator applies before scoring (monocular methods: sim3)
+    alignment: str = "none"
+    needs_checkpoint: bool = False
+    description: str = ""
+
+    def load(self):
+        """Import the method module: returns ``(config_class, run_function)``."""
+        mod = importlib.import_module(self.module)
+        return getattr(mod, self.config_class), getattr(mod, self.run_function)
+
+
+REGISTRY: dict[str, MethodSpec] = {
+    "orb": MethodSpec(
+        "orb", "baselines.orb", "OrbConfig", alignment="sim3",
+        description="OpenCV ORB monocular VO (front camera), scale by Sim(3) Umeyama alignment",
+    ),
+}
+
+
+def get_method(name: str) -> MethodSpec:
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown method {name!r}; available: {', '.join(REGISTRY)}")
+    return REGISTRY[name]
+
+
+def config_from_dict(config_class, values: dict):
+    """Build a config dataclass from a dict, rejecting unknown keys with a clear message."""
+    names = {f.name for f in dataclasses.fields(config_class)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ConfigError(f"{config_class.__name__}: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
+    return config_class(**values)

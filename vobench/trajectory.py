@@ -1,0 +1,296 @@
+"""The one trajectory type of vobench, timestamp association and Umeyama alignment.
+
+A :class:`Trajectory` holds ``N`` poses ``T_world_body`` (shape ``(N, 4, 4)``, float64, the
+pose of the body frame in the world frame: ``p_world = T @ p_body``) and optionally ``N``
+timestamps in seconds (float64, strictly increasing). ``body`` is whatever the producer says
+(``frame`` attribute): the vehicle (nuScenes ego) frame for nuScenes sequences, camera 0 for
+KITTI. Every method, dataset reader and metric uses this type.
+
+The association and alignment functions reproduce evo 1.38.1 (``core/sync.py``,
+``core/geometry.py``) exactly, vectorised; they never mutate their inputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vobench import geometry
+from vobench.errors import AlignmentError, AssociationError, TrajectoryError
+
+__all__ = [
+    "Trajectory",
+    "associate",
+    "umeyama",
+    "Alignment",
+    "align",
+    "ALIGN_MODES",
+]
+
+ALIGN_MODES = ("none", "se3", "sim3", "scale", "origin")
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Poses ``T_world_body`` ``(N, 4, 4)`` and optional timestamps ``(N,)`` in seconds.
+
+    Construction validates: float64 ``(N, 4, 4)`` poses with finite values, orthonormal rotations
+    (``geometry.is_so3``), last row ``[0, 0, 0, 1]``; timestamps finite and strictly increasing.
+    """
+
+    poses: np.ndarray
+    timestamps: np.ndarray | None = None
+    frame: str = "world<-body"
+    name: str = field(default="", compare=False)
+
+    def __post_init__(self):
+        try:
+            poses = geometry.as_poses(self.poses, "trajectory poses")
+        except Exception as exc:  # re-raise as a trajectory problem
+            raise TrajectoryError(str(exc)) from None
+        if poses.shape[0] > 0:
+            ok = geometry.is_so3(poses[:, :3, :3])
+            if not ok.all():
+                bad = int(np.flatnonzero(~ok)[0])
+                raise TrajectoryError(f"trajectory {self.name!r}: pose {bad} has a non-orthonormal rotation")
+        poses = poses.copy()
+        poses.flags.writeable = False
+        object.__setattr__(self, "poses", poses)
+        if self.timestamps is not None:
+            stamps = np.asarray(self.timestamps, dtype=np.float64).reshape(-1).copy()
+            if stamps.shape[0] != poses.shape[0]:
+                raise TrajectoryError(
+                    f"trajectory {self.name!r}: {stamps.shape[0]} timestamps for {poses.shape[0]} poses"
+                )
+            if not np.all(np.isfinite(stamps)):
+                raise TrajectoryError(f"trajectory {self.name!r}: non-finite timestamp at index "
+                                      f"{int(np.flatnonzero(~np.isfinite(stamps))[0])}")
+            steps = np.diff(stamps)
+            if np.any(steps <= 0):
+                k = int(np.flatnonzero(steps <= 0)[0])
+                kind = "duplicate" if steps[k] == 0 else "unsorted"
+                raise TrajectoryError(
+                    f"trajectory {self.name!r}: {kind} timestamps at indices {k} and {k + 1} "
+                    f"({stamps[k]!r}, {stamps[k + 1]!r}); timestamps must be strictly increasing"
+                )
+            stamps.flags.writeable = False
+            object.__setattr__(self, "timestamps", stamps)
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def from_translation_quat_wxyz(cls, translations, quats_wxyz, timestamps=None, **kw) -> "Trajectory":
+        """Build from positions ``(N, 3)`` (m) and quaternions ``(N, 4)`` in **w,x,y,z** order."""
+        return cls(geometry.poses_from_translation_quat_wxyz(translations, quats_wxyz), timestamps, **kw)
+
+    @classmethod
+    def from_relative(cls, relative, timestamps=None, start=None, **kw) -> "Trajectory":
+        """Chain ``K`` relative motions ``T_(k-1)<-k`` into ``K + 1`` poses starting at ``start``."""
+        return cls(geometry.chain_relative_poses(relative, start), timestamps, **kw)
+
+    # ------------------------------------------------------------------ views
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+    @property
+    def has_timestamps(self) -> bool:
+        return self.timestamps is not None
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Positions ``(N, 3)`` of the body origin in the world frame (m)."""
+        return self.poses[:, :3, 3]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        """Rotation matrices ``(N, 3, 3)`` world <- body."""
+        return self.poses[:, :3, :3]
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """Orientations ``(N, 4)`` as unit quaternions in **w,x,y,z** order (w >= 0)."""
+        return geometry.matrix_to_quat_wxyz(self.rotations)
+
+    def step_lengths(self) -> np.ndarray:
+        """Distances ``(N-1,)`` between consecutive positions (m)."""
+        return np.linalg.norm(np.diff(self.positions, axis=0), axis=1)
+
+    def path_length(self) -> float:
+        """Total path length (m)."""
+        return float(self.step_lengths().sum())
+
+    def distances(self) -> np.ndarray:
+        """Cumulative path length ``(N,)`` from the first pose (m), starting at 0."""
+        return np.concatenate([[0.0], np.cumsum(self.step_lengths())])
+
+    def relative_poses(self) -> np.ndarray:
+        """Consecutive motions ``inv(T_(k-1)) T_k``, shape ``(N-1, 4, 4)``, in the body frame of k-1."""
+        return geometry.consecutive_relative_poses(self.poses)
+
+    # ------------------------------------------------------------------ derived trajectories
+    def replace(self, poses=None, timestamps=..., **kw) -> "Trajectory":
+        """A copy with some fields replaced (``timestamps=None`` drops them)."""
+        return Trajectory(
+            self.poses if poses is None else poses,
+            self.timestamps if timestamps is ... else timestamps,
+            kw.get("frame", self.frame),
+            kw.get("name", self.name),
+        )
+
+    def subset(self, indices) -> "Trajectory":
+        """The poses (and timestamps) at ``indices`` (an integer array or boolean mask)."""
+        idx = np.asarray(indices)
+        return self.replace(self.poses[idx], None if self.timestamps is None else self.timestamps[idx])
+
+    def transform(self, t, right: bool = False) -> "Trajectory":
+        """``t @ T_k`` for every pose (``right=True``: ``T_k @ t``, e.g. change of body frame)."""
+        t = np.asarray(t, dtype=np.float64)
+        return self.replace(geometry.compose(self.poses, t) if right else geometry.compose(t, self.poses))
+
+    def scale(self, s: float) -> "Trajectory":
+        """Multiply every position by ``s`` (orientations unchanged)."""
+        poses = np.array(self.poses)
+        poses[:, :3, 3] *= s
+        return self.replace(poses)
+
+    def __repr__(self) -> str:
+        span = ""
+        if self.timestamps is not None and len(self):
+            span = f", t=[{self.timestamps[0]:.3f}, {self.timestamps[-1]:.3f}] s"
+        return f"Trajectory({self.name!r}, {len(self)} poses{span}, frame={self.frame!r})"
+
+
+# ---------------------------------------------------------------------- association
+def associate(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: float = 0.0):
+    """Match poses by nearest timestamp, exactly as evo's ``sync.associate_trajectories`` (nearest_time).
+
+    The trajectory with fewer poses drives (the estimate when counts are equal). For each of its
+    stamps ``s`` the nearest stamp of the other one is searched in ``est + offset`` time (i.e.
+    ``est_t + offset ~ ref_t``); a match needs ``|diff| <= max_diff``; on a tie the earlier stamp
+    wins; a pose of the longer trajectory may be matched more than once; unmatched poses are dropped.
+
+    Returns:
+        ``(ref_matched, est_matched)``: new trajectories of equal length. Their timestamps are the
+        original ones (evo adds ``offset`` to the estimate's stamps only inside the search).
+
+    Raises:
+        AssociationError: a trajectory has no timestamps, or nothing matches.
+    """
+    if ref.timestamps is None or est.timestamps is None:
+        raise AssociationError("association by time needs timestamps on both trajectories")
+    if max_diff < 0:
+        raise AssociationError(f"max_diff must be >= 0, got {max_diff}")
+    est_is_short = len(est) <= len(ref)
+    if est_is_short:
+        short, long = est.timestamps, ref.timestamps - offset
+    else:
+        short, long = ref.timestamps, est.timestamps + offset
+    if len(short) == 0 or len(long) == 0:
+        raise AssociationError("cannot associate an empty trajectory")
+    keep = (short >= long[0] - max_diff) & (short <= long[-1] + max_diff)
+    idx = np.clip(np.searchsorted(long, short, side="right"), 0, len(long) - 1)
+    ub = long[idx] - short
+    lb = np.where(idx > 0, short - long[np.maximum(idx - 1, 0)], np.inf)
+    take_upper = (ub <= max_diff) & (ub < lb)
+    take_lower = ~take_upper & (lb <= max_diff) & (lb <= ub)
+    matched = keep & (take_upper | take_lower)
+    long_idx = np.where(take_upper, idx, idx - 1)[matched]
+    short_idx = np.flatnonzero(matched)
+    if short_idx.size == 0:
+        raise AssociationError(
+            f"no timestamps matched within max_diff={max_diff} s (offset {offset} s): "
+            f"reference spans [{ref.timestamps[0]:.6f}, {ref.timestamps[-1]:.6f}], estimate spans "
+            f"[{est.timestamps[0]:.6f}, {est.timestamps[-1]:.6f}]"
+        )
+    if est_is_short:
+        return ref.subset(long_idx), est.subset(short_idx)
+    return ref.subset(short_idx), est.subset(long_idx)
+
+
+# ---------------------------------------------------------------------- alignment
+def umeyama(source, target, with_scale: bool):
+    """Least-squares similarity ``target ~ c R source + t`` (Umeyama 1991), as evo computes it.
+
+    Args:
+        source: ``(n, 3)`` points (the estimate's positions).
+        target: ``(n, 3)`` points (the reference's positions).
+        with_scale: estimate ``c`` (Sim(3)); otherwise ``c = 1`` (SE(3)).
+
+    Returns:
+        ``(R (3, 3), t (3,), c)``.
+
+    Raises:
+        AlignmentError: shapes differ, fewer than 2 points (3 for a scale), or a degenerate
+        (collinear/coincident) configuration.
+    """
+    x = np.asarray(source, dtype=np.float64)
+    y = np.asarray(target, dtype=np.float64)
+    if x.shape != y.shape or x.ndim != 2 or x.shape[1] != 3:
+        raise AlignmentError(f"umeyama: source {x.shape} and target {y.shape} must both be (n, 3)")
+    n = x.shape[0]
+    need = 3 if with_scale else 2
+    if n < need:
+        raise AlignmentError(f"{'Sim(3)' if with_scale else 'SE(3)'} alignment needs at least {need} poses, got {n}")
+    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
+    sigma_x = np.mean(np.sum((x - mu_x) ** 2, axis=1))
+    cov = (y - mu_y).T @ (x - mu_x) / n
+    u, d, vt = np.linalg.svd(cov)
+    if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
+        raise AlignmentError("degenerate point configuration for alignment (all positions coincide or are collinear)")
+    s = np.eye(3)
+    if np.linalg.det(u) * np.linalg.det(vt) < 0.0:
+        s[2, 2] = -1.0
+    r = u @ s @ vt
+    c = float(np.trace(np.diag(d) @ s) / sigma_x) if with_scale else 1.0
+    t = mu_y - c * (r @ mu_x)
+    return r, t, c
+
+
+@dataclass(frozen=True)
+class Alignment:
+    """Result of :func:`align`: the aligned estimate and the applied similarity."""
+
+    estimate: Trajectory
+    mode: str
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,) m
+    scale: float
+
+    @property
+    def sim3(self) -> np.ndarray:
+        """``[[c R, t], [0, 1]]`` (4, 4), evo's ``alignment_transformation_sim3``."""
+        out = np.eye(4)
+        out[:3, :3] = self.scale * self.rotation
+        out[:3, 3] = self.translation
+        return out
+
+
+def align(est: Trajectory, ref: Trajectory, mode: str = "sim3", n_to_align: int = -1) -> Alignment:
+    """Align ``est`` to ``ref`` (same length, already associated) as evo's ``-a``/``-as``/``-s``/``--align_origin``.
+
+    Modes: ``none``; ``se3`` (``-a``); ``sim3`` (``-as``); ``scale`` (``-s``: positions times the
+    Sim(3) scale only); ``origin`` (``--align_origin``: ``T = Q_0 inv(P_0)`` applied on the left).
+    Only the first ``n_to_align`` poses are fitted (all when -1); the result applies to all poses.
+    Scale touches positions only: ``p' = c R p + t``, ``R_k' = R R_k``.
+    """
+    if mode not in ALIGN_MODES:
+        raise AlignmentError(f"unknown alignment {mode!r}; expected one of {', '.join(ALIGN_MODES)}")
+    if len(est) != len(ref):
+        raise AlignmentError(f"alignment needs equal pose counts (estimate {len(est)}, reference {len(ref)})")
+    if mode == "none":
+        return Alignment(est, mode, np.eye(3), np.zeros(3), 1.0)
+    if len(est) == 0:
+        raise AlignmentError("cannot align an empty trajectory")
+    if mode == "origin":
+        t = geometry.compose(ref.poses[0], geometry.inverse(est.poses[0]))
+        return Alignment(est.transform(t), mode, t[:3, :3].copy(), t[:3, 3].copy(), 1.0)
+    n = len(est) if n_to_align is None or n_to_align < 0 else int(n_to_align)
+    if n > len(est):
+        raise AlignmentError(f"n_to_align={n} exceeds the {len(est)} associated poses")
+    r, t, c = umeyama(est.positions[:n], ref.positions[:n], with_scale=mode in ("sim3", "scale"))
+    if mode == "scale":
+        return Alignment(est.scale(c), mode, np.eye(3), np.zeros(3), c)
+    poses = np.array(est.poses)
+    poses[:, :3, :3] = r @ poses[:, :3, :3]
+    poses[:, :3, 3] = c * poses[:, :3, 3] @ r.T + t
+    return Alignment(est.replace(poses), mode, r, t, c)
