@@ -34,6 +34,8 @@ class MethodResult:
         frames_total: frames of the sequence the method was given.
         frames_tracked: frames with an estimate.
         info: method-specific numbers (re-initialisations, inliers, ...), JSON-serialisable.
+        camera_estimates: multi-camera methods only: each camera's own estimate (world <- vehicle),
+            channel -> Trajectory, scored next to the fused one (the paper's Table I).
     """
 
     estimate: Trajectory | None
@@ -42,6 +44,7 @@ class MethodResult:
     frames_total: int = 0
     frames_tracked: int = 0
     info: dict = field(default_factory=dict)
+    camera_estimates: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -68,9 +71,17 @@ class MethodSpec:
 
 
 REGISTRY: dict[str, MethodSpec] = {
+    "zero-motion": MethodSpec(
+        "zero-motion", "baselines.reference", "ZeroMotionConfig",
+        description="reference: the vehicle never moves (identity poses); every method must beat it",
+    ),
     "orb": MethodSpec(
         "orb", "baselines.orb", "OrbConfig", alignment="sim3",
         description="OpenCV ORB monocular VO (front camera), scale by Sim(3) Umeyama alignment",
+    ),
+    "deepvo": MethodSpec(
+        "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
+        description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
     ),
 }
 

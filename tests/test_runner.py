@@ -1,0 +1,166 @@
+"""The runner: results layout, scores equal evo on the saved files, isolation, NR, resume after SIGKILL."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "data"))
+from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
+
+from vobench import tables  # noqa: E402
+from vobench.cli import main  # noqa: E402
+from vobench.methods import REGISTRY, MethodSpec  # noqa: E402
+from vobench.runner import read_status, run_method  # noqa: E402
+
+# A throw-away method module used by these tests: noisy ground truth, NR for the static scene,
+# a Python exception or a hard crash on request, and an optional delay (for the SIGKILL test).
+TEST_METHOD = '''
+import os, time, zlib
+from dataclasses import dataclass
+import numpy as np
+from vobench import geometry
+from vobench.methods import MethodResult
+from vobench.trajectory import Trajectory
+
+@dataclass(frozen=True)
+class NoisyConfig:
+    sigma: float = 0.05
+    delay: float = 0.0
+    crash_on: str = ""
+    raise_on: str = ""
+
+def run_sequence(sequence, config, camera=None):
+    time.sleep(config.delay)
+    if sequence.name == config.crash_on:
+        os.kill(os.getpid(), 9)
+    if sequence.name == config.raise_on:
+        raise RuntimeError("deliberate failure")
+    stream = sequence.camera(camera)
+    gt = stream.ego_poses
+    if gt.path_length() < 1.0:
+        return MethodResult(None, "NR", "static vehicle", len(gt), 0)
+    rng = np.random.default_rng(zlib.crc32(sequence.name.encode()))
+    noise = geometry.se3_exp(rng.normal(scale=config.sigma, size=(len(gt) - 1, 6)))
+    rel = geometry.compose(gt.relative_poses(), noise)
+    est = Trajectory.from_relative(rel, gt.timestamps[:], start=gt.poses[0])
+    keep = np.arange(len(gt)) != 3  # one dropped frame: pairs then straddle it, as in evo
+    return MethodResult(est.subset(keep), "complete", "", len(gt), int(keep.sum()))
+'''
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("mini_ns")
+    build_mini_nuscenes(root)
+    return root
+
+
+@pytest.fixture
+def noisy_method(tmp_path, monkeypatch):
+    (tmp_path / "vobench_test_noisy.py").write_text(TEST_METHOD)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(REGISTRY, "noisy", MethodSpec("noisy", "vobench_test_noisy", "NoisyConfig"))
+    return "noisy"
+
+
+def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    out = tmp_path / "results"
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False)
+    assert summary.counts == {"complete": 2, "NR": 1}
+    run = json.loads((out / "noisy" / "run.json").read_text())
+    assert run["versions"]["numpy"] and "commit" in run["git"] and run["config"]["sigma"] == 0.05
+    for name in ("scene-0061", "scene-0103"):
+        d = out / "noisy" / name
+        st = read_status(d)
+        assert st["status"] == "complete" and st["frames_tracked"] == st["frames_total"] - 1
+        m = json.loads((d / "metrics.json").read_text())
+        ref = file_interface.read_tum_trajectory_file(str(d / "groundtruth.tum"))
+        est = file_interface.read_tum_trajectory_file(str(d / "estimate.tum"))
+        ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
+        rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.frames, all_pairs=False)
+        rpe.process_data((copy.deepcopy(ref), copy.deepcopy(est)))
+        for stat in ("rmse", "mean", "median", "std", "min", "max", "sse"):
+            assert m["rpe"][stat] == pytest.approx(rpe.get_statistic(metrics.StatisticsType(stat)), rel=1e-9, abs=1e-12)
+        ape = metrics.APE(metrics.PoseRelation.translation_part)
+        ape.process_data((ref, est))
+        assert m["ape"]["rmse"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
+    nr = read_status(out / "noisy" / "scene-0553")
+    assert nr["status"] == "NR" and nr["reason"] == "static vehicle" and nr["condition"] == "night"
+    assert not (out / "noisy" / "scene-0553" / "estimate.tum").exists()
+
+    # the table is computed from what the evaluator stored, and NR is counted, not averaged
+    s = tables.summarise(out)
+    night = s[(s.condition == "night")].iloc[0]
+    assert night.n_sequences == 0 and night.n_nr == 1
+    rmses = [json.loads((out / "noisy" / n / "metrics.json").read_text())["rpe"]["rmse"] for n in ("scene-0061", "scene-0103")]
+    assert s[s.condition == "all"].iloc[0].rmse == pytest.approx(np.mean(rmses), rel=1e-12)
+
+
+def test_failures_are_isolated(dataset, noisy_method, tmp_path):
+    out = tmp_path / "results"
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2,
+                         config={"crash_on": "scene-0061", "raise_on": "scene-0103"})
+    assert summary.counts == {"failed": 2, "NR": 1}
+    crashed = read_status(out / "noisy" / "scene-0061")
+    assert crashed["status"] == "failed" and "died" in crashed["reason"]
+    raised = read_status(out / "noisy" / "scene-0103")
+    assert "deliberate failure" in raised["reason"]
+    assert "Traceback" in (out / "noisy" / "scene-0103" / "error.log").read_text()
+    # failed sequences are retried on a rerun; finished ones are skipped
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False)
+    assert summary.skipped == 1 and summary.counts == {"complete": 2, "NR": 1}
+
+
+def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
+    out_killed, out_clean = tmp_path / "killed", tmp_path / "clean"
+    script = textwrap.dedent(f"""
+        import sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        from vobench.methods import REGISTRY, MethodSpec
+        from vobench.runner import run_method
+        REGISTRY["noisy"] = MethodSpec("noisy", "vobench_test_noisy", "NoisyConfig")
+        run_method("noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False)
+    """)
+    proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
+    deadline = time.time() + 60
+    while time.time() < deadline and not list(out_killed.glob("noisy/*/status.json")):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)  # the runner and its worker, mid-way
+    proc.wait()
+    finished = [p.parent.name for p in out_killed.glob("noisy/*/status.json")]
+    assert 1 <= len(finished) < 3
+    assert not list(out_killed.rglob("*.tmp"))  # atomic writes: no half-written result left behind
+    resumed = run_method(noisy_method, dataset, out_killed, split=None, progress=False)
+    assert resumed.skipped == len(finished)
+    run_method(noisy_method, dataset, out_clean, split=None, progress=False)
+    a = tables.format_table(tables.summarise(out_killed), "csv")
+    b = tables.format_table(tables.summarise(out_clean), "csv")
+    assert a == b
+
+
+def test_cli_run_and_errors(dataset, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--split", "all",
+                 "--out", str(out), "--no-progress"]) == 0
+    assert "3 complete" in capsys.readouterr().out
+    assert read_status(out / "zero-motion" / "scene-0103")["status"] == "complete"
+    assert main(["run", "--method", "zero-motion", "--data", str(tmp_path / "nope"), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "nope" in err
+    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--out", str(out),
+                 "--only", "scene-9999"]) == 2
+    assert "scene-9999" in capsys.readouterr().err

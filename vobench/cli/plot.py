@@ -1,0 +1,23 @@
+"""``vobench plot``: trajectories, error over time and per-condition box plots (PNG and PDF)."""
+
+from __future__ import annotations
+
+from vobench.paths import default_results_dir
+
+
+def add_parser(p):
+    p.add_argument("--results", default=None, help=f"results root (default: {default_results_dir()})")
+    p.add_argument("--out", default=None, help="figure folder (default: RESULTS/plots)")
+    p.add_argument("--data", default=None, help="dataset folder, to show a sample frame beside each trajectory")
+    p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="plot only these sequences")
+
+
+def run(args) -> int:
+    from pathlib import Path
+
+    from vobench.plots import plot_all
+
+    root = Path(args.results or default_results_dir())
+    written = plot_all(root, Path(args.out) if args.out else root / "plots", data=args.data, sequences=args.only)
+    print(f"wrote {len(written)} figure files to {Path(args.out) if args.out else root / 'plots'}")
+    return 0

@@ -1,0 +1,33 @@
+"""``vobench run``: one method over every sequence of a split (see :mod:`vobench.runner`)."""
+
+from __future__ import annotations
+
+from vobench.methods import REGISTRY
+from vobench.paths import default_data_dir, default_results_dir
+
+
+def add_parser(p):
+    p.add_argument("--method", required=True, choices=sorted(REGISTRY), help="method to run")
+    p.add_argument("--data", default=None,
+                   help=f"dataset folder, nuScenes layout or KITTI (default: the embedded default dataset, {default_data_dir()})")
+    p.add_argument("--split", default="test", help="split to run ('all' for every sequence)")
+    p.add_argument("--config", default=None, help="config preset name or JSON file (default: the method's default config)")
+    p.add_argument("--checkpoint", default=None, help="checkpoint file (learned methods)")
+    p.add_argument("--camera", default=None, help="camera to use for single-camera methods (default: CAM_FRONT / image_0)")
+    p.add_argument("--out", default=None, help=f"results root (default: {default_results_dir()}); writes OUT/<method>/<sequence>/")
+    p.add_argument("--workers", type=int, default=1, help="sequences processed in parallel, each in its own process")
+    p.add_argument("--rerun", action="store_true", help="redo sequences that already finished (complete or NR)")
+    p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="run only these sequences")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    from vobench.runner import run_method
+
+    summary = run_method(
+        args.method, args.data or default_data_dir(), args.out or default_results_dir(),
+        split=None if args.split == "all" else args.split, config=args.config, checkpoint=args.checkpoint,
+        camera=args.camera, workers=args.workers, rerun=args.rerun, only=args.only, progress=not args.no_progress,
+    )
+    print(summary.line())
+    return 0 if summary.counts.get("failed", 0) == 0 else 1

@@ -1,0 +1,28 @@
+"""``vobench table``: the paper's tables from stored results (see :mod:`vobench.tables`)."""
+
+from __future__ import annotations
+
+from vobench.paths import default_results_dir
+
+
+def add_parser(p):
+    p.add_argument("--results", default=None, help=f"results root written by `vobench run` (default: {default_results_dir()})")
+    p.add_argument("--split", default="all", choices=["all", "day", "rain", "night"],
+                   help="restrict to sequences of one condition")
+    p.add_argument("--by", default="condition", choices=["condition", "camera"],
+                   help="condition: methods x conditions (paper Table II); camera: each camera vs fusion (Table I)")
+    p.add_argument("--metric", default="rpe", choices=["rpe", "ape", "kitti"],
+                   help="rpe: translation RPE, delta 1 frame (m); ape: translation APE (m); kitti: t_rel / r_rel")
+    p.add_argument("--aggregate", default="sequence", choices=["sequence", "pooled"],
+                   help="sequence: per-sequence statistics averaged (paper); pooled: over all frame pairs")
+    p.add_argument("--format", default="md", choices=["md", "latex", "csv"], help="output format")
+
+
+def run(args) -> int:
+    from vobench import tables
+
+    root = args.results or default_results_dir()
+    summary = tables.summarise(root, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate)
+    print(tables.format_table(summary, fmt=args.format, metric=args.metric,
+                              alignments=tables.alignments_of(root), aggregate=args.aggregate), end="")
+    return 0

@@ -1,0 +1,324 @@
+"""Run a method over every sequence of a split and store what it produced, resumably.
+
+Results layout (one folder per method and sequence; every file written atomically)::
+
+    OUT/<method>/run.json                     run record: config, seed, checkpoint hash, versions, git
+    OUT/<method>/<sequence>/estimate.tum      the method's estimate, world <- vehicle (TUM, x,y,z,w),
+                                              at the frames it tracked, with the sequence's timestamps
+    OUT/<method>/<sequence>/groundtruth.tum   the ground truth it is scored against (same frames)
+    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates (multi-camera methods only)
+    OUT/<method>/<sequence>/metrics.json      RPE / APE / KITTI statistics and per-pair errors
+    OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
+                                              (written last: its presence marks the sequence finished)
+
+Each sequence runs in its own forked worker process, so a crash (even a segfault) of one sequence
+is recorded as ``failed`` and cannot kill the run. Sequences whose ``status.json`` says
+``complete`` or ``NR`` are skipped on a rerun unless ``rerun=True``; ``failed`` ones are retried.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from vobench import formats
+from vobench.errors import ConfigError, DataError, VobenchError
+from vobench.methods import MethodResult, MethodSpec, config_from_dict, get_method
+from vobench.provenance import file_sha256, run_record
+from vobench.trajectory import Trajectory, align, associate
+
+__all__ = [
+    "FINISHED",
+    "RunSummary",
+    "resolve_config",
+    "score_estimate",
+    "process_sequence",
+    "run_method",
+    "read_status",
+]
+
+#: statuses that count as finished (skipped on a rerun)
+FINISHED = ("complete", "NR")
+
+#: association tolerance between an estimate's stamps and the ground truth's (they are the same frames)
+_STAMP_TOLERANCE = 1e-4
+
+
+@dataclass
+class RunSummary:
+    """Counts of one :func:`run_method` call."""
+
+    method: str
+    out_dir: Path
+    sequences: list = field(default_factory=list)
+    counts: dict = field(default_factory=dict)
+    skipped: int = 0
+    seconds: float = 0.0
+
+    def line(self) -> str:
+        parts = ", ".join(f"{v} {k}" for k, v in sorted(self.counts.items()))
+        return (f"{self.method}: {len(self.sequences)} sequences ({parts or 'none run'}; {self.skipped} already "
+                f"finished, skipped) in {self.seconds:.1f} s -> {self.out_dir}")
+
+
+def resolve_config(spec: MethodSpec, config=None):
+    """A method's config from ``None`` (its default), a preset name, a JSON file path or a dict."""
+    config_class, _ = spec.load()
+    if config is None or (isinstance(config, str) and config == "default"):
+        return config_class()
+    if dataclasses.is_dataclass(config):
+        return config
+    if isinstance(config, dict):
+        return config_from_dict(config_class, config)
+    path = Path(str(config))
+    if path.suffix == ".json" or path.is_file():
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            values = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        return config_from_dict(config_class, values)
+    presets = getattr(config_class, "presets", None)
+    names = presets() if callable(presets) else {}
+    if config not in names:
+        raise ConfigError(f"{spec.name}: unknown config {config!r}; presets: {', '.join(['default', *names])} "
+                          "(or a .json file)")
+    return names[config]
+
+
+def _stats(result) -> dict:
+    out = {k: float(v) for k, v in result.stats.items()}
+    out["n"] = int(len(result.errors))
+    return out
+
+
+def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str) -> tuple[dict, Trajectory, Trajectory]:
+    """Score an estimate against ground truth the way the tables report it.
+
+    The estimate is associated with the ground truth by timestamp (same frames), aligned with
+    ``alignment`` (``sim3`` for monocular methods, else ``none``), then scored with translation
+    RPE (delta 1 frame, evo's default), translation APE and, when the path is long enough, the
+    KITTI segment metric.
+
+    Returns:
+        ``(metrics, groundtruth_matched, estimate_matched)``; ``metrics`` holds the statistics and
+        per-pair error arrays (JSON-ready).
+    """
+    from vobench import evaluate
+
+    gt, est = associate(groundtruth, estimate, max_diff=_STAMP_TOLERANCE)
+    metrics: dict = {"alignment": alignment, "n_matched": len(est), "n_groundtruth": len(groundtruth)}
+    rpe = evaluate.evaluate(gt, est, metric="rpe", relation="trans_part", delta=1, unit="frames",
+                            align=alignment, t_max_diff=_STAMP_TOLERANCE)
+    rpe_rot = evaluate.evaluate(gt, est, metric="rpe", relation="angle_deg", delta=1, unit="frames",
+                                align=alignment, t_max_diff=_STAMP_TOLERANCE)
+    ape = evaluate.evaluate(gt, est, metric="ape", relation="trans_part", align=alignment,
+                            t_max_diff=_STAMP_TOLERANCE)
+    metrics["rpe"] = {**_stats(rpe), "errors": rpe.errors.tolist(), "unit": "m",
+                      "definition": "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"}
+    metrics["rpe_rot"] = {**_stats(rpe_rot), "errors": rpe_rot.errors.tolist(), "unit": "deg",
+                          "definition": "RPE rotation angle, delta 1 frame"}
+    metrics["ape"] = {**_stats(ape), "errors": ape.errors.tolist(), "unit": "m",
+                      "definition": f"APE translation part after {alignment} alignment"}
+    try:
+        kitti = evaluate.evaluate(gt, est, metric="kitti", align=alignment, t_max_diff=_STAMP_TOLERANCE)
+        metrics["kitti"] = {k: float(v) for k, v in kitti.stats.items()}
+    except VobenchError as exc:  # path shorter than the shortest KITTI segment
+        metrics["kitti"] = {"unavailable": str(exc)}
+    alignment_result = align(est, gt, mode=alignment)
+    metrics["scale"] = float(alignment_result.scale)
+    metrics["sim3"] = alignment_result.sim3.tolist()
+    return metrics, gt, alignment_result.estimate
+
+
+def read_status(seq_dir) -> dict | None:
+    """The ``status.json`` of a sequence folder, or None when absent or unreadable."""
+    path = Path(seq_dir) / "status.json"
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def _write_json(path, obj) -> None:
+    formats.atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
+
+
+def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, checkpoint=None) -> dict:
+    """Run ``spec`` on one sequence and write its folder; returns the status record.
+
+    Exceptions inside the method are caught and recorded as ``failed`` (with the traceback in
+    ``error.log``); the status file is written last.
+    """
+    seq_dir = Path(seq_dir)
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    for stale in ("status.json", "metrics.json", "error.log"):
+        (seq_dir / stale).unlink(missing_ok=True)
+    stream_name = camera or sequence.default_camera
+    status = {
+        "method": spec.name, "sequence": sequence.name, "dataset": sequence.dataset,
+        "condition": sequence.condition, "description": sequence.description,
+        "flags": dict(sequence.flags), "camera": stream_name, "alignment": spec.alignment,
+    }
+    start = time.perf_counter()
+    try:
+        _, run_fn = spec.load()
+        kwargs = {"camera": camera}
+        if spec.needs_checkpoint:
+            kwargs["checkpoint"] = checkpoint
+        result: MethodResult = run_fn(sequence, config, **kwargs)
+        status.update(status=result.status, reason=result.reason, frames_total=int(result.frames_total),
+                      frames_tracked=int(result.frames_tracked),
+                      fraction_tracked=(result.frames_tracked / result.frames_total) if result.frames_total else 0.0,
+                      info=result.info)
+        if result.status == "complete":
+            if result.estimate is None:
+                raise VobenchError("method reported complete but returned no estimate")
+            formats.write_tum(seq_dir / "estimate.tum", result.estimate)
+            for channel, traj in (result.camera_estimates or {}).items():
+                formats.write_tum(seq_dir / f"estimate_{channel}.tum", traj)
+            gt_stream = sequence.camera(stream_name)
+            groundtruth = gt_stream.ego_poses
+            if groundtruth is None or len(groundtruth) == 0:
+                status["metrics"] = "no ground truth"
+            else:
+                metrics, gt_matched, aligned = score_estimate(result.estimate, groundtruth, spec.alignment)
+                cams = {}
+                for channel, traj in (result.camera_estimates or {}).items():
+                    cam_metrics, _, _ = score_estimate(traj, groundtruth, spec.alignment)
+                    cams[channel] = {k: cam_metrics[k] for k in ("rpe", "rpe_rot", "ape", "n_matched")}
+                if cams:
+                    metrics["cameras"] = cams
+                formats.write_tum(seq_dir / "groundtruth.tum", gt_matched)
+                formats.write_tum(seq_dir / "estimate_aligned.tum", aligned)
+                _write_json(seq_dir / "metrics.json", metrics)
+    except Exception as exc:  # noqa: BLE001 - isolate any failure of one sequence
+        status.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+        formats.atomic_write_text(seq_dir / "error.log", traceback.format_exc())
+    status["runtime_s"] = time.perf_counter() - start
+    _write_json(seq_dir / "status.json", status)
+    return status
+
+
+def _child(spec, config, dataset_root, name, seq_dir, camera, checkpoint):
+    from vobench.data import open_dataset
+
+    try:
+        sequence = open_dataset(dataset_root).sequence(name)
+    except Exception as exc:  # noqa: BLE001
+        Path(seq_dir).mkdir(parents=True, exist_ok=True)
+        formats.atomic_write_text(Path(seq_dir) / "error.log", traceback.format_exc())
+        _write_json(Path(seq_dir) / "status.json", {
+            "method": spec.name, "sequence": name, "status": "failed",
+            "reason": f"{type(exc).__name__}: {exc}", "runtime_s": 0.0})
+        return
+    process_sequence(spec, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint)
+
+
+def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
+               camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
+               progress: bool = True) -> RunSummary:
+    """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
+
+    Args:
+        method: a name in :data:`vobench.methods.REGISTRY`.
+        data: dataset folder (nuScenes layout or KITTI).
+        out_dir: results root; this method's results go to ``out_dir/<method>/``.
+        split: split name (``None``: every sequence).
+        config: None (default config), a preset name, a JSON path, a dict or a config instance.
+        checkpoint: checkpoint file, required by learned methods.
+        camera: camera to use (single-camera methods); default the sequence's default camera.
+        workers: sequences processed concurrently (each in its own process).
+        rerun: also redo sequences that already finished.
+        only: restrict to these sequence names.
+    """
+    from tqdm.auto import tqdm
+
+    from vobench.data import open_dataset
+
+    spec = get_method(method)
+    cfg = resolve_config(spec, config)
+    if spec.needs_checkpoint:
+        if checkpoint is None:
+            raise ConfigError(f"method {method} needs --checkpoint (train one with `vobench train --method {method}`)")
+        if not Path(checkpoint).is_file():
+            raise ConfigError(f"{checkpoint}: checkpoint file not found")
+    dataset = open_dataset(data)
+    names = list(dataset.sequence_names(split))
+    if only:
+        unknown = sorted(set(only) - set(dataset.sequence_names(None)))
+        if unknown:
+            raise DataError(f"{data}: no sequence named {', '.join(unknown)}")
+        names = [n for n in names if n in set(only)] or list(only)
+    if not names:
+        raise DataError(f"{data}: no sequences in split {split!r}")
+    method_dir = Path(out_dir) / method
+    method_dir.mkdir(parents=True, exist_ok=True)
+    seed = getattr(cfg, "seed", None)
+    _write_json(method_dir / "run.json", run_record(
+        method=method, config=dataclasses.asdict(cfg), seed=seed, data=str(Path(data).resolve()),
+        dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
+        checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
+        sequences=names,
+    ))
+    summary = RunSummary(method, method_dir, names)
+    todo = []
+    for name in names:
+        st = read_status(method_dir / name)
+        if st and st.get("status") in FINISHED and not rerun:
+            summary.skipped += 1
+            summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
+        else:
+            todo.append(name)
+    start = time.perf_counter()
+    ctx = mp.get_context("fork")
+    running: dict = {}
+    bar = tqdm(total=len(todo), desc=f"vobench run {method}", unit="seq", disable=not progress)
+    pending = list(todo)
+    try:
+        while pending or running:
+            while pending and len(running) < max(1, int(workers)):
+                name = pending.pop(0)
+                proc = ctx.Process(target=_child, name=f"vobench-{method}-{name}",
+                                   args=(spec, cfg, str(data), name, str(method_dir / name), camera, checkpoint))
+                proc.start()
+                running[name] = proc
+            time.sleep(0.02)
+            for name, proc in list(running.items()):
+                if proc.is_alive():
+                    continue
+                proc.join()
+                del running[name]
+                st = read_status(method_dir / name)
+                if st is None:  # the worker died without writing its status (crash, OOM kill)
+                    st = {"method": method, "sequence": name, "status": "failed",
+                          "reason": f"worker process died (exit code {proc.exitcode})", "runtime_s": None}
+                    _write_json(method_dir / name / "status.json", st)
+                summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
+                bar.update(1)
+                bar.set_postfix_str(f"{name}: {st['status']}")
+    finally:
+        for proc in running.values():
+            proc.kill()
+        bar.close()
+    summary.seconds = time.perf_counter() - start
+    return summary

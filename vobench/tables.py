@@ -1,0 +1,236 @@
+"""The paper's tables from stored results (see :mod:`vobench.runner` for the layout).
+
+Table II (``by="condition"``): methods x conditions (day, rain, night, all), each cell
+``RMSE / Max / Mean +- std`` of the per-frame translation RPE (delta 1 frame, metres), ``NR`` where
+a method has no result, with the count of sequences that gave none.
+Table I (``by="camera"``): each camera's own estimate of a multi-camera method next to the fused one.
+
+Aggregation over sequences (``aggregate``):
+
+* ``sequence`` (default, the paper's): each statistic (RMSE, Max, Mean, Std) is computed per
+  sequence by the evaluator and then averaged over the sequences of the cell.
+* ``pooled``: the per-pair errors of all sequences of the cell are concatenated and the
+  statistics computed once over them (long sequences weigh more).
+
+Sequences with status ``NR`` or ``failed`` are excluded from the numbers and counted in ``n_nr``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vobench.data.base import CONDITIONS
+from vobench.errors import ConfigError, DataError
+
+__all__ = [
+    "METRICS",
+    "AGGREGATES",
+    "CSV_COLUMNS",
+    "load_results",
+    "summarise",
+    "format_table",
+    "SCALE_NOTES",
+    "alignments_of",
+]
+
+METRICS = ("rpe", "ape", "kitti")
+AGGREGATES = ("sequence", "pooled")
+CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "rmse", "max", "mean", "std"]
+_STAT_KEYS = ("rmse", "max", "mean", "std")
+
+#: how each alignment handles scale, for the footnote
+SCALE_NOTES = {
+    "sim3": "monocular, up to scale: Sim(3) Umeyama alignment of the whole estimate to ground truth before scoring",
+    "se3": "SE(3) alignment before scoring",
+    "none": "metric scale predicted by the method, no alignment",
+}
+_METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion")
+
+
+def load_results(results_dir) -> pd.DataFrame:
+    """One row per (method, sequence, camera) found under ``results_dir``.
+
+    Columns: method, sequence, condition, camera ('' = the method's own/fused estimate), status,
+    alignment, and for each metric the statistics (``rpe_rmse``, ``rpe_max``, ...), the per-pair
+    errors (``rpe_errors``, ``ape_errors``) and KITTI ``kitti_t_rel`` / ``kitti_r_rel`` when available.
+    """
+    root = Path(results_dir)
+    if not root.is_dir():
+        raise DataError(f"{root}: results folder not found (run `vobench run` first)")
+    rows = []
+    for status_path in sorted(root.glob("*/*/status.json")):
+        seq_dir = status_path.parent
+        try:
+            status = json.loads(status_path.read_text())
+        except json.JSONDecodeError as exc:
+            raise DataError(f"{status_path}: corrupt status file ({exc.msg})") from None
+        base = {
+            "method": status.get("method", seq_dir.parent.name),
+            "sequence": status.get("sequence", seq_dir.name),
+            "condition": status.get("condition", "day"),
+            "status": status.get("status", "failed"),
+            "alignment": status.get("alignment", "none"),
+        }
+        metrics = {}
+        if base["status"] == "complete" and (seq_dir / "metrics.json").is_file():
+            metrics = json.loads((seq_dir / "metrics.json").read_text())
+        elif base["status"] == "complete":
+            base["status"] = "no ground truth"
+        rows.append({**base, "camera": "", **_flatten(metrics)})
+        for channel, cam_metrics in metrics.get("cameras", {}).items():
+            rows.append({**base, "camera": channel, **_flatten(cam_metrics)})
+    columns = ["method", "sequence", "condition", "camera", "status", "alignment"]
+    return pd.DataFrame(rows, columns=None if rows else columns)
+
+
+def _flatten(metrics: dict) -> dict:
+    out = {}
+    for key in ("rpe", "ape"):
+        block = metrics.get(key)
+        if block:
+            for stat in _STAT_KEYS:
+                out[f"{key}_{stat}"] = block.get(stat)
+            out[f"{key}_errors"] = np.asarray(block.get("errors", []), dtype=np.float64)
+    kitti = metrics.get("kitti") or {}
+    for k in ("t_rel", "r_rel"):
+        if k in kitti:
+            out[f"kitti_{k}"] = kitti[k]
+    return out
+
+
+def _cell(group: pd.DataFrame, metric: str, aggregate: str) -> dict:
+    done = group[group["status"] == "complete"]
+    if metric == "kitti":
+        need = ["kitti_t_rel"]
+    else:
+        need = [f"{metric}_rmse"]
+    have = [c for c in need if c in done.columns]
+    done = done.dropna(subset=have) if have else done.iloc[0:0]
+    out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum())}
+    if len(done) == 0:
+        return {**out, **{k: np.nan for k in _STAT_KEYS}}
+    if metric == "kitti":
+        # t_rel (%) and r_rel (deg/100 m) averaged over sequences; reported in the rmse/max columns
+        return {**out, "rmse": float(done["kitti_t_rel"].mean()), "max": float(done["kitti_r_rel"].mean()),
+                "mean": np.nan, "std": np.nan}
+    if aggregate == "pooled":
+        errors = np.concatenate(list(done[f"{metric}_errors"]))
+        return {**out, "rmse": float(np.sqrt(np.mean(errors**2))), "max": float(errors.max()),
+                "mean": float(errors.mean()), "std": float(errors.std())}
+    return {**out, **{k: float(done[f"{metric}_{k}"].mean()) for k in _STAT_KEYS}}
+
+
+def summarise(results, metric: str = "rpe", by: str = "condition", split: str = "all",
+              aggregate: str = "sequence") -> pd.DataFrame:
+    """Long-form table rows with :data:`CSV_COLUMNS`.
+
+    Args:
+        results: a results folder or the frame from :func:`load_results`.
+        metric: ``rpe`` (translation, m per frame), ``ape`` (translation, m) or ``kitti``.
+        by: ``condition`` (rows per method x condition, plus ``all``) or ``camera`` (rows per
+            method x camera over the selected split; camera '' is the fused/whole-method row).
+        split: ``all`` or one condition (``day``, ``rain``, ``night``) to restrict to.
+        aggregate: ``sequence`` (paper) or ``pooled``; see the module docstring.
+    """
+    if metric not in METRICS:
+        raise ConfigError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
+    if aggregate not in AGGREGATES:
+        raise ConfigError(f"unknown aggregate {aggregate!r}; expected one of {', '.join(AGGREGATES)}")
+    if by not in ("condition", "camera"):
+        raise ConfigError(f"unknown grouping {by!r}; expected condition or camera")
+    if split not in ("all", *CONDITIONS):
+        raise ConfigError(f"unknown split {split!r}; expected all, {', '.join(CONDITIONS)}")
+    df = results if isinstance(results, pd.DataFrame) else load_results(results)
+    if df.empty:
+        raise DataError("no results found")
+    if split != "all":
+        df = df[df["condition"] == split]
+    methods = sorted(df["method"].unique(), key=lambda m: (_METHOD_ORDER.index(m) if m in _METHOD_ORDER else 99, m))
+    rows = []
+    for method in methods:
+        mdf = df[df["method"] == method]
+        if by == "condition":
+            whole = mdf[mdf["camera"] == ""]
+            conditions = [split] if split != "all" else [*CONDITIONS, "all"]
+            for cond in conditions:
+                group = whole if cond == "all" else whole[whole["condition"] == cond]
+                if len(group) == 0:
+                    continue
+                rows.append({"method": method, "condition": cond, "camera": "", **_cell(group, metric, aggregate)})
+        else:
+            cameras = sorted(c for c in mdf["camera"].unique() if c)
+            if not cameras:
+                continue
+            for cam in [*cameras, ""]:
+                group = mdf[mdf["camera"] == cam]
+                rows.append({"method": method, "condition": split, "camera": cam, **_cell(group, metric, aggregate)})
+    return pd.DataFrame(rows, columns=CSV_COLUMNS)
+
+
+def _fmt_cell(row, metric: str) -> str:
+    if row["n_sequences"] == 0:
+        return f"NR ({row['n_nr']})" if row["n_nr"] else "NR"
+    if metric == "kitti":
+        text = f"{row['rmse']:.2f} % / {row['max']:.2f} deg/100m"
+    else:
+        text = f"{row['rmse']:.3f} / {row['max']:.3f} / {row['mean']:.3f}±{row['std']:.3f}"
+    if row["n_nr"]:
+        text += f" ({row['n_nr']} NR)"
+    return text
+
+
+def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", alignments: dict | None = None,
+                 aggregate: str = "sequence") -> str:
+    """Render :func:`summarise` rows as Markdown (``md``), LaTeX (``latex``) or long-form ``csv``."""
+    if fmt == "csv":
+        return summary.to_csv(index=False, columns=CSV_COLUMNS, float_format="%.6g")
+    if fmt not in ("md", "latex"):
+        raise ConfigError(f"unknown format {fmt!r}; expected md, latex or csv")
+    by_camera = (summary["camera"] != "").any()
+    if by_camera:
+        summary = summary.assign(row=summary["method"] + " " + summary["camera"].replace("", "FUSED"))
+        wide = summary.assign(cell=summary.apply(_fmt_cell, axis=1, metric=metric)).pivot(
+            index="row", columns="condition", values="cell")
+        wide = wide.reindex(summary["row"].drop_duplicates())
+    else:
+        wide = summary.assign(cell=summary.apply(_fmt_cell, axis=1, metric=metric)).pivot(
+            index="method", columns="condition", values="cell")
+        wide = wide.reindex(summary["method"].drop_duplicates())
+        wide = wide[[c for c in (*CONDITIONS, "all") if c in wide.columns]]
+    wide = wide.fillna("–")
+    unit = {"rpe": "RPE translation (m per frame, delta 1 frame)", "ape": "APE translation (m)",
+            "kitti": "KITTI t_rel (%) / r_rel (deg/100 m)"}[metric]
+    head = "RMSE / Max / Mean±std" if metric != "kitti" else "t_rel / r_rel"
+    notes = [f"{unit}; cells: {head}."]
+    notes.append("Aggregation: " + ("each statistic per sequence, averaged over sequences (as the paper)."
+                                    if aggregate == "sequence" else "statistics over all frame pairs pooled across sequences."))
+    notes.append("NR: no result (method's own rule, or failed); NR sequences are excluded and counted.")
+    for method, mode in (alignments or {}).items():
+        notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")
+    cols = list(wide.columns)
+    first = "method" if not by_camera else "camera"
+    if fmt == "md":
+        lines = [f"| {first} | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
+        lines += [f"| {idx} | " + " | ".join(str(v) for v in row) + " |" for idx, row in wide.iterrows()]
+        return "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
+    esc = lambda s: str(s).replace("_", r"\_").replace("±", r"$\pm$").replace("%", r"\%")  # noqa: E731
+    lines = [r"\begin{tabular}{l" + "c" * len(cols) + "}", r"\hline",
+             esc(first) + " & " + " & ".join(esc(c) for c in cols) + r" \\", r"\hline"]
+    lines += [esc(idx) + " & " + " & ".join(esc(v) for v in row) + r" \\" for idx, row in wide.iterrows()]
+    lines += [r"\hline", r"\end{tabular}"]
+    return "\n".join(lines) + "\n" + "\n".join(f"% {n}" for n in notes) + "\n"
+
+
+def alignments_of(results_dir) -> dict:
+    """method -> alignment used, from the run records."""
+    out = {}
+    for run in sorted(Path(results_dir).glob("*/run.json")):
+        try:
+            out[run.parent.name] = json.loads(run.read_text()).get("alignment", "none")
+        except json.JSONDecodeError:
+            continue
+    return out
