@@ -99,7 +99,7 @@ def inverse(poses) -> np.ndarray:
     """Exact rigid inverse ``[R^T, -R^T t]`` of poses ``(..., 4, 4)`` (no general matrix inverse)."""
     poses = np.asarray(poses, dtype=np.float64)
     rt = np.swapaxes(poses[..., :3, :3], -1, -2)
-    return make_poses(rt, -np.einsum("...ij,...j->...i", rt, poses[..., :3, 3]))
+    return make_poses(rt, -np.matmul(rt, poses[..., :3, 3, None])[..., 0])
 
 
 def compose(a, b) -> np.ndarray:
@@ -202,11 +202,12 @@ def se3_log(poses) -> np.ndarray:
     k = skew(w)
     small = theta < _SMALL_ANGLE
     th = np.where(small, 1.0, theta)
-    # V^-1 = I - K/2 + c K^2 with c = (1 - th sin th / (2 (1 - cos th))) / th^2
+    # V^-1 = I - K/2 + c K^2 with c = (1 - th sin th / (2 (1 - cos th))) / th^2; 1 - cos th is
+    # computed as 2 sin^2(th/2): the naive form loses ~1e-8 of V^-1 at th = 1e-4 rad.
     c = np.where(
         small,
         1.0 / 12.0 + theta**2 / 720.0,
-        (1.0 - th * np.sin(th) / (2.0 * (1.0 - np.cos(th)))) / th**2,
+        (1.0 - th * np.sin(th) / (4.0 * np.sin(0.5 * th) ** 2)) / th**2,
     )
     jac_inv = np.eye(3) - 0.5 * k + c[..., None, None] * (k @ k)
     v = np.einsum("...ij,...j->...i", jac_inv, poses[..., :3, 3])
@@ -234,12 +235,22 @@ def rotation_angle(rotations) -> np.ndarray:
 
 
 def is_so3(rotations, tol: float = SO3_TOLERANCE) -> np.ndarray:
-    """Boolean ``(...)``: ``|det R - 1| <= tol`` and ``max |R^T R - I| <= tol`` (evo's test)."""
+    """Boolean ``(...)``: evo's ``lie_algebra.is_so3`` test, vectorised.
+
+    evo uses ``np.allclose(x, ref, atol=tol)``, whose default relative term ``rtol = 1e-5`` also
+    applies: ``|det R - 1| <= tol + 1e-5`` and ``|R^T R - I|_ij <= tol + 1e-5 * |I_ij|``.
+    """
     rotations = np.asarray(rotations, dtype=np.float64)
-    det_ok = np.abs(np.linalg.det(rotations) - 1.0) <= tol
-    rtr = np.swapaxes(rotations, -1, -2) @ rotations
-    orth_ok = np.max(np.abs(rtr - np.eye(3)), axis=(-1, -2)) <= tol
-    return det_ok & orth_ok
+    rtol = 1e-5  # np.allclose's default, part of evo's test
+    flat = rotations.reshape(-1, 3, 3)
+    # det by the triple product (np.linalg.det's LU is ~10x slower on many 3x3 matrices)
+    det = np.einsum("ki,ki->k", flat[:, 0], np.cross(flat[:, 1], flat[:, 2]))
+    rtr = np.matmul(np.swapaxes(flat, 1, 2), flat).reshape(-1, 9)
+    with np.errstate(invalid="ignore"):
+        det_ok = np.abs(det - 1.0) <= tol + rtol
+        diag_ok = np.all(np.abs(rtr[:, [0, 4, 8]] - 1.0) <= tol + rtol, axis=1)
+        off_ok = np.all(np.abs(rtr[:, [1, 2, 3, 5, 6, 7]]) <= tol, axis=1)
+    return (det_ok & diag_ok & off_ok).reshape(rotations.shape[:-2])
 
 
 def check_so3(rotations, name: str = "rotations", tol: float = SO3_TOLERANCE) -> None:

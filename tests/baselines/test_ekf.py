@@ -1,0 +1,304 @@
+"""Tests of the EKF fusion baseline (baselines/ekf.py) on synthetic streams with known truth."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from baselines import ekf
+from vobench import geometry
+from vobench.errors import ConfigError, DataError
+
+P0 = np.array([1.0, 0.25, 0.25, 0.01, 0.01, 0.04])
+MEAN0 = np.array([8.0, 0.0, 0.0, 0.0, 0.0, 0.02])
+
+
+def _stream(seed, n_steps=200, **kw):
+    return ekf.simulate_stream(np.random.default_rng(seed), n_steps, **kw)
+
+
+def _random_pose6(rng, n, rot_scale):
+    """Relative poses (t, rpy) with translations ~1 m and rotations of about ``rot_scale`` rad
+    (clipped to +-1.4 rad so that (roll, pitch, yaw) stay the principal Euler angles)."""
+    rpy = np.clip(rng.normal(scale=rot_scale, size=(n, 3)), -1.4, 1.4)
+    return np.concatenate([rng.normal(scale=1.0, size=(n, 3)), rpy], axis=1)
+
+
+# ---------------------------------------------------------------- conversions
+class TestConversions:
+    @pytest.mark.parametrize("rot_scale", [1e-7, 1e-5, 1e-3, 2e-2, 0.3, 1.0])
+    def test_pose_twist_round_trip(self, rot_scale):
+        rng = np.random.default_rng(1)
+        y = _random_pose6(rng, 200, rot_scale)
+        dt = rng.choice([0.05, 0.1], size=200)
+        tw = ekf.relative_pose_to_twist(y, dt)
+        np.testing.assert_allclose(ekf.twist_to_relative_pose(tw, dt), y, rtol=0, atol=1e-9)
+        # the twist really is the constant velocity that produces the pose in dt
+        np.testing.assert_allclose(geometry.se3_exp(tw * dt[:, None]),
+                                   geometry.poses_from_translation_euler_rpy(y[:, :3], y[:, 3:]), atol=1e-12)
+
+    @pytest.mark.parametrize("rot_scale", [1e-7, 1e-4, 3e-2, 0.5])
+    def test_jacobian_matches_finite_differences(self, rot_scale):
+        rng = np.random.default_rng(2)
+        y = _random_pose6(rng, 20, rot_scale)
+        dt = rng.choice([0.05, 0.1], size=20)
+        jac = ekf.relative_pose_to_twist_jacobian(y, dt)
+        h = 1e-6
+        fd = np.empty_like(jac)
+        for i in range(6):
+            e = np.zeros(6)
+            e[i] = h
+            fd[..., i] = (ekf.relative_pose_to_twist(y + e, dt) - ekf.relative_pose_to_twist(y - e, dt)) / (2 * h)
+        np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-7 * np.abs(jac).max())
+
+    def test_covariance_mapping_matches_sampling(self):
+        rng = np.random.default_rng(3)
+        y = np.array([1.2, -0.1, 0.05, 0.01, -0.02, 0.08])
+        # translation std ~2 cm, rotation std ~1 mrad (per-frame MDN scales); rows scale the axes
+        a = np.array([0.02] * 3 + [1e-3] * 3)[:, None] * rng.normal(size=(6, 6)) / np.sqrt(6)
+        cov_y = a @ a.T
+        dt = 0.1
+        samples = rng.multivariate_normal(y, cov_y, size=200_000)
+        empirical = np.cov(ekf.relative_pose_to_twist(samples, np.full(len(samples), dt)), rowvar=False)
+        predicted = ekf.relative_pose_cov_to_twist_cov(y, cov_y, dt)
+        # sampling error of a covariance entry with 2e5 samples: ~ sqrt(2 / n) ~ 0.3 % of the scale
+        scale = np.sqrt(np.outer(np.diag(predicted), np.diag(predicted)))
+        assert np.max(np.abs(empirical - predicted) / scale) < 0.02
+
+    def test_covariance_round_trip(self):
+        rng = np.random.default_rng(4)
+        y = _random_pose6(rng, 50, 0.05)
+        dt = rng.choice([0.05, 0.1], size=50)
+        a = rng.normal(size=(50, 6, 6)) * 0.1
+        cov = a @ np.swapaxes(a, 1, 2) + 1e-3 * np.eye(6)
+        tw_cov = ekf.relative_pose_cov_to_twist_cov(y, cov, dt)
+        back = ekf.twist_cov_to_relative_pose_cov(ekf.relative_pose_to_twist(y, dt), tw_cov, dt)
+        np.testing.assert_allclose(back, cov, rtol=1e-9, atol=1e-12)
+
+    def test_euler_rate_matrix_against_rotation_derivative(self):
+        # independent check of E: R^T dR/dt = [w_body]x for R = Rz Ry Rx, by differencing rotations
+        rpy = np.array([0.3, -0.4, 1.1])
+        rate = np.array([0.2, -0.5, 0.7])
+        h = 1e-6
+        r0 = geometry.euler_rpy_to_matrix(rpy)
+        r1 = geometry.euler_rpy_to_matrix(rpy + h * rate)
+        w_body = geometry.so3_log(r0.T @ r1) / h
+        np.testing.assert_allclose(ekf._euler_rate_matrix(rpy) @ rate, w_body, atol=1e-6)
+
+
+# ---------------------------------------------------------------- helpers
+def test_nees_and_bounds():
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(10, 6, 6))
+    cov = a @ np.swapaxes(a, 1, 2) + np.eye(6)
+    e = rng.normal(size=(10, 6))
+    expected = [ei @ np.linalg.inv(ci) @ ei for ei, ci in zip(e, cov)]
+    np.testing.assert_allclose(ekf.nees(e, cov), expected, rtol=1e-10)
+    lo, hi = ekf.nees_bounds(6, 1)
+    assert lo == pytest.approx(1.2373, abs=1e-4) and hi == pytest.approx(14.449, abs=1e-3)
+    lo, hi = ekf.nees_bounds(6, 50)
+    assert lo == pytest.approx(chi2.ppf(0.025, 300) / 50) and hi == pytest.approx(chi2.ppf(0.975, 300) / 50)
+
+
+def test_config_validation_and_json_round_trip():
+    with pytest.raises(ConfigError, match="state_model"):
+        ekf.EkfConfig(state_model="constant_jerk")
+    with pytest.raises(ConfigError, match="process_noise"):
+        ekf.EkfConfig(process_noise=(1.0, 2.0))
+    with pytest.raises(ConfigError, match="gate_probability"):
+        ekf.EkfConfig(gate_probability=1.5)
+    cfg = ekf.EkfConfig(process_noise_scale=30.0, state_model="constant_acceleration", gate_probability=None)
+    assert ekf.EkfConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    assert ekf.EkfConfig().gate_threshold == pytest.approx(16.8119, abs=1e-4)
+    with pytest.raises(ConfigError, match="unknown field"):
+        ekf.EkfConfig.from_dict({"nonsense": 1})
+
+
+def test_measurement_validation():
+    m, _, _ = _stream(6, 10)
+    with pytest.raises(DataError, match="timestamps"):
+        ekf.CameraMeasurements(m.timestamps[:-1], m.means, m.covariances, m.channels)
+    stamps = m.timestamps.copy()
+    stamps[4] = stamps[3]
+    with pytest.raises(DataError, match="strictly increasing; index 3"):
+        ekf.CameraMeasurements(stamps, m.means, m.covariances, m.channels)
+    with pytest.raises(DataError, match=r"shape \(T, C, 6\)"):
+        ekf.CameraMeasurements(m.timestamps, m.means[..., :5], m.covariances, m.channels)
+    cov = m.covariances.copy()
+    cov[7, 2] = -np.eye(6)
+    with pytest.raises(DataError, match="frame step 7 camera 'CAM_2' is not positive semi-definite"):
+        ekf.CameraMeasurements(m.timestamps, m.means, cov, m.channels)
+
+
+# ---------------------------------------------------------------- the filter
+def test_noise_free_measurements_reproduce_truth_with_uneven_dt():
+    # 50/100 ms steps: a filter that ignored the real dt would be off by 2x on half the frames
+    m, poses, tw = _stream(7, 100, translation_sigma=1e-8, rotation_sigma=1e-10, sigma_spread=0.0)
+    assert set(np.round(m.dt, 3)) == {0.05, 0.1}
+    res = ekf.fuse(m, ekf.EkfConfig(process_noise_scale=1e6, min_variance=0.0))
+    np.testing.assert_allclose(res.relative_poses, geometry.consecutive_relative_poses(poses), atol=1e-6)
+    traj = res.trajectory()
+    np.testing.assert_allclose(traj.poses[:, :3, 3], poses[:, :3, 3], atol=1e-4)
+    assert np.mean(res.status == res.REJECTED) < 0.03  # the 99 % gate drops ~1 % of good data
+
+
+def test_consistency_nees_within_chi2_bounds():
+    """Average NEES over N Monte-Carlo runs lies within the 95 % chi-square bounds (6 dof); a filter
+    that is told wrong measurement noise fails the same check (the test can fail)."""
+    n_runs, n_steps = 40, 100
+    lo, hi = ekf.nees_bounds(6, n_runs)
+
+    def average_nees(**changes):
+        out = np.empty((n_runs, n_steps))
+        for i in range(n_runs):
+            m, _, tw = _stream(100 + i, n_steps, initial_twist=MEAN0, initial_covariance=P0)
+            cfg = ekf.EkfConfig(initial_twist=tuple(MEAN0), initial_covariance=tuple(P0), **changes)
+            out[i] = ekf.fuse(m, cfg).nees(tw)
+        return out.mean(axis=0)
+
+    good = average_nees()
+    assert lo < good.mean() < hi
+    assert np.mean((good > lo) & (good < hi)) >= 0.85  # 95 % expected; steps are correlated
+    overconfident = average_nees(measurement_covariance_scale=0.25)
+    assert overconfident.mean() > hi and np.mean(overconfident > hi) > 0.9
+
+
+@pytest.mark.parametrize("model", ekf.STATE_MODELS)
+def test_gross_outlier_rejected_and_counted(model):
+    m, poses, tw = _stream(8, 150)
+    means = m.means.copy()
+    means[60, 2, :3] += (5.0, -3.0, 1.0)  # a 6 m jump on one camera at one frame
+    bad = ekf.CameraMeasurements(m.timestamps, means, m.covariances, m.channels)
+    cfg = ekf.EkfConfig(state_model=model)
+    res = ekf.fuse(bad, cfg)
+    assert res.status[60, 2] == res.REJECTED
+    assert res.mahalanobis_sq[60, 2] > 1e3
+    assert res.counts()["CAM_2"]["rejected"] >= 1
+    assert res.rejected[2] == res.counts()["CAM_2"]["rejected"]
+    # rejection == the measurement never arrived
+    means[60, 2] = np.nan
+    dropped = ekf.fuse(ekf.CameraMeasurements(m.timestamps, means, m.covariances, m.channels), cfg)
+    np.testing.assert_array_equal(res.twists, dropped.twists)
+    # ... and without the gate it corrupts the estimate
+    ungated = ekf.fuse(bad, cfg.replace(gate_probability=None))
+    assert np.all(ungated.status[m.present] == ungated.ACCEPTED)
+    err = lambda r: np.linalg.norm(r.twists[60] - tw[60])  # noqa: E731
+    assert err(ungated) > 4 * err(res)
+
+
+def test_missing_cameras_tolerated():
+    m, poses, tw = _stream(9, 150)
+    means = m.means.copy()
+    means[20:80, 3] = np.nan            # one camera drops out for 60 frames
+    means[100:106] = np.nan             # every camera missing for 6 frames
+    covs = m.covariances.copy()
+    covs[30, 1, 0, 0] = np.inf          # a non-finite covariance is a missing measurement too
+    holed = ekf.CameraMeasurements(m.timestamps, means, covs, m.channels)
+    res = ekf.fuse(holed)
+    assert np.all(np.isfinite(res.twists)) and np.all(np.isfinite(res.relative_poses))
+    assert res.counts()["CAM_3"]["missing"] == 66
+    assert res.counts()["CAM_1"]["missing"] == 7
+    assert np.all(res.status[100:106] == res.MISSING) and np.all(np.isnan(res.mahalanobis_sq[100:106]))
+    # with nothing to fuse the constant-velocity prediction holds the twist and P grows by dt Q
+    np.testing.assert_array_equal(res.twists[100:106], np.repeat(res.twists[99:100], 6, axis=0))
+    q = np.diag(ekf.ROBOT_LOCALIZATION_PROCESS_NOISE)
+    np.testing.assert_allclose(res.twist_covariances[100], res.twist_covariances[99] + m.dt[100] * q, atol=1e-15)
+    # a camera that is missing throughout is the same as not having it
+    means_all = m.means.copy()
+    means_all[:, 4] = np.nan
+    without = ekf.fuse(ekf.CameraMeasurements(m.timestamps, means_all, m.covariances, m.channels))
+    others = [c for c in m.channels if c != "CAM_4"]
+    np.testing.assert_array_equal(without.twists, ekf.fuse(m.select(others)).twists)
+
+
+def test_fusion_beats_best_single_camera():
+    m, poses, tw = _stream(10, 400)
+    rel = geometry.consecutive_relative_poses(poses)
+    rmse = lambda r: float(np.sqrt(np.mean(ekf.rpe_per_frame(r, rel)[0] ** 2)))  # noqa: E731
+    fused = rmse(ekf.fuse(m).relative_poses)
+    single_ekf = [rmse(ekf.fuse(m.select([c])).relative_poses) for c in m.channels]
+    raw = [rmse(geometry.poses_from_translation_euler_rpy(m.means[:, c, :3], m.means[:, c, 3:]))
+           for c in range(m.n_cameras)]
+    assert fused < min(single_ekf) < min(raw)
+    # six independent cameras of similar quality: roughly sqrt(6) better than one
+    assert fused < 0.7 * min(single_ekf)
+
+
+@pytest.mark.parametrize("model", ekf.STATE_MODELS)
+def test_covariance_stays_symmetric_positive_definite(model):
+    # long run, noise scales varying over ~4 orders of magnitude per frame, tiny process noise
+    m, _, _ = _stream(11, 3000, sigma_spread=2.0)
+    res = ekf.fuse(m, ekf.EkfConfig(state_model=model, process_noise_scale=1e-3))
+    cov = res.twist_covariances
+    np.testing.assert_array_equal(cov, np.swapaxes(cov, 1, 2))
+    assert np.linalg.eigvalsh(cov)[:, 0].min() > 0
+    if model == "constant_acceleration":
+        assert np.linalg.eigvalsh(res.acceleration_covariances)[:, 0].min() > 0
+
+
+@pytest.mark.parametrize("model", ekf.STATE_MODELS)
+def test_in_place_update_matches_filterpy_update(model):
+    m, _, _ = _stream(12, 300)
+    a = ekf.fuse(m, ekf.EkfConfig(state_model=model, fast_update=True))
+    b = ekf.fuse(m, ekf.EkfConfig(state_model=model, fast_update=False))
+    np.testing.assert_allclose(a.twists, b.twists, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.twist_covariances, b.twist_covariances, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.status, b.status)
+
+
+def test_relative_pose_covariance_output_is_consistent():
+    m, poses, tw = _stream(13, 200, initial_twist=MEAN0, initial_covariance=P0)
+    res = ekf.fuse(m, ekf.EkfConfig(initial_twist=tuple(MEAN0), initial_covariance=tuple(P0)))
+    t, rpy = geometry.poses_to_translation_euler_rpy(geometry.consecutive_relative_poses(poses))
+    err = res.relative_pose_vectors() - np.concatenate([t, rpy], axis=1)
+    # pose-space NEES equals twist-space NEES (same Gaussian, linear map between the spaces)
+    # (to first order: the map is linearised at the estimate, so they agree to ~1e-3)
+    np.testing.assert_allclose(ekf.nees(err, res.relative_pose_covariances()), res.nees(tw), rtol=5e-3)
+
+
+# ---------------------------------------------------------------- tuning
+def _tune_data(q_scale, seeds):
+    q = np.asarray(ekf.ROBOT_LOCALIZATION_PROCESS_NOISE) * q_scale
+    out = [_stream(s, 200, process_noise=q, split="train", name=f"train{s}") for s in seeds]
+    return [o[0] for o in out], [o[1] for o in out]
+
+
+def test_tune_refuses_test_split():
+    streams, truths = _tune_data(1.0, [20])
+    test_stream = ekf.CameraMeasurements(streams[0].timestamps, streams[0].means, streams[0].covariances,
+                                         streams[0].channels, name="held-out", split="test")
+    with pytest.raises(ConfigError, match="held-out.*test"):
+        ekf.tune([streams[0], test_stream], truths * 2, progress=False)
+
+
+def test_tune_is_reproducible_and_follows_the_dynamics(tmp_path):
+    spec = ekf.TuneSpec(process_noise_scales=(0.1, 10.0, 1000.0), initial_covariance_scales=(1.0,))
+    calm = ekf.tune(*_tune_data(0.1, [21, 22]), spec, progress=False)
+    again = ekf.tune(*_tune_data(0.1, [21, 22]), spec, progress=False)
+    assert calm.table == again.table and calm.config == again.config
+    scores = [row["rpe_translation_rmse"] for row in calm.table]
+    assert calm.config.process_noise_scale == calm.table[int(np.argmin(scores))]["process_noise_scale"]
+    # a truth whose twist wanders 1e4 x faster must select a larger process noise
+    lively = ekf.tune(*_tune_data(1000.0, [21, 22]), spec, progress=False)
+    assert lively.config.process_noise_scale > calm.config.process_noise_scale
+    path = lively.save(tmp_path / "ekf_tune.json")
+    stored = json.loads(path.read_text())
+    assert len(stored["table"]) == 3 and stored["streams"][0]["split"] == "train"
+    assert ekf.load_config(path) == lively.config
+
+
+# ---------------------------------------------------------------- method entry point
+def test_run_sequence_needs_measurements():
+    with pytest.raises(ConfigError, match="MC-Fusion"):
+        ekf.run_sequence(None, ekf.EkfConfig())
+    m, poses, _ = _stream(30, 50)
+    result = ekf.run_sequence(None, ekf.EkfConfig(), measurements=m)
+    assert result.status == "complete" and len(result.estimate) == 51
+    assert set(result.info["counts"]) == set(m.channels)
+    single = ekf.run_sequence(None, ekf.EkfConfig(), camera="CAM_1", measurements=m)
+    assert list(single.info["counts"]) == ["CAM_1"]
+    with pytest.raises(ConfigError, match="no camera 'CAM_9'"):
+        ekf.run_sequence(None, ekf.EkfConfig(), camera="CAM_9", measurements=m)

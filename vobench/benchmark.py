@@ -1,0 +1,164 @@
+"""The whole study in one call: render the default data, train the learned methods, run every
+method on the test split, write the tables and plots.
+
+Each stage is resumable: an existing dataset is reused, a training run continues from its
+``last.pt`` (or is skipped when its ``best.pt`` exists and it finished), finished sequences are
+skipped by the runner. Stage timings go to ``<results>/benchmark.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from vobench import formats, tables
+from vobench.methods import REGISTRY
+from vobench.provenance import run_record
+
+__all__ = ["BenchmarkConfig", "QUICK", "FULL", "run_benchmark"]
+
+#: methods in the order they run (EKF consumes MC-Fusion's per-camera outputs)
+METHOD_ORDER = ("zero-motion", "orb", "deepvo", "mcfusion", "ekf")
+
+
+@dataclass
+class BenchmarkConfig:
+    """What :func:`run_benchmark` does.
+
+    Attributes:
+        data: dataset folder; rendered with ``synth`` settings when it holds no dataset.
+        results: results root (tables in ``results/tables``, figures in ``results/plots``).
+        runs: training runs root (``runs/<method>/best.pt``).
+        synth: keyword arguments of :func:`vobench.synth.generate` (empty: its defaults).
+        train_overrides: per learned method, config fields to override (e.g. epochs).
+        methods: which methods to run.
+        workers: parallel processes for rendering and for the runner.
+        split: the split methods are scored on.
+    """
+
+    data: Path = Path("data/default")
+    results: Path = Path("results")
+    runs: Path = Path("runs")
+    synth: dict = field(default_factory=dict)
+    train_overrides: dict = field(default_factory=dict)
+    methods: tuple = METHOD_ORDER
+    workers: int = 2
+    split: str = "test"
+
+
+#: the full default study (what results/ holds)
+FULL = BenchmarkConfig()
+
+#: a few-minute smoke version on a tiny dataset, kept apart from the committed results
+QUICK = BenchmarkConfig(
+    data=Path("data/quick"), results=Path("runs/quick/results"), runs=Path("runs/quick"),
+    synth={"scenes": 6, "frames": 48},
+    train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "fusion_epochs": 1}},
+)
+
+
+def _has_dataset(path: Path) -> bool:
+    from vobench.data.open import detect_kind
+
+    try:
+        detect_kind(path)
+        return True
+    except Exception:  # noqa: BLE001 - no dataset there yet
+        return False
+
+
+def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=print) -> dict:
+    """Run the study; returns the stage record written to ``<results>/benchmark.json``."""
+    from vobench.data import open_dataset
+    from vobench.runner import run_method
+
+    record = {"config": {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(config).items()},
+              "stages": {}}
+    results = Path(config.results)
+    results.mkdir(parents=True, exist_ok=True)
+
+    def stage(name, fn):
+        start = time.perf_counter()
+        out = fn()
+        record["stages"][name] = {"seconds": round(time.perf_counter() - start, 2), **(out or {})}
+        log(f"[benchmark] {name}: {record['stages'][name]['seconds']:.1f} s")
+        return out
+
+    def render():
+        if _has_dataset(Path(config.data)):
+            return {"rendered": False}
+        from vobench.synth import generate
+
+        generate(config.data, workers=config.workers, **config.synth)
+        return {"rendered": True}
+
+    stage("data", render)
+    dataset = open_dataset(config.data)
+    checkpoints = {}
+    methods = [m for m in config.methods if m in REGISTRY]
+    for m in config.methods:
+        if m not in REGISTRY:
+            log(f"[benchmark] {m}: not available in this build, skipped")
+    for method in methods:
+        spec = REGISTRY[method]
+        if spec.needs_checkpoint and getattr(spec, "trainable", True) and method != "ekf":
+            checkpoints[method] = stage(f"train {method}", lambda m=method: _train(m, dataset, config, progress))["checkpoint"]
+    for method in methods:
+        spec = REGISTRY[method]
+        ckpt = checkpoints.get("mcfusion") if method == "ekf" else checkpoints.get(method)
+        summary = stage(f"run {method}", lambda m=method, c=ckpt: {"summary": run_method(
+            m, config.data, results, split=config.split, checkpoint=c, workers=config.workers,
+            progress=progress).line()})
+        log(summary["summary"])
+    stage("tables", lambda: {"files": [str(p) for p in write_tables(results)]})
+    stage("plots", lambda: {"files": len(_plots(results, config.data))})
+    record.update(run_record(kind="benchmark"))
+    formats.atomic_write_text(results / "benchmark.json", json.dumps(record, indent=2) + "\n")
+    log((results / "tables" / "table2_rpe.md").read_text())
+    return record
+
+
+def _train(method: str, dataset, config: BenchmarkConfig, progress: bool) -> dict:
+    from vobench.learning.trainer import train
+
+    out = Path(config.runs) / method
+    # resume=True continues a killed run and returns at once when all epochs are done
+    result = train(method, dataset.sequences("train"), dataset.sequences("val"), out,
+                   overrides=config.train_overrides.get(method) or None, resume=(out / "last.pt").is_file(),
+                   progress=progress)
+    return {"checkpoint": str(result.best_checkpoint), "epochs": result.epochs_done,
+            "best_metric": result.best_metric, "best_epoch": result.best_epoch}
+
+
+def write_tables(results) -> list:
+    """Table II (per condition: RPE, APE, KITTI) and Table I (per camera) as Markdown and CSV."""
+    results = Path(results)
+    out = results / "tables"
+    alignments = tables.alignments_of(results)
+    written = []
+    for metric in ("rpe", "ape", "kitti"):
+        summary = tables.summarise(results, metric=metric, by="condition")
+        written.append(formats.atomic_write_text(out / f"table2_{metric}.md", tables.format_table(
+            summary, "md", metric=metric, alignments=alignments)))
+        written.append(formats.atomic_write_text(out / f"table2_{metric}.csv", tables.format_table(summary, "csv")))
+    pooled = tables.summarise(results, metric="rpe", by="condition", aggregate="pooled")
+    written.append(formats.atomic_write_text(out / "table2_rpe_pooled.md", tables.format_table(
+        pooled, "md", alignments=alignments, aggregate="pooled")))
+    cams = tables.summarise(results, metric="rpe", by="camera")
+    if len(cams):
+        written.append(formats.atomic_write_text(out / "table1_cameras.md", tables.format_table(cams, "md")))
+        written.append(formats.atomic_write_text(out / "table1_cameras.csv", tables.format_table(cams, "csv")))
+        for cond in ("day", "rain", "night"):
+            per = tables.summarise(results, metric="rpe", by="camera", split=cond)
+            if len(per):
+                written.append(formats.atomic_write_text(out / f"table1_cameras_{cond}.md",
+                                                         tables.format_table(per, "md")))
+    return written
+
+
+def _plots(results, data) -> list:
+    from vobench.plots import plot_all
+
+    return plot_all(results, Path(results) / "plots", data=data)

@@ -1,0 +1,30 @@
+"""``vobench benchmark``: the README's main job (see :mod:`vobench.benchmark`)."""
+
+from __future__ import annotations
+
+
+def add_parser(p):
+    p.add_argument("--quick", action="store_true",
+                   help="a few-minute smoke version on a tiny dataset (data/quick, results in runs/quick/results)")
+    p.add_argument("--data", default=None, help="dataset folder (rendered there when empty)")
+    p.add_argument("--results", default=None, help="results root")
+    p.add_argument("--runs", default=None, help="training runs root")
+    p.add_argument("--workers", type=int, default=2, help="parallel processes (rendering, runner)")
+    p.add_argument("--methods", nargs="+", default=None, help="subset of methods to run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def run(args) -> int:
+    import dataclasses
+    from pathlib import Path
+
+    from vobench.benchmark import FULL, QUICK, run_benchmark
+
+    cfg = dataclasses.replace(QUICK if args.quick else FULL, workers=args.workers)
+    for name in ("data", "results", "runs"):
+        if getattr(args, name):
+            cfg = dataclasses.replace(cfg, **{name: Path(getattr(args, name))})
+    if args.methods:
+        cfg = dataclasses.replace(cfg, methods=tuple(args.methods))
+    run_benchmark(cfg, progress=not args.no_progress)
+    return 0
