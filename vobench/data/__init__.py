@@ -1,5 +1,29 @@
-"""Dataset readers (nuScenes on-disk layout, KITTI odometry) and the synthetic world."""
+"""Dataset readers (nuScenes on-disk layout, KITTI odometry) and the synthetic world.
 
-from vobench.data.base import CONDITIONS, CameraStream, Sequence, load_image, scale_intrinsics, synchronise
+``open_dataset(path)`` detects the layout; every reader yields :class:`Sequence` objects.
+"""
 
-__all__ = ["CONDITIONS", "CameraStream", "Sequence", "load_image", "scale_intrinsics", "synchronise"]
+from vobench.data.base import (
+    CONDITIONS,
+    CameraStream,
+    Dataset,
+    Sequence,
+    load_image,
+    read_image_size,
+    scale_intrinsics,
+    synchronise,
+)
+from vobench.data.open import detect_kind, open_dataset
+
+__all__ = [
+    "CONDITIONS",
+    "CameraStream",
+    "Dataset",
+    "Sequence",
+    "load_image",
+    "read_image_size",
+    "scale_intrinsics",
+    "synchronise",
+    "open_dataset",
+    "detect_kind",
+]

@@ -28,6 +28,8 @@ __all__ = [
     "CONDITIONS",
     "CameraStream",
     "Sequence",
+    "Dataset",
+    "read_image_size",
     "scale_intrinsics",
     "load_image",
     "ImageCache",
@@ -148,7 +150,8 @@ class CameraStream:
         intrinsics: ``(3, 3)`` pinhole K in pixels at the native ``image_size``.
         image_size: native ``(H, W)`` in pixels.
         T_vehicle_camera: ``(4, 4)`` extrinsic, vehicle <- camera (camera: x right, y down, z forward).
-        ego_poses: ``F`` poses world <- vehicle at the frame times.
+        ego_poses: ``F`` poses world <- vehicle at the frame times, or ``None`` when the dataset
+            has no ground truth for this sequence (KITTI test sequences 11-21).
         is_key_frame: ``(F,)`` bool (nuScenes 2 Hz keyframes; all True for KITTI).
     """
 
@@ -158,14 +161,24 @@ class CameraStream:
     intrinsics: np.ndarray
     image_size: tuple
     T_vehicle_camera: np.ndarray
-    ego_poses: Trajectory
+    ego_poses: Trajectory | None
     is_key_frame: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.image_paths)
 
+    @property
+    def has_groundtruth(self) -> bool:
+        return self.ego_poses is not None
+
     def camera_trajectory(self) -> Trajectory:
-        """world <- camera poses at the frame times (``T_world_vehicle @ T_vehicle_camera``)."""
+        """world <- camera poses at the frame times (``T_world_vehicle @ T_vehicle_camera``).
+
+        Raises:
+            DataError: the stream has no ground-truth ego poses.
+        """
+        if self.ego_poses is None:
+            raise DataError(f"camera {self.channel}: no ground-truth poses in this sequence")
         return self.ego_poses.transform(self.T_vehicle_camera, right=True).replace(frame="world<-camera")
 
     def intrinsics_at(self, size=None) -> np.ndarray:
@@ -210,11 +223,85 @@ class Sequence:
         return self.cameras[channel]
 
     @property
-    def groundtruth(self) -> Trajectory:
+    def has_groundtruth(self) -> bool:
+        """False for sequences without ground truth (KITTI 11-21): :attr:`groundtruth` is then None."""
+        return self.camera().ego_poses is not None
+
+    @property
+    def groundtruth(self) -> Trajectory | None:
         """Ground truth methods are scored against: world <- vehicle at the default camera's frames
-        (for KITTI that is camera 0's pose, the official ground truth)."""
+        (for KITTI that is camera 0's pose, the official ground truth); ``None`` when the sequence
+        has none (methods still run: they only need images, timestamps and calibration)."""
         stream = self.camera()
+        if stream.ego_poses is None:
+            return None
         return stream.ego_poses.replace(name=self.name)
+
+    def __len__(self) -> int:
+        """Frames of the default camera."""
+        return len(self.camera())
+
+
+class Dataset:
+    """A dataset folder opened by :func:`vobench.data.open_dataset`.
+
+    Subclasses set :attr:`kind` (``"nuscenes"`` / ``"kitti"``), :attr:`version` and :attr:`root`
+    and implement :meth:`sequence_names`, :meth:`sequence` and :meth:`split_names`.
+    """
+
+    kind: str = ""
+    version: str = ""
+    root: Path
+
+    def sequence_names(self, split: str | None = None) -> list:
+        """Names of the sequences of ``split`` present in this folder (all when ``None``), in
+        dataset order. Raises :class:`vobench.errors.ConfigError` for an unknown split."""
+        raise NotImplementedError
+
+    def sequence(self, name: str) -> Sequence:
+        """The :class:`Sequence` called ``name`` (lazy: no image is decoded)."""
+        raise NotImplementedError
+
+    def split_names(self) -> list:
+        """The split names :meth:`sequence_names` accepts."""
+        raise NotImplementedError
+
+    def sequences(self, split: str | None = None, drop_static: bool = False, min_path_length: float = 10.0):
+        """Iterate over the :class:`Sequence` objects of ``split``.
+
+        ``drop_static`` applies the paper's protocol ("static scenes removed"): a sequence whose
+        ground-truth ego path (default camera frames) is shorter than ``min_path_length`` metres is
+        skipped (see :func:`vobench.data.splits.is_static`); sequences without ground truth are kept.
+        """
+        from vobench.data.splits import is_static
+
+        for name in self.sequence_names(split):
+            seq = self.sequence(name)
+            if drop_static and is_static(seq, min_path_length):
+                continue
+            yield seq
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.root)!r}, version={self.version!r})"
+
+
+def read_image_size(path) -> tuple:
+    """Native ``(H, W)`` of an image from its header only (no decode; Pillow, a matplotlib dependency).
+
+    Raises:
+        DataError: missing file or unreadable header (names the file).
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"{p}: image file not found")
+    try:
+        with Image.open(p) as im:
+            w, h = im.size
+    except (UnidentifiedImageError, OSError) as exc:
+        raise DataError(f"{p}: not a readable image ({exc})") from None
+    return int(h), int(w)
 
 
 def synchronise(sequence: Sequence, reference: str | None = None, max_diff: float = 0.05):
@@ -226,6 +313,17 @@ def synchronise(sequence: Sequence, reference: str | None = None, max_diff: floa
         farther than ``max_diff`` seconds (a missing frame: dropped sweeps, a shorter stream).
         Reference frames are never dropped here; consumers mask the ``-1`` entries (MC-Fusion
         treats them as missing cameras). A camera frame that is nobody's nearest is unused.
+
+    What this alignment drops or duplicates (measured on the nuScenes timing: frames on a 50 ms
+    grid with gaps 100/100/50 ms, cameras firing 3..46 ms after the lidar tick):
+
+    * a reference frame whose partner sweep was dropped gets ``-1`` for that camera when the
+      neighbours are farther than ``max_diff`` (default 50 ms);
+    * a camera whose firing offset differs from the reference's by more than ~25 ms (e.g.
+      CAM_BACK_LEFT, +35 ms after CAM_FRONT) can be nearest to two consecutive reference frames
+      around a 50 ms gap: that frame index then appears twice and its neighbour is unused;
+    * frames of other cameras before the first / after the last reference frame are unused.
+    Ties go to the earlier frame.
     """
     ref = sequence.camera(reference)
     ref_t = ref.timestamps

@@ -1,0 +1,50 @@
+"""Official nuScenes split lists and split files."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from vobench.data.splits import OFFICIAL_SPLITS, official_split_of, read_split_file
+from vobench.errors import DataError
+
+
+def test_official_split_sizes_and_disjointness():
+    sizes = {k: len(v) for k, v in OFFICIAL_SPLITS.items()}
+    assert sizes == {"train": 700, "val": 150, "test": 150, "mini_train": 8, "mini_val": 2,
+                     "train_detect": 350, "train_track": 350}
+    train, val, test = (set(OFFICIAL_SPLITS[k]) for k in ("train", "val", "test"))
+    assert len(train | val | test) == 1000 and not (train & val) and not (train & test) and not (val & test)
+    assert set(OFFICIAL_SPLITS["train_detect"]) | set(OFFICIAL_SPLITS["train_track"]) == train
+    # mini_train holds two official val scenes (devkit fact)
+    assert set(OFFICIAL_SPLITS["mini_train"]) & val == {"scene-0553", "scene-0796"}
+
+
+def test_official_split_of():
+    assert official_split_of("scene-0061") == "train"
+    assert official_split_of("scene-0553") == "val"
+    assert official_split_of("scene-0553", mini=True) == "mini_train"
+    assert official_split_of("scene-0103", mini=True) == "mini_val"
+    assert official_split_of("scene-9999") is None
+
+
+def test_packaged_lists_equal_the_shared_copy(shared_data):
+    path = shared_data / "nuscenes" / "splits.json"
+    if not path.is_file():
+        pytest.skip(f"{path} is absent")
+    shared = json.loads(path.read_text())
+    for k, names in OFFICIAL_SPLITS.items():
+        assert list(names) == shared[k]
+
+
+def test_split_file_validation(tmp_path):
+    path = tmp_path / "vobench_splits.json"
+    path.write_text(json.dumps({"_note": "x", "train": ["a", "b"], "test": []}))
+    assert read_split_file(path) == {"train": ["a", "b"], "test": []}
+    path.write_text(json.dumps({"train": "a"}))
+    with pytest.raises(DataError, match="split 'train' must be a list"):
+        read_split_file(path)
+    path.write_text("[1, 2")
+    with pytest.raises(DataError, match="not valid JSON"):
+        read_split_file(path)

@@ -1,0 +1,91 @@
+"""Train / val / test splits: the official nuScenes scene lists, split files, the static-scene rule.
+
+* :data:`OFFICIAL_SPLITS`: the nuScenes devkit's scene-name lists (``utils/splits.py``), packaged
+  as ``vobench/data/splits.json``: ``train`` (700), ``val`` (150), ``test`` (150), ``mini_train``
+  (8), ``mini_val`` (2), ``train_detect`` / ``train_track`` (350 each). Note ``mini_train``
+  contains scene-0553 and scene-0796, which are official *val* scenes.
+* A **split file** (``vobench_splits.json``, written by the synthetic generator or by hand) is a
+  JSON object mapping split name -> list of scene/sequence names, e.g.
+  ``{"train": ["scene-0001", ...], "val": [...], "test": [...]}``; keys starting with ``_`` are
+  comments and ignored. Its splits take precedence over the official lists of the same name.
+* The paper's protocol removes static scenes: :func:`is_static` calls a sequence static when the
+  ground-truth ego path over its default camera's frames is shorter than ``min_path_length``
+  (10 m by default; a 20 s nuScenes scene at walking pace already covers ~25 m, a parked or
+  queueing ego a few metres of jitter at most).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from vobench.errors import DataError
+
+__all__ = [
+    "OFFICIAL_SPLITS",
+    "official_splits",
+    "official_split_of",
+    "read_split_file",
+    "is_static",
+    "DEFAULT_MIN_PATH_LENGTH",
+]
+
+#: Paper protocol: sequences whose ego path is shorter than this (m) are static and dropped.
+DEFAULT_MIN_PATH_LENGTH = 10.0
+
+_PACKAGED = Path(__file__).with_name("splits.json")
+
+
+def official_splits() -> dict:
+    """``{split: tuple(scene names)}`` from the packaged ``splits.json`` (27 kB, read at import)."""
+    return {k: tuple(v) for k, v in read_split_file(_PACKAGED).items()}
+
+
+def official_split_of(scene_name: str, mini: bool = False) -> str | None:
+    """The official split holding ``scene_name``: ``mini_train``/``mini_val`` when ``mini`` (a
+    v1.0-mini folder), else ``train``/``val``/``test``; None when it is in none."""
+    order = ("mini_train", "mini_val") if mini else ("train", "val", "test")
+    for split in order:
+        if scene_name in OFFICIAL_SPLITS[split]:
+            return split
+    return None
+
+
+def read_split_file(path) -> dict:
+    """Read a split file (JSON object: split name -> list of names; ``_``-prefixed keys ignored).
+
+    Raises:
+        DataError: unreadable JSON, or a value that is not a list of strings (names the key).
+    """
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise DataError(f"{path}: split file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object mapping split name -> list of scene names")
+    out = {}
+    for key, names in data.items():
+        if key.startswith("_"):
+            continue
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise DataError(f"{path}: split {key!r} must be a list of scene-name strings")
+        out[key] = list(names)
+    return out
+
+
+def is_static(sequence, min_path_length: float = DEFAULT_MIN_PATH_LENGTH) -> bool:
+    """True when the sequence's ground-truth ego path is shorter than ``min_path_length`` metres.
+
+    Sequences without ground truth are never called static (nothing to decide it from).
+    """
+    gt = sequence.groundtruth
+    if gt is None:
+        return False
+    return gt.path_length() < float(min_path_length)
+
+
+#: Official nuScenes split name -> tuple of scene names.
+OFFICIAL_SPLITS = official_splits()
