@@ -84,20 +84,49 @@ def _read_lines(path):
     return [lines[k - 1] for k in numbers], numbers
 
 
+def _parse_fast(lines, sep: str, n_fields: int):
+    """pandas' C parser on the data lines; ``None`` (use the line-by-line checks) on any doubt.
+
+    Accepted only if it yields exactly ``len(lines) x n_fields`` finite floats, so every line had
+    exactly ``n_fields`` fields (a missing field becomes NaN, an extra one raises, a double or
+    trailing space adds an empty field), which is the strict rule evo applies.
+    """
+    import io
+
+    import pandas as pd
+
+    try:
+        frame = pd.read_csv(io.StringIO("\n".join(lines)), sep=sep, header=None, dtype=np.float64,
+                            engine="c", skip_blank_lines=False, na_filter=True, quoting=3)
+    except Exception:  # any parse problem: the slow path names the line
+        return None
+    data = frame.to_numpy(dtype=np.float64)
+    if data.shape != (len(lines), n_fields) or not np.all(np.isfinite(data)):
+        return None
+    return np.ascontiguousarray(data)
+
+
 def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, what: str) -> np.ndarray:
     """Parse ``lines`` into a float64 ``(n, n_fields)`` array; on any problem name the first bad line."""
+    if exact and lines:
+        fast = _parse_fast(lines, sep, n_fields)
+        if fast is not None:
+            return fast
     if sep == " ":
         counts = [line.count(" ") + 1 for line in lines]
     else:
         counts = [line.count(sep) + 1 for line in lines]
     for line, number, count in zip(lines, numbers, counts):
         if (count != n_fields) if exact else (count < n_fields):
+            hint = ""
+            if sep == " " and ("\t" in line or "  " in line or line.endswith(" ") or line.startswith(" ")):
+                hint = " (fields must be separated by exactly one space: no tabs, no repeated or trailing spaces)"
             raise FileFormatError(
                 path, number, f"expected {'exactly' if exact else 'at least'} {n_fields} "
-                f"{'single-space' if sep == ' ' else repr(sep)}-separated fields ({what}), got {count}: {line[:80]!r}"
+                f"{'single-space' if sep == ' ' else repr(sep)}-separated fields ({what}), got {count}{hint}: {line[:80]!r}"
             )
     if not lines:
-        return np.zeros((0, n_fields))
+        raise FileFormatError(path, None, f"no poses in the file; expected lines of {what}")
     try:
         if exact:
             # One split over the whole text is much faster than a per-line float conversion.
@@ -127,10 +156,16 @@ def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
         return Trajectory(poses, stamps, name=name)
     except TrajectoryError as exc:
         msg = str(exc)
-        # Map "index k" back to a line of the file.
-        m = re.search(r"(?:pose|indices|index) (\d+)", msg)
+        msg = msg.split(": ", 1)[-1]
+        # Map indices back to lines of the file ("indices k and k+1" -> the line of k+1).
+        pair = re.search(r"indices (\d+) and (\d+)", msg)
+        if pair:
+            a, b = int(pair.group(1)), int(pair.group(2))
+            msg = msg.replace(pair.group(0), f"lines {numbers[a]} and {numbers[b]}")
+            raise FileFormatError(path, numbers[b], msg) from None
+        m = re.search(r"(?:pose|index) (\d+)", msg)
         line = numbers[int(m.group(1))] if m and int(m.group(1)) < len(numbers) else None
-        raise FileFormatError(path, line, msg.split(": ", 1)[-1]) from None
+        raise FileFormatError(path, line, msg) from None
 
 
 def read_tum(path, name: str | None = None) -> Trajectory:

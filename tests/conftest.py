@@ -1,0 +1,60 @@
+"""Shared test fixtures: random trajectory generators and the shared-data location (kept generic)."""
+
+from __future__ import annotations
+
+import os
+from types import SimpleNamespace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vobench.trajectory import Trajectory
+
+#: ../shared/data beside the repository (or $VOBENCH_SHARED_DATA); may be absent outside this workplace.
+SHARED_DATA = Path(os.environ.get("VOBENCH_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+
+
+def random_walk(n: int, seed: int = 0, step: float = 1.0, turn: float = 0.05, dt: float = 0.1,
+                t0: float = 1000.0, static=()) -> Trajectory:
+    """A smooth random 3-D drive of ``n`` poses at ``dt`` s: forward steps of ~``step`` m in the body
+    frame, small random rotations (~``turn`` rad per step); ``static`` = (start, stop) index ranges
+    where the body does not move at all."""
+    rng = np.random.default_rng(seed)
+    rel_rot = Rotation.from_rotvec(rng.normal(scale=turn, size=(n - 1, 3))).as_matrix()
+    rel_t = np.column_stack([step * (1 + 0.3 * rng.standard_normal(n - 1)),
+                             0.1 * rng.standard_normal(n - 1), 0.05 * rng.standard_normal(n - 1)])
+    for a, b in static:
+        rel_rot[a:b] = np.eye(3)
+        rel_t[a:b] = 0.0
+    rel = np.zeros((n - 1, 4, 4))
+    rel[:, :3, :3], rel[:, :3, 3], rel[:, 3, 3] = rel_rot, rel_t, 1.0
+    start = np.eye(4)
+    start[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    start[:3, 3] = rng.normal(scale=10, size=3)
+    return Trajectory.from_relative(rel, t0 + dt * np.arange(n), start=start, name=f"walk{seed}")
+
+
+def perturbed(traj: Trajectory, seed: int = 1, sigma_t: float = 0.05, sigma_r: float = 0.01,
+              drift: float = 0.0) -> Trajectory:
+    """An 'estimate' of ``traj``: per-step noise on the relative motions plus a yaw drift (rad/step)."""
+    rng = np.random.default_rng(seed)
+    rel = traj.relative_poses().copy()
+    noise = Rotation.from_rotvec(rng.normal(scale=sigma_r, size=(len(rel), 3)) + [0, 0, drift]).as_matrix()
+    rel[:, :3, :3] = Rotation.from_matrix(rel[:, :3, :3] @ noise).as_matrix()  # re-orthonormalise
+    rel[:, :3, 3] += rng.normal(scale=sigma_t, size=(len(rel), 3))
+    return Trajectory.from_relative(rel, traj.timestamps, start=traj.poses[0], name="estimate")
+
+
+@pytest.fixture(scope="session")
+def trajgen():
+    """The generators above, as a fixture (``import conftest`` is ambiguous with several conftest files)."""
+    return SimpleNamespace(random_walk=random_walk, perturbed=perturbed)
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"shared data folder {SHARED_DATA} is absent")
+    return SHARED_DATA

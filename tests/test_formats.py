@@ -1,0 +1,146 @@
+"""TUM / KITTI / EuRoC files: round trips with evo's file_interface and errors naming file and line."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vobench.errors import FileFormatError
+from vobench.formats import (atomic_write_text, read_euroc, read_kitti, read_trajectory, read_tum, write_kitti,
+                             write_trajectory, write_tum)
+from vobench.trajectory import Trajectory
+
+fi = pytest.importorskip("evo.tools.file_interface")
+from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
+
+
+@pytest.fixture
+def traj(trajgen):
+    return trajgen.random_walk(40, seed=8)
+
+
+def test_tum_ours_write_evo_read(tmp_path, traj):
+    path = write_tum(tmp_path / "t.txt", traj)
+    theirs = fi.read_tum_trajectory_file(str(path))
+    np.testing.assert_array_equal(theirs.timestamps, traj.timestamps)
+    np.testing.assert_allclose(np.array(theirs.poses_se3), traj.poses, atol=1e-14)
+    np.testing.assert_allclose(read_tum(path).poses, traj.poses, atol=1e-14)
+
+
+def test_tum_evo_write_ours_read(tmp_path, traj):
+    path = tmp_path / "e.txt"
+    fi.write_tum_trajectory_file(str(path), PoseTrajectory3D(poses_se3=list(np.array(traj.poses)),
+                                                             timestamps=np.array(traj.timestamps)))
+    ours = read_tum(path)
+    theirs = fi.read_tum_trajectory_file(str(path))
+    np.testing.assert_array_equal(ours.timestamps, theirs.timestamps)
+    np.testing.assert_allclose(ours.poses, np.array(theirs.poses_se3), atol=1e-15)
+
+
+def test_tum_quaternion_order_is_xyzw(tmp_path):
+    # 90 deg about z: (x, y, z, w) = (0, 0, sin 45, cos 45)
+    s = float(np.sqrt(0.5))
+    atomic_write_text(tmp_path / "q.txt", f"0.5 1 2 3 0 0 {s!r} {s!r}\n")
+    traj = read_tum(tmp_path / "q.txt")
+    np.testing.assert_allclose(traj.rotations[0], [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
+    np.testing.assert_allclose(traj.positions[0], [1, 2, 3])
+    assert traj.timestamps[0] == 0.5
+
+
+def test_tum_comments_bom_and_unnormalised_quaternions_as_evo(tmp_path):
+    text = "# timestamp tx ty tz qx qy qz qw\n1.0 0 0 0 0 0 0 2\n2.5 1 0 0 0.1 0.2 0.3 0.9\n"
+    path = tmp_path / "bom.txt"
+    path.write_bytes(b"\xef\xbb\xbf" + text.encode())
+    ours = read_tum(path)
+    theirs = fi.read_tum_trajectory_file(str(path))
+    np.testing.assert_allclose(ours.poses, np.array(theirs.poses_se3), atol=1e-15)
+
+
+def test_kitti_round_trips(tmp_path, traj):
+    path = write_kitti(tmp_path / "k.txt", traj)
+    theirs = fi.read_kitti_poses_file(str(path))
+    np.testing.assert_array_equal(np.array(theirs.poses_se3), traj.poses)  # %.18e is exact
+    path2 = tmp_path / "k2.txt"
+    fi.write_kitti_poses_file(str(path2), theirs)
+    assert path2.read_text() == path.read_text()  # byte-identical to evo's writer
+    ours = read_kitti(path2)
+    assert ours.timestamps is None
+    np.testing.assert_array_equal(ours.poses, traj.poses)
+
+
+def test_real_kitti_file_equals_evo(shared_data):
+    f = shared_data / "kitti" / "poses" / "03.txt"
+    if not f.is_file():
+        pytest.skip("KITTI 03 poses not in the shared data")
+    np.testing.assert_array_equal(read_kitti(f).poses, np.array(fi.read_kitti_poses_file(str(f)).poses_se3))
+
+
+def test_euroc_matches_evo(tmp_path):
+    rows = ["#timestamp,p_x,p_y,p_z,q_w,q_x,q_y,q_z,v_x,v_y,v_z"]
+    rng = np.random.default_rng(1)
+    for k in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        rows.append(",".join([str(1403636579758555392 + k * 5000000)] + [repr(float(x)) for x in rng.normal(size=3)]
+                             + [repr(float(x)) for x in q] + ["0.1", "0.2", "0.3"]))
+    path = tmp_path / "data.csv"
+    path.write_text("\n".join(rows) + "\n")
+    ours = read_euroc(path)
+    theirs = fi.read_euroc_csv_trajectory(str(path))
+    np.testing.assert_array_equal(ours.timestamps, theirs.timestamps)
+    np.testing.assert_allclose(ours.poses, np.array(theirs.poses_se3), atol=1e-15)
+    assert read_trajectory(path, "euroc").timestamps[0] == pytest.approx(1403636579.758555392)
+
+
+def _write(tmp_path, text, name="bad.txt"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+GOOD = "1.0 0 0 0 0 0 0 1\n"
+
+
+@pytest.mark.parametrize("text,line,match", [
+    (GOOD + "2.0 1 0 0 0 0 1\n", 2, "expected exactly 8 single-space-separated fields"),
+    (GOOD + "2.0  1 0 0 0 0 0 1\n", 2, "exactly one space"),
+    (GOOD + "2.0 1 0 0 0 0 0 1 \n", 2, "trailing"),
+    ("1.0\t0 0 0 0 0 0 1\n", 1, "no tabs"),
+    (GOOD + "# comment\n3.0 1 0 0 0 0 0 one\n", 3, "field 8 is not a number"),
+    (GOOD + "2.0 nan 0 0 0 0 0 1\n", 2, "non-finite"),
+    (GOOD + "2.0 1 0 0 0 0 0 0\n", 2, "zero quaternion"),
+    ("# c\n2.0 0 0 0 0 0 0 1\n1.0 0 0 0 0 0 0 1\n", 3, "unsorted timestamps at lines 2 and 3"),
+    (GOOD + GOOD, 2, "duplicate timestamps at lines 1 and 2"),
+])
+def test_tum_errors_name_file_and_line(tmp_path, text, line, match):
+    path = _write(tmp_path, text)
+    with pytest.raises(FileFormatError, match=match) as info:
+        read_tum(path)
+    assert info.value.line == line
+    assert str(info.value).startswith(f"{path}:{line}: ")
+    assert "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("text,line,match", [
+    ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1\n", 2, "exactly 12"),
+    ("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 0 0 1 0 0 0 0 1.5 0\n", 2, "non-orthonormal rotation"),
+    ("1 0 0 0 0 1 0 0 0 0 1 inf\n", 1, "non-finite"),
+])
+def test_kitti_errors_name_file_and_line(tmp_path, text, line, match):
+    with pytest.raises(FileFormatError, match=match) as info:
+        read_kitti(_write(tmp_path, text))
+    assert info.value.line == line
+
+
+def test_euroc_and_generic_errors(tmp_path):
+    with pytest.raises(FileFormatError, match="at least 8") as info:
+        read_euroc(_write(tmp_path, "#h\n1000,0,0,0,1,0,0,0\n2000,1,0,0,1,0\n", "e.csv"))
+    assert info.value.line == 3
+    with pytest.raises(FileFormatError, match="file not found"):
+        read_tum(tmp_path / "missing.txt")
+    with pytest.raises(FileFormatError, match="no poses"):
+        read_tum(_write(tmp_path, "# only a header\n"))
+    with pytest.raises(FileFormatError, match="unknown trajectory format"):
+        read_trajectory(tmp_path / "x.txt", "bag")
+    with pytest.raises(Exception, match="need timestamps"):
+        write_trajectory(tmp_path / "x.txt", Trajectory(np.tile(np.eye(4), (2, 1, 1))), "tum")

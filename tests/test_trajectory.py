@@ -1,0 +1,148 @@
+"""vobench.trajectory: validation, association and Umeyama alignment against evo."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from vobench.errors import AlignmentError, AssociationError, TrajectoryError
+from vobench.trajectory import Trajectory, align, associate, associate_indices, umeyama
+
+sync = pytest.importorskip("evo.core.sync")
+from evo.core import geometry as evo_geometry  # noqa: E402
+from evo.core.trajectory import PoseTrajectory3D  # noqa: E402
+
+
+def to_evo(traj):
+    return PoseTrajectory3D(poses_se3=list(np.array(traj.poses)), timestamps=np.array(traj.timestamps))
+
+
+# ---------------------------------------------------------------------- validation
+def _poses(n=5):
+    p = np.tile(np.eye(4), (n, 1, 1))
+    p[:, 0, 3] = np.arange(n)
+    return p
+
+
+@pytest.mark.parametrize("mutate,match", [
+    (lambda p, t: p.__setitem__((2, 1, 3), np.inf), "non-finite"),
+    (lambda p, t: p.__setitem__((3, 0, 0), 1.01), "pose 3 has a non-orthonormal rotation"),
+    (lambda p, t: p.__setitem__((1, 3, 0), 0.5), "last row"),
+    (lambda p, t: t.__setitem__(3, 1.0), "unsorted timestamps at indices 2 and 3"),
+    (lambda p, t: t.__setitem__(2, t[1]), "duplicate timestamps at indices 1 and 2"),
+    (lambda p, t: t.__setitem__(0, np.nan), "non-finite timestamp at index 0"),
+])
+def test_trajectory_rejects_bad_input(mutate, match):
+    p, t = _poses(), np.arange(5.0) + 10
+    mutate(p, t)
+    with pytest.raises(TrajectoryError, match=match):
+        Trajectory(p, t)
+
+
+def test_trajectory_is_immutable_and_copies():
+    p = _poses()
+    traj = Trajectory(p, np.arange(5.0))
+    p[0, 0, 3] = 99.0
+    assert traj.poses[0, 0, 3] == 0.0
+    with pytest.raises(ValueError):
+        traj.poses[0, 0, 3] = 1.0
+    assert traj.subset([1, 3]).timestamps.tolist() == [1.0, 3.0]
+    assert traj.path_length() == pytest.approx(4.0)
+    np.testing.assert_allclose(traj.distances(), np.arange(5.0))
+
+
+def test_from_relative_round_trip(trajgen):
+    walk = trajgen.random_walk(50, seed=2)
+    again = Trajectory.from_relative(walk.relative_poses(), walk.timestamps, start=walk.poses[0])
+    np.testing.assert_allclose(again.poses, walk.poses, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- association
+def _stamps(seed, n, drop, jitter, offset=0.0):
+    rng = np.random.default_rng(seed)
+    t = 100.0 + 0.05 * np.arange(n)
+    keep = np.sort(rng.choice(n, int(n * (1 - drop)), replace=False))
+    return np.sort(t[keep] + offset + rng.uniform(-jitter, jitter, keep.size))
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("offset", [0.0, 0.3])
+def test_associate_matches_evo(seed, offset):
+    rng = np.random.default_rng(seed)
+    ref_t = _stamps(seed, 200, rng.uniform(0, 0.5), 0.0)
+    est_t = _stamps(seed + 100, 200, rng.uniform(0, 0.5), 0.02, offset=-offset)
+    ref = Trajectory(np.tile(np.eye(4), (len(ref_t), 1, 1)), ref_t)
+    est = Trajectory(np.tile(np.eye(4), (len(est_t), 1, 1)), est_t)
+    r_sync, e_sync = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=0.01, offset_2=offset)
+    ref_idx, est_idx = associate_indices(ref, est, 0.01, offset)
+    np.testing.assert_array_equal(ref_t[ref_idx], r_sync.timestamps)
+    np.testing.assert_array_equal(est_t[est_idx], e_sync.timestamps)
+    ref_m, est_m = associate(ref, est, 0.01, offset)
+    np.testing.assert_array_equal(est_m.timestamps, e_sync.timestamps)
+
+
+def test_associate_ties_and_repeated_matches_equal_evo():
+    ref_t = np.array([0.0, 0.01, 0.02, 0.03, 0.04])
+    est_t = np.array([0.005, 0.015, 0.0151])  # exactly half-way: tie -> earlier stamp
+    stamps_short, stamps_long = sync.matching_time_indices(est_t, ref_t, 0.01)
+    ref_idx, est_idx = associate_indices(Trajectory(_poses(5), ref_t), Trajectory(_poses(3), est_t), 0.01)
+    assert est_idx.tolist() == stamps_short and ref_idx.tolist() == stamps_long
+
+
+def test_associate_one_pose_matched_twice_as_evo():
+    ref = Trajectory(_poses(5), np.array([0.0, 1.0, 2.0, 3.0, 4.0]))
+    est = Trajectory(_poses(3), np.array([-0.004, 0.004, 2.5]))
+    r_sync, e_sync = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=0.01)
+    ref_m, est_m = associate(ref, est)
+    assert ref_m.timestamps.tolist() == r_sync.timestamps.tolist() == [0.0, 0.0]
+    np.testing.assert_array_equal(est_m.timestamps, e_sync.timestamps)
+
+
+def test_associate_errors():
+    a = Trajectory(_poses(), np.arange(5.0))
+    with pytest.raises(AssociationError, match="no timestamps matched"):
+        associate(a, a.replace(timestamps=np.arange(5.0) + 100))
+    with pytest.raises(AssociationError, match="needs timestamps"):
+        associate(a, a.replace(timestamps=None))
+
+
+# ---------------------------------------------------------------------- alignment
+def test_umeyama_matches_evo():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 3))
+    y = 2.0 * x @ Rotation.random(random_state=1).as_matrix().T + [1, 2, 3] + 0.01 * rng.normal(size=(50, 3))
+    for with_scale in (False, True):
+        r, t, c = umeyama(x, y, with_scale)
+        r2, t2, c2 = evo_geometry.umeyama_alignment(x.T, y.T, with_scale)
+        np.testing.assert_allclose(r, r2, atol=1e-12)
+        np.testing.assert_allclose(t, t2, atol=1e-12)
+        assert c == pytest.approx(c2, rel=1e-12)
+
+
+@pytest.mark.parametrize("mode", ["se3", "sim3", "scale", "origin"])
+def test_align_matches_evo(trajgen, mode):
+    ref = trajgen.random_walk(80, seed=5)
+    est = trajgen.perturbed(ref, seed=6, drift=0.01).scale(0.5)
+    ours = align(est, ref, mode, n_to_align=-1 if mode == "origin" else 30)
+    e = copy.deepcopy(to_evo(est))
+    if mode == "origin":
+        e.align_origin(to_evo(ref))
+    else:
+        e.align(to_evo(ref), correct_scale=mode == "sim3", correct_only_scale=mode == "scale", n=30)
+    np.testing.assert_allclose(ours.estimate.poses, np.array(e.poses_se3), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(est.poses, trajgen.perturbed(ref, seed=6, drift=0.01).scale(0.5).poses)  # not mutated
+
+
+def test_align_degenerate_and_too_few():
+    line = np.tile(np.eye(4), (10, 1, 1))
+    line[:, 0, 3] = np.arange(10)
+    traj = Trajectory(line)
+    with pytest.raises(AlignmentError, match="degenerate"):
+        align(traj, traj, "se3")
+    with pytest.raises(AlignmentError, match="at least 3"):
+        align(traj.subset([0, 1]), traj.subset([0, 1]), "sim3")
+    with pytest.raises(AlignmentError, match="equal pose counts"):
+        align(traj, traj.subset([0, 1, 2]), "se3")

@@ -1,0 +1,96 @@
+"""``vobench eval REF EST``: score an estimated trajectory against a reference, as evo_rpe / evo_ape do.
+
+Defaults equal evo's (relation trans_part, delta 1 frame, no alignment, t_max_diff 0.01 s).
+``--json`` prints one JSON object on stdout with evo's statistic names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["add_parser", "run"]
+
+_RELATIONS = ("trans_part", "rot_part", "full", "angle_deg", "angle_rad", "point_distance",
+              "point_distance_error_ratio")
+_UNITS = ("frames", "meters", "degrees", "radians", "seconds")
+_ALIGN = ("none", "se3", "sim3", "scale", "origin")
+_FORMATS = ("tum", "kitti", "euroc")
+
+
+def add_parser(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("ref", metavar="REF", help="reference (ground-truth) trajectory file")
+    parser.add_argument("est", metavar="EST", help="estimated trajectory file")
+    parser.add_argument("--ref-format", choices=_FORMATS, default="tum",
+                        help="format of REF: tum 'stamp tx ty tz qx qy qz qw', kitti 12 values of [R|t], "
+                             "euroc ground-truth csv (t[ns], p, q w,x,y,z)")
+    parser.add_argument("--est-format", choices=_FORMATS, default="tum", help="format of EST (as --ref-format)")
+    parser.add_argument("--metric", choices=("rpe", "ape", "kitti"), default="rpe",
+                        help="rpe: relative pose error (evo_rpe); ape: absolute pose error (evo_ape); "
+                             "kitti: KITTI odometry t_rel (%%) / r_rel (deg/100 m) over 100..800 m segments")
+    parser.add_argument("--relation", choices=_RELATIONS, default="trans_part",
+                        help="pose relation (evo's -r): translation part (m), rotation part / full "
+                             "transformation (Frobenius, unitless), rotation angle (deg/rad), point distance "
+                             "(m) or point distance error ratio (%%, RPE only)")
+    parser.add_argument("--delta", type=float, default=1.0,
+                        help="RPE pair distance (evo's -d), in --unit")
+    parser.add_argument("--unit", choices=_UNITS, default="frames",
+                        help="unit of --delta (evo's -u); seconds is vobench's: the first pose at least "
+                             "delta - tol later, kept if at most delta + tol later")
+    parser.add_argument("--delta-tol", type=float, default=0.1,
+                        help="relative delta tolerance (evo's -t) for meters/degrees/radians all-pairs and seconds")
+    parser.add_argument("--all-pairs", action="store_true",
+                        help="RPE: use all pairs at distance delta instead of consecutive ones (evo's --all_pairs)")
+    parser.add_argument("--pairs-from-reference", action="store_true",
+                        help="RPE: select the pairs on the reference instead of the estimate (evo's --pairs_from_reference)")
+    parser.add_argument("--align", choices=_ALIGN, default="none",
+                        help="align the estimate first: se3 (evo -a), sim3 (evo -as), scale (evo -s alone: "
+                             "positions times the Sim(3) scale), origin (evo --align_origin)")
+    parser.add_argument("--n-to-align", type=int, default=-1,
+                        help="fit the alignment on the first N matched poses only (-1: all; evo's --n_to_align)")
+    parser.add_argument("--t-max-diff", type=float, default=0.01,
+                        help="maximum timestamp difference in s for associating poses (evo's --t_max_diff)")
+    parser.add_argument("--t-offset", type=float, default=0.0,
+                        help="time offset in s added to the estimate's stamps for association (evo's --t_offset)")
+    parser.add_argument("--json", action="store_true",
+                        help="print one JSON object (rmse, mean, median, std, min, max, sse, counts, scale)")
+
+
+def _format_table(res, ref_name: str, est_name: str) -> str:
+    from vobench.evaluate import STATISTICS
+
+    head = res.metric.upper()
+    if res.relation is not None:
+        head += f" w.r.t. {res.relation.value}" + (f" ({res.unit})" if res.unit else " (unitless)")
+    if res.metric == "rpe":
+        s = res.settings
+        head += f", delta {s['delta']:g} {s['delta_unit']}, {'all' if s['all_pairs'] else 'consecutive'} pairs"
+    lines = [head, f"  reference {ref_name}", f"  estimate  {est_name}"]
+    count = {"rpe": "pairs", "ape": "values", "kitti": "segments"}[res.metric]
+    lines.append(f"  {res.n_matched} matched poses, {res.n_pairs} {count}")
+    if res.alignment is not None:
+        al = res.alignment
+        lines.append(f"  alignment {al.mode}" + (f", scale {al.scale:.6f}" if al.mode in ("sim3", "scale") else ""))
+    if res.metric == "kitti":
+        lines.append(f"  {'t_rel':>8}  {res.stats['t_rel']:.6f} %")
+        lines.append(f"  {'r_rel':>8}  {res.stats['r_rel']:.6f} deg/100m")
+    for name in STATISTICS:
+        lines.append(f"  {name:>8}  {res.stats[name]:.6f}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from vobench.evaluate import evaluate
+    from vobench.formats import read_trajectory
+
+    ref = read_trajectory(args.ref, args.ref_format)
+    est = read_trajectory(args.est, args.est_format)
+    res = evaluate(ref, est, metric=args.metric, relation=args.relation, delta=args.delta, unit=args.unit,
+                   all_pairs=args.all_pairs, pairs_from_reference=args.pairs_from_reference, align=args.align,
+                   n_to_align=args.n_to_align, t_max_diff=args.t_max_diff, t_offset=args.t_offset,
+                   rel_delta_tol=args.delta_tol)
+    if args.json:
+        print(json.dumps(res.to_dict()))
+    else:
+        print(_format_table(res, args.ref, args.est))
+    return 0
