@@ -1,0 +1,145 @@
+"""The synthetic six-camera driving world, rendered and written in the nuScenes layout.
+
+``generate(out_dir, ...)`` plans ``scenes`` independent scenes (each its own route, city and
+lighting, condition cycling through ``conditions``), renders the six cameras at nuScenes timing
+and writes a dataset the nuScenes reader (:mod:`vobench.data.nuscenes`) loads like real data.
+Output is byte-identical for the same arguments whatever ``workers`` is: every random draw is
+seeded from ``(seed, scene index[, camera, frame])`` and JPEG encoding is deterministic.
+
+Modules: :mod:`.route` (vehicle motion), :mod:`.world` (procedural city), :mod:`.render`
+(ray casting, textures, lighting), :mod:`.conditions` (weather, exposure, sensor, ISP),
+:mod:`.scene` (a scene + the per-frame pipeline), :mod:`.writer` (tables and files),
+:mod:`.report` (realism statistics).
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from vobench.errors import ConfigError
+
+__all__ = ["DEFAULTS", "generate", "render_scene", "build_scene"]
+
+#: Default dataset: 18 scenes (6 per condition: 3 train, 1 val, 2 test each) of 73 frames per camera
+#: (6.0 s at 12 Hz, 13 keyframes), 96x288 px (the nuScenes 16:9 field of view resized as the
+#: learned methods see it; ~100-130 ms per camera image on one core, so the default set fits the
+#: ~8 min / 2 cores budget).
+DEFAULTS = {"scenes": 18, "frames": 73, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
+
+
+def build_scene(seed: int, index: int, conditions, frames: int, size):
+    """Scene ``index`` of the dataset (condition ``conditions[index % len(conditions)]``)."""
+    from vobench.synth.scene import make_scene
+
+    return make_scene(seed, index, conditions[index % len(conditions)], frames, size)
+
+
+def render_scene(task) -> tuple:
+    """Render and write one scene's images; returns ``(index, table records)``.
+
+    ``task = (root, seed, index, conditions, frames, size)``; runs in a worker process.
+    """
+    import cv2
+
+    from vobench.synth.render import shadow_map
+    from vobench.synth.scene import render_image
+    from vobench.synth.writer import scene_records, write_image
+
+    cv2.setNumThreads(1)
+    root, seed, index, conditions, frames, size = task
+    scene = build_scene(seed, index, conditions, frames, size)
+    rec = scene_records(scene)
+    smap = shadow_map(scene.world, scene.lighting.sun_dir) if scene.lighting.sun > 0 else None
+    cams = {c.channel: c for c in scene.rig}
+    for ch, t_us, frame, rel, _key in rec["frames"]:
+        write_image(Path(root), rel, render_image(scene, cams[ch], t_us, frame, smap))
+    return index, rec
+
+
+def _parse_conditions(conditions) -> tuple:
+    from vobench.synth.conditions import CONDITIONS
+
+    if isinstance(conditions, str):
+        conditions = [c.strip() for c in conditions.split(",") if c.strip()]
+    conditions = tuple(conditions)
+    bad = [c for c in conditions if c not in CONDITIONS]
+    if not conditions or bad:
+        raise ConfigError(f"conditions must be a non-empty subset of {', '.join(CONDITIONS)}; got {conditions!r}")
+    return conditions
+
+
+def generate(out_dir, scenes: int = DEFAULTS["scenes"], frames: int = DEFAULTS["frames"],
+             size=DEFAULTS["size"], conditions=DEFAULTS["conditions"], seed: int = DEFAULTS["seed"],
+             workers: int = 1, progress: bool = True, overwrite: bool = True) -> Path:
+    """Render a synthetic dataset into ``out_dir`` (the dataset root) and return that path.
+
+    Args:
+        out_dir: dataset root (created; an existing synthetic dataset there is replaced).
+        scenes: number of scenes (>= 1). Scene ``i`` has condition ``conditions[i % len]``.
+        frames: camera frames per camera per scene before dropped sweeps (>= 2; 12 per second,
+            a keyframe every 6th).
+        size: ``(H, W)`` image size in pixels (>= 16 x 32).
+        conditions: names among ``day``, ``rain``, ``night`` (a comma-separated string is accepted).
+        seed: dataset seed; with the other arguments it fixes the output bit for bit.
+        workers: processes rendering scenes in parallel (does not change the output).
+        progress: show a tqdm bar over camera frames.
+        overwrite: allow replacing an existing synthetic dataset in ``out_dir``.
+
+    Raises:
+        ConfigError: bad arguments, or ``out_dir`` holds something that is not a synthetic dataset.
+    """
+    from tqdm import tqdm
+
+    from vobench.synth import writer
+
+    conditions = _parse_conditions(conditions)
+    h, w = (int(size[0]), int(size[1]))
+    if scenes < 1 or frames < 2 or h < 16 or w < 32 or workers < 1:
+        raise ConfigError(f"need scenes >= 1, frames >= 2, size >= 16x32 and workers >= 1; got scenes={scenes}, "
+                          f"frames={frames}, size={h}x{w}, workers={workers}")
+    root = Path(out_dir)
+    if root.exists() and any(root.iterdir()):
+        if not (root / "vobench_synth.json").is_file():
+            raise ConfigError(f"{root}: exists and is not a vobench synthetic dataset; refusing to write into it")
+        if not overwrite:
+            raise ConfigError(f"{root}: a synthetic dataset already exists (overwrite=False)")
+        for sub in ("samples", "sweeps", "ground_truth", writer.VERSION):
+            shutil.rmtree(root / sub, ignore_errors=True)
+        (root / "vobench_synth.json").unlink()
+    root.mkdir(parents=True, exist_ok=True)
+    tasks = [(str(root), int(seed), i, conditions, int(frames), (h, w)) for i in range(scenes)]
+    records = {}
+    per_scene = 6 * frames
+    with tqdm(total=scenes * per_scene, unit="img", desc="vobench synth", disable=not progress) as bar:
+        if workers == 1:
+            results = map(render_scene, tasks)
+            pool = None
+        else:
+            pool = mp.get_context("spawn").Pool(min(workers, scenes))
+            results = pool.imap_unordered(render_scene, tasks)
+        try:
+            for index, rec in results:
+                records[index] = rec
+                bar.update(per_scene)
+        finally:
+            if pool is not None:
+                pool.close()
+                pool.join()
+    scene_objs = [build_scene(seed, i, conditions, frames, (h, w)) for i in range(scenes)]
+    by_cond = {}
+    for s in scene_objs:
+        by_cond.setdefault(s.condition, []).append(s.name)
+    splits = writer.stratified_splits(by_cond)
+    manifest = {"generator": "vobench.synth", "format_version": 1, "scenes": scenes, "frames": frames,
+                "size": [h, w], "conditions": list(conditions), "seed": int(seed),
+                "scene_conditions": {s.name: s.condition for s in scene_objs}}
+    writer.write_tables(root, [records[i] for i in range(scenes)], splits, manifest, scene_objs)
+    n_img = sum(len(r["sample_data"]) for r in records.values())
+    if progress:
+        print(f"vobench synth: {scenes} scenes, {n_img} images ({h}x{w}) -> {root}")
+    return root
