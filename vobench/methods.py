@@ -83,6 +83,11 @@ REGISTRY: dict[str, MethodSpec] = {
         "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
         description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
     ),
+    "mcfusion": MethodSpec(
+        "mcfusion", "vobench.mcfusion", "McFusionConfig", alignment="none", needs_checkpoint=True,
+        description="MC-Fusion: per-camera CNN + BiLSTM + MDN arms fused by a neural module (six cameras); "
+                    "two-stage training (vobench.mcfusion.train_two_stage)",
+    ),
 }
 
 

@@ -1,0 +1,97 @@
+"""The shared trainer: learning, exact resume, run files, and its failure modes."""
+
+import json
+
+import pytest
+import torch
+
+from baselines import deepvo
+from vobench.errors import CheckpointError, ConfigError, DataError
+from vobench.learning.checkpoint import load_checkpoint
+from vobench.learning.trainer import TrainingError, train
+
+
+def _params(path):
+    return load_checkpoint(path, "deepvo")["model"]
+
+
+def test_loss_decreases_on_a_tiny_set(tiny_sequences, tiny_config, tmp_path):
+    result = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "run",
+                   config=tiny_config(epochs=6, lr=3e-3), progress=False)
+    losses = [h["train_loss"] for h in result.history]
+    assert len(losses) == 6
+    assert losses[-1] < 0.2 * losses[0], losses
+    # run folder: checkpoints, history, run record
+    for name in ("last.pt", "best.pt", "history.json", "run.json"):
+        assert (tmp_path / "run" / name).is_file(), name
+    record = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert record["seed"] == 0 and record["versions"]["torch"] and "commit" in record["git"]
+    assert record["config"]["image_mean"] is not None  # statistics measured and stored
+    best = load_checkpoint(tmp_path / "run" / "best.pt", "deepvo")
+    assert best["best_epoch"] == result.best_epoch
+    val = [h["val_rpe_trans_rmse"] for h in result.history]
+    assert best["best_metric"] == pytest.approx(min(val))
+    assert torch.load(tmp_path / "run" / "last.pt", weights_only=True)["epoch"] == 6
+
+
+def test_resume_mid_epoch_matches_an_uninterrupted_run(tiny_sequences, tiny_config, tmp_path):
+    config = tiny_config(epochs=2)  # dropout on, shuffled windows: RNG state must be restored
+    train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "full", config=config, progress=False)
+    stopped = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", config=config,
+                    progress=False, max_steps=3)  # killed in the middle of epoch 1
+    assert stopped.stopped and stopped.global_step == 3
+    resumed = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", resume=True, progress=False)
+    assert resumed.epochs_done == 2
+    full, cut = _params(tmp_path / "full" / "last.pt"), _params(tmp_path / "cut" / "last.pt")
+    assert full.keys() == cut.keys()
+    for key in full:
+        assert torch.equal(full[key], cut[key]), key
+    a = json.loads((tmp_path / "full" / "history.json").read_text())
+    b = json.loads((tmp_path / "cut" / "history.json").read_text())
+    assert [h["val_rpe_trans_rmse"] for h in a] == [h["val_rpe_trans_rmse"] for h in b]
+
+
+def test_existing_run_and_incompatible_resume(tiny_sequences, tiny_config, tmp_path):
+    config = tiny_config(epochs=1)
+    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
+    with pytest.raises(ConfigError, match="already holds a run"):
+        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
+    with pytest.raises(CheckpointError, match=r"lstm_hidden \(saved 32, requested 64\)"):
+        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(lstm_hidden=64),
+              resume=True, progress=False)
+    # more epochs is a legitimate resume
+    more = train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, overrides={"epochs": 2},
+                 resume=True, progress=False)
+    assert more.epochs_done == 2
+
+
+def test_checkpoint_of_another_method_is_refused(tiny_sequences, tiny_config, tmp_path):
+    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
+    blob = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    blob["method"] = "mcfusion"
+    torch.save(blob, tmp_path / "run" / "last.pt")
+    with pytest.raises(CheckpointError, match="of method 'mcfusion', expected 'deepvo'"):
+        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", resume=True, progress=False)
+
+
+def test_window_longer_than_the_data(tiny_sequences, tiny_config, tmp_path):
+    with pytest.raises(DataError, match="shorter than the window of 25 frames"):
+        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(window=25), progress=False)
+
+
+def test_nan_loss_stops_naming_the_step_and_keeps_the_checkpoint(tiny_sequences, tiny_config, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real_loss = deepvo.DeepVOMethod.loss
+
+    def flaky_loss(self, model, batch, device):
+        calls["n"] += 1
+        loss, metrics = real_loss(self, model, batch, device)
+        return (loss * float("nan") if calls["n"] == 4 else loss), metrics
+
+    monkeypatch.setattr(deepvo.DeepVOMethod, "loss", flaky_loss)
+    with pytest.raises(TrainingError, match=r"non-finite loss .* epoch 1, step 4 \(global step 4\).*left untouched"):
+        train("deepvo", tiny_sequences[:2], [], tmp_path / "run", config=tiny_config(checkpoint_every=1),
+              progress=False)
+    blob = load_checkpoint(tmp_path / "run" / "last.pt", "deepvo")
+    assert blob["global_step"] == 3 and blob["step_in_epoch"] == 3
+    assert all(torch.isfinite(v).all() for v in blob["model"].values() if v.is_floating_point())
