@@ -173,17 +173,22 @@ def _orb(img):
 
 def test_conditions_change_image_statistics_physically():
     size = (112, 352)
-    stats = {}
+    stats, night_cams = {}, {}
     for cond in ("day", "rain", "night"):
         sc = make_scene(11, 0, cond, 13, size)
-        cam = sc.rig[0]
-        img = render_image(sc, cam, int(sc.camera_us[cam.channel][6]), 6)
-        g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
-        stats[cond] = (g.mean(), g.std(), _orb(img))
+        per_cam = []
+        for cam in sc.rig:  # mean over the rig: the front camera alone sees the headlights at night
+            img = render_image(sc, cam, int(sc.camera_us[cam.channel][6]), 6)
+            g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY).astype(np.float32)
+            per_cam.append((g.mean(), g.std(), _orb(img)))
+            if cond == "night":
+                night_cams[cam.channel] = g.mean()
+        stats[cond] = np.mean(per_cam, axis=0)
     day, rain, night = stats["day"], stats["rain"], stats["night"]
     assert night[0] < 0.6 * day[0]  # night is darker
     assert night[2] < day[2]  # ... and has fewer corners, despite the sensor noise (ISP denoise)
     assert rain[1] < day[1]  # rain and fog lower the contrast
+    assert night_cams["CAM_BACK"] < night_cams["CAM_FRONT"]  # no headlights behind the vehicle
 
 
 def test_bad_arguments(tmp_path):
@@ -193,3 +198,31 @@ def test_bad_arguments(tmp_path):
     (tmp_path / "y" / "precious.txt").write_text("keep")
     with pytest.raises(ConfigError):
         generate(tmp_path / "y", scenes=1, frames=4, size=(32, 96), progress=False)
+
+
+def test_value_noise_is_the_smoothstep_blend_of_lattice_hashes():
+    from vobench.synth.render import _hash, _value_noise
+
+    rng = np.random.default_rng(0)
+    x, y = rng.uniform(-700, 700, (2, 5000)).astype(np.float32)
+    ix, iy = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    tx, ty = x - np.floor(x), y - np.floor(y)
+    tx, ty = tx * tx * (3 - 2 * tx), ty * ty * (3 - 2 * ty)
+    a, b, c, d = (_hash(ix + i, iy + j, 5) for i, j in ((0, 0), (1, 0), (0, 1), (1, 1)))
+    ref = a * (1 - tx) * (1 - ty) + b * tx * (1 - ty) + c * (1 - tx) * ty + d * tx * ty
+    assert np.abs(_value_noise(x, y, 5) - ref).max() < 1e-5
+    assert 0.0 <= _value_noise(x, y, 5).min() and _value_noise(x, y, 5).max() < 1.0
+
+
+def test_lens_drops_change_only_their_neighbourhood():
+    from vobench.synth.conditions import LensWeather, apply_lens_weather
+
+    img = np.random.default_rng(1).random((48, 144, 3)).astype(np.float32)
+    none = LensWeather(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
+    assert apply_lens_weather(img, none, 1.0) is img
+    # a drop's stored centre is offset by one radius (it enters from above the frame): image centre (40, 20)
+    out = apply_lens_weather(img, LensWeather(np.array([[40.0, 28.0]]), np.array([8.0]), np.array([0.0])), 0.0)
+    yy, xx = np.mgrid[0:48, 0:144]
+    far = np.hypot(xx - 40.0, yy - 20.0) > 1.2 * 8.0
+    assert np.array_equal(out[far], img[far])  # the rest of the image is untouched
+    assert np.abs(out[~far] - img[~far]).mean() > 0.05  # the drop refracts what is behind it

@@ -25,11 +25,11 @@ from vobench.errors import ConfigError
 
 __all__ = ["DEFAULTS", "generate", "render_scene", "build_scene"]
 
-#: Default dataset: 18 scenes (6 per condition: 3 train, 1 val, 2 test each) of 73 frames per camera
-#: (6.0 s at 12 Hz, 13 keyframes), 96x288 px (the nuScenes 16:9 field of view resized as the
-#: learned methods see it; ~100-130 ms per camera image on one core, so the default set fits the
-#: ~8 min / 2 cores budget).
-DEFAULTS = {"scenes": 18, "frames": 73, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
+#: Default dataset: 24 scenes (8 per condition: 5 train, 1 val, 2 test each) of 121 frames per
+#: camera (10.0 s at 12 Hz, 21 keyframes), 96x288 px (the nuScenes 16:9 field of view resized as
+#: the learned methods see it). Measured: ~40 ms per camera image on one core (705 CPU-s for the
+#: 17.4 k images), i.e. ~6 min with ``workers=2`` on 2 free cores (10.5 min on a loaded machine).
+DEFAULTS = {"scenes": 24, "frames": 121, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
 
 
 def build_scene(seed: int, index: int, conditions, frames: int, size):

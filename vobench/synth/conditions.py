@@ -76,7 +76,7 @@ def sample_lighting(condition: str, rng: np.random.Generator) -> Lighting:
 
     Daylight: sun 12..55 deg high (so it is in view of some cameras sometimes), clear to
     partly cloudy sky, visibility ~1 km. Rain: overcast (sun 15 % through cloud), wet road,
-    visibility 90..180 m, drops falling in front of the lenses. Night: sky glow only (~1e-3 of
+    visibility 90..180 m, drops falling in front of the lenses. Night: urban sky glow only (~1e-3 of
     daylight), sodium/LED street lamps, lit windows, headlights; dry.
     """
     if condition not in CONDITIONS:
@@ -104,11 +104,12 @@ def sample_lighting(condition: str, rng: np.random.Generator) -> Lighting:
                         lamp_intensity=0.0, lamp_glow=0.0, headlights=False, headlight_intensity=0.0,
                         window_lit_fraction=0.0, emission_scale=0.0, rain_drops=int(rng.integers(150, 400)),
                         veiling_glare=0.04)
-    return Lighting(**common, sun=0.0, sun_colour=_v(0, 0, 0), sky=0.0006, sky_colour=_v(0.6, 0.55, 0.5),
-                    sky_zenith=_v(0.0001, 0.0001, 0.00015), sky_horizon=_v(0.0008, 0.0006, 0.0004), cloud_cover=0.0,
+    # urban night: sky glow of the city's own light (~1e-3 of daylight), lamps, lit windows
+    return Lighting(**common, sun=0.0, sun_colour=_v(0, 0, 0), sky=0.0009, sky_colour=_v(0.6, 0.55, 0.5),
+                    sky_zenith=_v(0.00015, 0.00015, 0.0002), sky_horizon=_v(0.0012, 0.0009, 0.0006), cloud_cover=0.0,
                     cloud_colour=_v(0, 0, 0), fog_distance=float(rng.uniform(300.0, 600.0)),
-                    fog_colour=_v(0.0003, 0.00025, 0.0002), sky_fog_floor=0.0, wet=0.0,
-                    lamp_intensity=float(rng.uniform(0.03, 0.07)), lamp_glow=float(rng.uniform(0.3, 0.6)),
+                    fog_colour=_v(0.00045, 0.00038, 0.0003), sky_fog_floor=0.0, wet=0.0,
+                    lamp_intensity=float(rng.uniform(0.035, 0.08)), lamp_glow=float(rng.uniform(0.3, 0.6)),
                     headlights=True, headlight_intensity=float(rng.uniform(1.0, 1.8)),
                     window_lit_fraction=float(rng.uniform(0.1, 0.3)), emission_scale=float(rng.uniform(0.002, 0.005)),
                     rain_drops=0, veiling_glare=0.02)
@@ -149,13 +150,18 @@ def apply_lens_weather(img: np.ndarray, weather: LensWeather, t: float) -> np.nd
         return img
     h, w = img.shape[:2]
     blurred = cv2.GaussianBlur(img, (0, 0), max(1.0, h / 60))
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     out = img.copy()
     for (cx, cy), r, dr in zip(weather.centres, weather.radii, weather.drift):
         cy_t = (cy + dr * t) % (h + 2 * r) - r
+        # only the drop's neighbourhood changes (alpha is 0 outside the disc, the rim < 1e-8 past 1.2 r)
+        rb = 1.2 * r
+        x0, x1 = max(int(np.floor(cx - rb)), 0), min(int(np.ceil(cx + rb)) + 1, w)
+        y0, y1 = max(int(np.floor(cy_t - rb)), 0), min(int(np.ceil(cy_t + rb)) + 1, h)
+        if x0 >= x1 or y0 >= y1:
+            continue
+        yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
         d2 = ((xx - cx) ** 2 + (yy - cy_t) ** 2) / (r * r)
-        inside = d2 < 1.0
-        if not inside.any():
+        if not (d2 < 1.0).any():
             continue
         # refraction: a ball-lens view of a ~3x larger, inverted neighbourhood
         mx = (cx - 2.5 * (xx - cx)).astype(np.float32)
@@ -163,8 +169,8 @@ def apply_lens_weather(img: np.ndarray, weather: LensWeather, t: float) -> np.nd
         seen = cv2.remap(blurred, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         alpha = np.clip((1.0 - d2) * 4.0, 0, 1)[..., None].astype(np.float32)
         rim = np.exp(-((np.sqrt(d2) - 0.92) ** 2) / 0.004)[..., None].astype(np.float32)
-        out = out * (1 - alpha) + (seen * 0.9) * alpha
-        out = out * (1 - 0.35 * rim)
+        box = out[y0:y1, x0:x1]
+        out[y0:y1, x0:x1] = (box * (1 - alpha) + (seen * 0.9) * alpha) * (1 - 0.35 * rim)
     return out
 
 
@@ -212,7 +218,8 @@ class SensorModel:
 
     ``electrons_per_unit_ms``: photo-electrons per ms of exposure for radiance 1 (a white
     surface in sun); ``full_well`` in e-; ``read_noise`` e- rms; ``max_exposure`` s (a 12 Hz
-    camera cannot integrate much longer than ~1/25 s); ``max_gain`` analog gain;
+    camera cannot integrate much longer than ~1/25 s); ``max_gain`` analog gain (16x: automotive
+    sensors reach 16-30x at night, at the cost of amplified noise);
     ``target`` mean linear level the auto-exposure aims for (fraction of full scale).
     """
 
@@ -221,7 +228,7 @@ class SensorModel:
     read_noise: float = 4.0
     max_exposure: float = 0.040
     min_exposure: float = 0.0002
-    max_gain: float = 8.0
+    max_gain: float = 16.0
     adc_bits: int = 10
     target: float = 0.20
     jpeg_quality: int = 90

@@ -113,10 +113,16 @@ def camera_rig(size) -> tuple:
 
 
 # ------------------------------------------------------------------------- procedural textures
-def _hash(ix, iy, seed) -> np.ndarray:
-    """Integer lattice hash -> float32 in [0, 1) (a murmur-style finaliser on uint32)."""
-    h = (ix.astype(np.int64).astype(np.uint32) * np.uint32(0x8DA6B343)) ^ (
-        iy.astype(np.int64).astype(np.uint32) * np.uint32(0xD8163841)) ^ np.uint32(seed & 0xFFFFFFFF)
+_HASH_X, _HASH_Y = np.uint32(0x8DA6B343), np.uint32(0xD8163841)
+
+
+def _as_u32(i) -> np.ndarray:
+    """Integer-valued array -> uint32 with two's-complement wrap (the lattice index's low bits)."""
+    return np.asarray(i).astype(np.int64).astype(np.uint32)
+
+
+def _finalise(h) -> np.ndarray:
+    """Murmur-style uint32 finaliser -> float32 in [0, 1)."""
     h ^= h >> np.uint32(16)
     h *= np.uint32(0x7FEB352D)
     h ^= h >> np.uint32(15)
@@ -125,15 +131,24 @@ def _hash(ix, iy, seed) -> np.ndarray:
     return (h >> np.uint32(8)).astype(np.float32) * np.float32(1.0 / (1 << 24))
 
 
+def _hash(ix, iy, seed) -> np.ndarray:
+    """Integer lattice hash -> float32 in [0, 1) (a murmur-style finaliser on uint32)."""
+    return _finalise((_as_u32(ix) * _HASH_X) ^ (_as_u32(iy) * _HASH_Y) ^ np.uint32(seed & 0xFFFFFFFF))
+
+
 def _value_noise(x, y, seed) -> np.ndarray:
     """Smooth value noise in [0, 1) on the unit lattice (bilinear with smoothstep weights)."""
     fx, fy = np.floor(x), np.floor(y)
     tx, ty = (x - fx).astype(np.float32), (y - fy).astype(np.float32)
     tx = tx * tx * (3 - 2 * tx)
     ty = ty * ty * (3 - 2 * ty)
-    ix, iy = fx.astype(np.int64), fy.astype(np.int64)
-    a, b = _hash(ix, iy, seed), _hash(ix + 1, iy, seed)
-    c, d = _hash(ix, iy + 1, seed), _hash(ix + 1, iy + 1, seed)
+    # the four corners share their x and y hash terms (same values as _hash at each corner)
+    ux, uy = _as_u32(fx), _as_u32(fy)
+    hx0, hx1 = ux * _HASH_X, (ux + np.uint32(1)) * _HASH_X
+    s = np.uint32(seed & 0xFFFFFFFF)
+    hy0, hy1 = (uy * _HASH_Y) ^ s, ((uy + np.uint32(1)) * _HASH_Y) ^ s
+    a, b = _finalise(hx0 ^ hy0), _finalise(hx1 ^ hy0)
+    c, d = _finalise(hx0 ^ hy1), _finalise(hx1 ^ hy1)
     return a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * tx * ty
 
 
@@ -163,7 +178,7 @@ def box_pulse(x, width, period: float, start: float, length: float) -> np.ndarra
     """Coverage in [0, 1] of a periodic pulse (``[start, start + length)`` in every ``period``)
     over a box filter of ``width`` centred at ``x``: exact anti-aliasing of stripes, dashes,
     windows and tiles (it tends to the duty cycle when the filter spans many periods)."""
-    w = np.maximum(np.asarray(width, dtype=np.float64), 1e-6)
+    w = np.maximum(np.asarray(width, dtype=np.float32), np.float32(1e-6))
 
     def integral(u):
         q = np.floor((u - start) / period)
@@ -174,7 +189,7 @@ def box_pulse(x, width, period: float, start: float, length: float) -> np.ndarra
 
 def _band(x, width, lo: float, hi: float) -> np.ndarray:
     """Box-filtered coverage of the interval ``[lo, hi]`` (non-periodic)."""
-    w = np.maximum(np.asarray(width, dtype=np.float64), 1e-6)
+    w = np.maximum(np.asarray(width, dtype=np.float32), np.float32(1e-6))
     return (np.clip(np.minimum(x + w / 2, hi) - np.maximum(x - w / 2, lo), 0.0, None) / w).astype(np.float32)
 
 
@@ -392,6 +407,13 @@ def _ground_albedo(world: World, p, fp, wet: float):
     patches = fbm(x, y, fp, seed + 13, 9.0, 2)
     cracks = fbm(x * 3.0, y * 3.0, fp * 3.0, seed + 15, 1.0, 3)
     asphalt = 0.085 * (0.35 + 1.3 * grain) * (0.7 + 0.6 * patches) * (1.0 - 0.6 * np.clip((cracks - 0.62) * 8, 0, 1))
+    # repair patches: rectangles of newer (darker) or older (paler) asphalt with sharp edges,
+    # at most one per 5 m x 3 m cell of the world grid
+    cell_x, cell_y = np.floor(x / 5.0), np.floor(y / 3.0)
+    h1 = _hash(cell_x, cell_y, seed + 21)
+    h2 = _hash(cell_x, cell_y, seed + 22)
+    patch = _band(x - 5.0 * cell_x, fp, 0.4, 0.9 + 3.6 * h2) * _band(y - 3.0 * cell_y, fp, 0.3, 1.2 + 1.5 * h1) * (h1 < 0.35)
+    asphalt = asphalt * (1.0 + patch * np.where(h2 > 0.5, -0.4, 0.45))
     # pavement: 0.6 m tiles with dark joints and per-tile tone
     ref = np.argmax(on_band, axis=1)
     a_ref = np.take_along_axis(along, ref[:, None], 1)[:, 0]
@@ -400,7 +422,7 @@ def _ground_albedo(world: World, p, fp, wet: float):
     joints = box_pulse(a_ref, fp, tile, 0.0, 0.04) + box_pulse(l_ref, fp, tile, 0.0, 0.04)
     tone = _hash(np.floor(a_ref / tile), np.floor(l_ref / tile), seed + 17)
     tone_fade = np.clip(tile / np.maximum(fp, 1e-6) - 1.0, 0, 1).astype(np.float32)
-    paving = (0.26 + 0.07 * ((tone - 0.5) * tone_fade)) * (1.0 - 0.5 * np.clip(joints, 0, 1)) * (0.8 + 0.4 * grain)
+    paving = (0.26 + 0.12 * ((tone - 0.5) * tone_fade)) * (1.0 - 0.5 * np.clip(joints, 0, 1)) * (0.8 + 0.4 * grain)
     kerb = _band(np.abs(l_ref), fp, PARKING_EDGE - 0.05, PARKING_EDGE + 0.22)
     paving = paving * (1 - kerb) + 0.42 * kerb
     # bare ground between buildings
@@ -459,7 +481,7 @@ def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
     """Albedo (n, 3), emission (n, 3) and glass mask (n,) of box pixels ``idx``."""
     code = hits.surface[idx] - 1
     k, face = code // 3, code % 3
-    p = hits.points[idx]
+    p = hits.points[idx].astype(np.float32)  # texture coordinates: float32 is ~0.1 mm at 1 km
     kind = world.kind[k]
     base = world.albedo[k]
     albedo = base.copy()
@@ -477,6 +499,16 @@ def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
         noise = fbm(hb, zb, f, world.seed + 23, 1.5, 3)
         stain = fbm(hb * 0.3, zb, f, world.seed + 29, 6.0, 2)
         wall = 0.6 + 0.7 * noise - 0.25 * stain
+        # stone / cladding blocks: staggered courses, a tone per block and dark mortar joints
+        # (course height 0.45, 0.7 or 0.95 m per building; blocks twice as long as high)
+        blk_h = (0.45 + 0.25 * ((seeds[b] // 13) % 3)).astype(np.float32)
+        blk_w = 2.0 * blk_h
+        course = np.floor(zb / blk_h)
+        hs = hb + 0.5 * blk_w * (course % 2)
+        joints = _periodic(zb, f, blk_h, 0.05 / blk_h) + _periodic(hs, f, blk_w, 0.04 / blk_w)
+        tone = _hash(np.floor(hs / blk_w), course, world.seed + 39)
+        tone_fade = np.clip(blk_h / np.maximum(f, 1e-6) - 1.0, 0, 1)
+        wall = wall * (1.0 + 0.7 * (tone - 0.5) * tone_fade) * (1.0 - 0.55 * np.clip(joints, 0, 1))
         has_win = pitch > 0
         pitch_s = np.where(has_win, pitch, 1.0)
         # per-building phase so windows of neighbours do not line up
@@ -487,6 +519,11 @@ def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
         wx = np.where(shop, _periodic(hb + phase, f, pitch_s * 2.0, 0.8), wx)
         wz = np.where(shop, _band(zb, f, 0.4, 0.85 * floor_h), wz)
         win = np.where(has_win, wx * wz, 0.0).astype(np.float32)
+        # window sills (light stone) with the shadow band they cast just below
+        sill_z = 0.3 * floor_h
+        sill = wx * _periodic(zb, f, floor_h, 0.07 / floor_h, start=sill_z - 0.07) * has_win * (~shop)
+        under = wx * _periodic(zb, f, floor_h, 0.12 / floor_h, start=sill_z - 0.19) * has_win * (~shop)
+        wall = wall * (1.0 + 0.7 * sill - 0.4 * under)
         slab = np.where(has_win, _periodic(zb, f, floor_h, 0.18 / floor_h, start=0.0), 0.0).astype(np.float32)
         wall = wall * (1.0 + 0.25 * slab)
         cell = _hash(np.floor((hb + phase) / pitch_s), np.floor(zb / floor_h), world.seed + 31)
@@ -538,10 +575,10 @@ def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
 
 def _periodic(x, fp, period, duty, start=0.0):
     """:func:`box_pulse` with per-element period (duty = fraction of the period)."""
-    w = np.maximum(np.asarray(fp, dtype=np.float64), 1e-6)
-    period = np.asarray(period, dtype=np.float64)
-    length = np.asarray(duty, dtype=np.float64) * period
-    start = np.asarray(start, dtype=np.float64)
+    w = np.maximum(np.asarray(fp, dtype=np.float32), np.float32(1e-6))
+    period = np.asarray(period, dtype=np.float32)
+    length = np.asarray(duty, dtype=np.float32) * period
+    start = np.asarray(start, dtype=np.float32)
 
     def integral(u):
         q = np.floor((u - start) / period)
@@ -596,11 +633,13 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     g = np.flatnonzero(surf == 0)
     road = np.zeros(n, bool)
     if g.size:
-        albedo[g], road[g] = _ground_albedo(world, hits.points[g], fp[g], lighting.wet)
+        albedo[g], road[g] = _ground_albedo(world, hits.points[g].astype(np.float32), fp[g].astype(np.float32),
+                                            lighting.wet)
     b = np.flatnonzero(surf > 0)
     kind = np.full(n, -1)
     if b.size:
-        albedo[b], emission[b], glass[b], kind[b] = _box_albedo(world, hits, b, fp[b], lighting.window_lit_fraction)
+        albedo[b], emission[b], glass[b], kind[b] = _box_albedo(world, hits, b, fp[b].astype(np.float32),
+                                                                lighting.window_lit_fraction)
     solid = surf >= 0
     nrm = hits.normals
     # ---- sun + sky
@@ -613,40 +652,42 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     sky_w = (0.55 + 0.45 * nrm[:, 2]).astype(np.float32)
     irr += lighting.sky * sky_w[:, None] * lighting.sky_colour[None]
     # ---- street lamps (point lights, downward cosine lobe, inverse-square)
+    solid_idx = np.flatnonzero(solid)
+    if (lighting.lamp_intensity > 0 and len(world.lamps)) or (lighting.headlights and ego_pose is not None):
+        # float32 relative to the camera centre: light transport needs ~1e-4 relative precision only
+        rel = (hits.points[solid_idx] - hits.centre).astype(np.float32)
+        px, py, pz = rel[:, 0], rel[:, 1], rel[:, 2]
+        nrm_s = nrm[solid_idx]
+        nx, ny, nz = nrm_s[:, 0], nrm_s[:, 1], nrm_s[:, 2]
     if lighting.lamp_intensity > 0 and len(world.lamps):
-        pts = hits.points[solid]
-        irr_l = np.zeros((pts.shape[0], 3), np.float32)
+        e = np.zeros(solid_idx.size, np.float32)
         # lamps farther than ~45 m add < 1 % of a near lamp's light: use the 10 nearest
-        near = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1))[:10]
-        for chunk in (near,):
-            lp = world.lamps[chunk]
-            d = lp[None, :, :] - pts[:, None, :]  # (n, L, 3)
-            r2 = np.maximum(np.einsum("nlk,nlk->nl", d, d), 0.25)
-            r = np.sqrt(r2)
-            cos_n = np.clip(np.einsum("nlk,nk->nl", d, nrm[solid]) / r, 0, None)
-            lobe = np.clip(-(-d[..., 2]) / r, 0, None) ** 1.5  # emitted mostly downwards
-            e = (lobe * cos_n / r2).sum(1).astype(np.float32)
-            irr_l += e[:, None]
-        irr[solid] += lighting.lamp_intensity * irr_l * lighting.lamp_colour[None]
+        near = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:10]
+        for lp in (world.lamps[near] - hits.centre).astype(np.float32):
+            dx, dy, dz = lp[0] - px, lp[1] - py, lp[2] - pz
+            r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
+            inv_r = 1.0 / np.sqrt(r2)
+            cos_n = np.maximum((dx * nx + dy * ny + dz * nz) * inv_r, 0)
+            lobe = np.maximum(dz * inv_r, 0)  # emitted mostly downwards: lobe ** 1.5
+            e += lobe * np.sqrt(lobe) * cos_n * inv_r * inv_r
+        irr[solid_idx] += (np.float32(lighting.lamp_intensity) * e)[:, None] * lighting.lamp_colour[None]
     # ---- headlights: two forward cones on the ego vehicle
     if lighting.headlights and ego_pose is not None:
         T = np.asarray(ego_pose)
-        fwd = T[:3, 0]
-        pts = hits.points[solid]
-        e = np.zeros(pts.shape[0], np.float32)
+        e = np.zeros(solid_idx.size, np.float32)
+        cos_cut = np.float32(np.cos(np.radians(24)))
         for side in (-0.75, 0.75):
-            src = T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3]
+            src = (T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3] - hits.centre).astype(np.float32)
             axis = T[:3, :3] @ np.array([1.0, 0.0, -0.06])
-            axis /= np.linalg.norm(axis)
-            d = pts - src
-            r2 = np.maximum(np.einsum("nk,nk->n", d, d), 0.25)
-            r = np.sqrt(r2)
-            cos_a = (d @ axis) / r
-            cone = np.clip((cos_a - np.cos(np.radians(24))) / (1 - np.cos(np.radians(24))), 0, 1) ** 1.2
-            cos_n = np.clip(-np.einsum("nk,nk->n", d, nrm[solid]) / r, 0, None)
-            e += (cone * cos_n / r2).astype(np.float32)
-        irr[solid] += lighting.headlight_intensity * e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
-        del fwd
+            axis = (axis / np.linalg.norm(axis)).astype(np.float32)
+            dx, dy, dz = px - src[0], py - src[1], pz - src[2]
+            r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
+            inv_r = 1.0 / np.sqrt(r2)
+            cos_a = (dx * axis[0] + dy * axis[1] + dz * axis[2]) * inv_r
+            cone = np.clip((cos_a - cos_cut) / (1 - cos_cut), 0, 1) ** np.float32(1.2)
+            cos_n = np.maximum(-(dx * nx + dy * ny + dz * nz) * inv_r, 0)
+            e += cone * cos_n * inv_r * inv_r
+        irr[solid_idx] += np.float32(lighting.headlight_intensity) * e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
     out = albedo * irr + emission * lighting.emission_scale
     # lamp heads glow
     if lighting.lamp_intensity > 0:
@@ -673,15 +714,22 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
         out[g] += ((fresnel[g] * wetness * gm)[:, None] * refl).astype(np.float32)
         if lighting.lamp_intensity > 0 and len(world.lamps):
             # glossy highlight of each lamp on the wet surface (Blinn-Phong lobe)
-            pts = hits.points[g]
-            v = -unit[g]
+            rel_g = (hits.points[g] - hits.centre).astype(np.float32)
+            vx, vy, vz = -unit[g, 0], -unit[g, 1], -unit[g, 2]
             spec = np.zeros(len(g), np.float32)
-            for lp in world.lamps[np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1))[:6]]:
-                d = lp - pts
-                r = np.linalg.norm(d, axis=1)
-                hv = d / r[:, None] + v
-                hv /= np.linalg.norm(hv, axis=1, keepdims=True)
-                spec += (np.clip(hv[:, 2], 0, 1) ** 60 / np.maximum(r * r, 1.0) * 40.0).astype(np.float32)
+            near6 = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:6]
+            for lp in (world.lamps[near6] - hits.centre).astype(np.float32):
+                dx, dy, dz = lp[0] - rel_g[:, 0], lp[1] - rel_g[:, 1], lp[2] - rel_g[:, 2]
+                r2 = dx * dx + dy * dy + dz * dz
+                inv_r = 1.0 / np.sqrt(r2)
+                hx, hy, hz = dx * inv_r + vx, dy * inv_r + vy, dz * inv_r + vz
+                cos_h = np.clip(hz / np.sqrt(hx * hx + hy * hy + hz * hz), 0, 1)
+                c2 = cos_h * cos_h
+                c4 = c2 * c2
+                c12 = c4 * c4 * c4  # cos_h ** 60 by repeated squaring
+                c60 = c12 * c12
+                c60 = c60 * c60 * c12
+                spec += c60 / np.maximum(r2, np.float32(1.0)) * np.float32(40.0)
             out[g] += (lighting.lamp_intensity * wetness * spec)[:, None] * lighting.lamp_colour[None]
     # ---- sky
     s = np.flatnonzero(surf < 0)
