@@ -1,0 +1,93 @@
+"""Shared fixtures of the MC-Fusion tests: a tiny stand-in for the 9-layer encoder.
+
+The stand-in lets the arm / fusion / masking logic be tested in milliseconds, independently of the
+real encoder (which has its own tests under tests/learning/).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+
+class TinyEncoder(nn.Module):
+    """(N, 6, H, W) -> (N, feature_dim): two strided convs, BatchNorm, global pooling."""
+
+    def __init__(self, feature_dim: int = 16):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(6, 8, 3, stride=2, padding=1), nn.BatchNorm2d(8), nn.ReLU(),
+            nn.Conv2d(8, feature_dim, 3, stride=2, padding=1), nn.ReLU(),
+            nn.AdaptiveAvgPool2d(1), nn.Flatten())
+        self.feature_dim = feature_dim
+
+    def forward(self, x):
+        return self.net(x)
+
+
+def tiny_factory(config):
+    enc = TinyEncoder(16)
+    return enc, enc.feature_dim
+
+
+@pytest.fixture
+def tiny_encoder_factory():
+    return tiny_factory
+
+
+# ----------------------------------------------------------------------------- tiny multi-camera sequences
+def _smooth_poses(t):
+    """world <- vehicle poses of a smooth drive (~6 m/s, gentle turns, small roll/pitch)."""
+    from vobench import geometry
+
+    x = 6.0 * t + 2.0 * np.sin(0.9 * t)
+    y = 3.0 * np.sin(0.35 * t)
+    yaw = np.arctan2(3.0 * 0.35 * np.cos(0.35 * t), 6.0 + 1.8 * np.cos(0.9 * t))
+    rpy = np.stack([0.02 * np.sin(2.0 * t), 0.015 * np.cos(1.3 * t), yaw], axis=1)
+    return geometry.poses_from_translation_euler_rpy(np.stack([x, y, 0.05 * np.sin(t)], axis=1), rpy)
+
+
+def make_multicam_sequence(root, name, frames=16, size=(32, 96), cameras=("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"),
+                           drop=None, seed=0, t0=0.0):
+    """A nuScenes-like :class:`Sequence`: each camera a crop of one random ground texture at the
+    vehicle's pose (so frames encode the motion), its own clock offset, and ``drop`` =
+    {channel: frame indices removed} for unequal frame counts."""
+    import cv2
+
+    from vobench import geometry
+    from vobench.data.base import CameraStream, Sequence
+    from vobench.trajectory import Trajectory
+
+    rng = np.random.default_rng(seed)
+    texture = cv2.GaussianBlur(rng.integers(0, 256, (500, 1200, 3), dtype=np.uint8), (0, 0), 2.0)
+    h, w = size
+    streams = {}
+    for c, channel in enumerate(cameras):
+        keep = np.setdiff1d(np.arange(frames), np.asarray((drop or {}).get(channel, []), dtype=int))
+        t = t0 + keep / 12.0 + 0.011 * c
+        poses = _smooth_poses(t)
+        folder = Path(root) / name / channel
+        folder.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for k in range(len(t)):
+            px, py = poses[k, 0, 3] * 12 + 100 + 30 * c, poses[k, 1, 3] * 12 + 250
+            yaw = np.degrees(geometry.matrix_to_euler_rpy(poses[k, :3, :3])[2]) + 90 * c
+            m = cv2.getRotationMatrix2D((px, py), yaw, 1.0)
+            m[:, 2] += np.array([w / 2 - px, h / 2 - py])
+            path = folder / f"{k:05d}.png"
+            cv2.imwrite(str(path), cv2.warpAffine(texture, m, (w, h)))
+            paths.append(str(path))
+        k_mat = np.array([[80.0, 0, w / 2], [0, 80.0, h / 2], [0, 0, 1]])
+        streams[channel] = CameraStream(channel, t, tuple(paths), k_mat, (h, w), np.eye(4),
+                                        Trajectory(poses, t, frame="world<-vehicle", name=name))
+    return Sequence(name, "nuscenes", streams, cameras[0], condition="day")
+
+
+@pytest.fixture(scope="session")
+def multicam_sequences(tmp_path_factory):
+    """Three 16-frame, three-camera sequences; CAM_BACK of the last one lacks frames 5-7 and 12."""
+    root = tmp_path_factory.mktemp("mcfusion_seqs")
+    return [make_multicam_sequence(root, f"seq{i}", seed=i, t0=2.0 * i,
+                                   drop={"CAM_BACK": [5, 6, 7, 12]} if i == 2 else None) for i in range(3)]

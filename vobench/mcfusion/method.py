@@ -1,0 +1,143 @@
+"""MC-Fusion as a :class:`vobench.learning.method.LearnedMethod` for the shared trainer, and the
+two-stage training built from two trainer runs.
+
+Stage 1 (``config.stage = "arms"``): every camera's arm (encoder + BiLSTM + MDN) is trained by the
+NLL of the vehicle's relative pose; the loss is the sum of the cameras' independent NLLs.
+Stage 2 (``"fusion"``): the fusion module is trained by the paper's weighted MSE with the arms
+frozen (``finetune_arms=True`` trains both), starting from the stage-1 checkpoint
+(``arms_checkpoint``), with random camera dropout. Parameters a stage does not train have
+``requires_grad = False``, so DistributedDataParallel sees only the trained ones.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vobench.errors import CheckpointError, ConfigError
+from vobench.learning.checkpoint import load_checkpoint
+from vobench.learning.config import config_differences, config_from_json
+from vobench.learning.labels import relative_pose_labels
+from vobench.learning.windows import SyncWindowDataset, image_statistics
+from vobench.mcfusion.config import McFusionConfig
+from vobench.mcfusion.inference import METHOD, predict
+from vobench.mcfusion.model import McFusionNet
+
+__all__ = ["PRESETS", "McFusionMethod", "batch_to_pairs", "prepare_config", "build_method", "train_two_stage"]
+
+PRESETS: dict = McFusionConfig.presets()
+
+
+def batch_to_pairs(batch: dict, device=None):
+    """``(pairs (B, T, C, 6, H, W), available (B, T, C), labels (B, T, 6))`` from a collated
+    :class:`vobench.learning.windows.SyncWindowDataset` batch (``images (B, C, L, 3, H, W)``,
+    ``present (B, C, L)``, ``labels (B, L-1, 6)``)."""
+    images = batch["images"].to(device)
+    present = batch["present"].to(device)
+    pairs = torch.cat([images[:, :, :-1], images[:, :, 1:]], dim=3).transpose(1, 2)
+    available = (present[:, :, :-1] & present[:, :, 1:]).transpose(1, 2)
+    return pairs, available, batch["labels"].to(device)
+
+
+class McFusionMethod:
+    """:class:`vobench.learning.method.LearnedMethod` of MC-Fusion (one stage per instance)."""
+
+    name = METHOD
+
+    def __init__(self, config: McFusionConfig, model: McFusionNet | None = None):
+        self.config = config
+        self.model = model if model is not None else McFusionNet(config)
+
+    def train_dataset(self, sequences):
+        c = self.config
+        return SyncWindowDataset(sequences, c.cameras, c.window, c.stride, c.image_size, reference=c.reference_camera,
+                                 mean=c.image_mean, std=c.image_std, max_diff=c.sync_max_diff)
+
+    def loss(self, model, batch: dict, device):
+        pairs, available, labels = batch_to_pairs(batch, device)
+        if self.config.stage == "arms":
+            losses = model(pairs, available, targets=labels, mode="arm_losses")
+            return losses.sum(), {f"nll_{c}": float(v) for c, v in zip(self.config.cameras, losses.detach())}
+        loss = model(pairs, available, targets=labels, mode="fusion_loss")
+        return loss, {"fusion_mse": float(loss.detach())}
+
+    def predict_sequence(self, model, sequence, device):
+        """Validation trajectory: the fused pose (stage 2) or the reference camera's MDN mean (stage 1)."""
+        pred = predict(model, self.config, sequence, device)
+        return pred.fused_trajectory() if self.config.stage == "fusion" else pred.camera_trajectory(
+            self.config.reference_camera)
+
+
+def prepare_config(config: McFusionConfig, train_sequences) -> McFusionConfig:
+    """Fill the image statistics (reference camera's training frames) and the label
+    standardisation (all training labels of the reference camera) when the config leaves them None."""
+    changes = {}
+    if config.image_mean is None or config.image_std is None:
+        mean, std = image_statistics(train_sequences, config.image_size, config.reference_camera)
+        changes.update(image_mean=config.image_mean or mean, image_std=config.image_std or std)
+    if config.target_mean is None or config.target_std is None:
+        labels = np.concatenate([relative_pose_labels(s.camera(config.reference_camera).ego_poses.poses)
+                                 for s in train_sequences])
+        if len(labels) < 2:
+            raise ConfigError("MC-Fusion prepare_config: fewer than 2 training labels")
+        std = np.maximum(labels.std(axis=0), 1e-6)  # floor: a dimension that never moves
+        changes.update(target_mean=tuple(float(v) for v in labels.mean(axis=0)),
+                       target_std=tuple(float(v) for v in std))
+    return dataclasses.replace(config, **changes) if changes else config
+
+
+def _load_arms(net: McFusionNet, config: McFusionConfig) -> None:
+    path = Path(config.arms_checkpoint)
+    blob = load_checkpoint(path, METHOD)
+    saved = config_from_json(McFusionConfig, blob["config_json"], f"{path} config")
+    diffs = config_differences(saved, config, McFusionConfig.ARCHITECTURE_FIELDS)
+    if diffs:
+        raise CheckpointError(f"{path}: stage-1 checkpoint of another architecture; differing: {', '.join(diffs)}")
+    state = {k: v for k, v in blob["model"].items() if k.startswith(("arms.", "scaler."))}
+    if not state:
+        raise CheckpointError(f"{path}: holds no arm parameters")
+    missing = [k for k in net.state_dict() if k.startswith(("arms.", "scaler.")) and k not in state]
+    if missing:
+        raise CheckpointError(f"{path}: lacks {len(missing)} arm tensor(s), e.g. {missing[0]}")
+    net.load_state_dict(state, strict=False)
+
+
+def build_method(config: McFusionConfig, pretrained: bool = True) -> McFusionMethod:
+    """Network + loss of one stage. With ``pretrained``: FlowNet weights (stage 1, when configured)
+    or the stage-1 arms (stage 2, ``config.arms_checkpoint`` required)."""
+    if config.stage == "fusion" and pretrained and not config.arms_checkpoint:
+        raise ConfigError("MC-Fusion stage 'fusion' needs arms_checkpoint (the stage-1 checkpoint)")
+    net = McFusionNet(config, pretrained=pretrained and config.stage == "arms")
+    if config.stage == "fusion" and pretrained:
+        _load_arms(net, config)
+    train_arms = config.stage == "arms" or config.finetune_arms
+    for name, p in net.named_parameters():
+        p.requires_grad_(train_arms if name.startswith("arms.") else config.stage == "fusion")
+    return McFusionMethod(config, net)
+
+
+def train_two_stage(train_sequences, val_sequences, out_dir, config=None, overrides: dict | None = None,
+                    resume: bool = False, **train_kwargs):
+    """Stage 1 into ``out_dir/arms``, then stage 2 into ``out_dir/fusion`` from stage 1's best
+    checkpoint; both through :func:`vobench.learning.trainer.train` (checkpoints, resume, DDP).
+
+    ``train_kwargs`` go to the trainer (``workers``, ``device``, ``max_steps``, ``progress``, ...);
+    ``max_steps`` applies to each stage. Returns ``(stage1 TrainResult, stage2 TrainResult | None)``
+    (None when stage 1 stopped early on ``max_steps``).
+    """
+    from vobench.learning.trainer import train
+
+    out_dir = Path(out_dir)
+    first = train(METHOD, train_sequences, val_sequences, out_dir / "arms", config=config,
+                  overrides={**(overrides or {}), "stage": "arms"}, resume=resume, **train_kwargs)
+    if first.stopped:
+        return first, None
+    stage1 = first.config
+    second = train(METHOD, train_sequences, val_sequences, out_dir / "fusion", config=stage1,
+                   overrides={"stage": "fusion", "epochs": stage1.epochs_fusion,
+                              "arms_checkpoint": str(first.best_checkpoint)},
+                   resume=resume, **train_kwargs)
+    return first, second

@@ -1,0 +1,506 @@
+"""MC-Fusion network: per-camera arms (encoder + BiLSTM over a sliding window + MDN) and the
+uncertainty-based fusion module.
+
+Shapes: ``B`` batch, ``T`` time steps (frame pairs ``(t-1, t)``), ``C`` cameras, ``M`` mixture
+components, ``D = 6`` pose dimensions ``(x, y, z, roll, pitch, yaw)`` of the vehicle's relative
+motion ``T_vehicle(t-1) <- vehicle(t)`` (m, rad; ``R = Rz Ry Rx``). Images enter as ``(B, T, C,
+6, H, W)`` float tensors: the two RGB frames of a pair stacked on channels, already normalised
+the way the encoder expects. ``available`` ``(B, T, C)`` bool says which camera has both frames
+of a pair; unavailable pairs are never fed to the encoder.
+
+Missing-camera behaviour (defined and tested):
+
+* Arm: a camera's window at ``t`` is the run of *consecutive available* pairs ending at ``t``,
+  at most ``window`` long: a gap restarts the BiLSTM from a zero state exactly like the start of
+  a sequence ("state zero at t = 1"). A missing pair has no mixture (outputs are zeroed and
+  flagged unavailable).
+* Fusion: each camera's ``(alpha, mu, sigma)`` are zeroed when missing and an availability flag
+  (1 / 0) per camera is appended to the MLP input; stage-2 training drops cameras at random
+  (``camera_dropout``) so the module learns to rely on the remaining ones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn.utils.rnn import pack_padded_sequence
+
+from vobench.errors import ConfigError
+from vobench.mcfusion.config import McFusionConfig
+from vobench.mcfusion.mdn import POSE_DIM, MDNHead, MixtureParams, TargetScaler, moment_match
+
+__all__ = [
+    "window_lengths",
+    "CameraArm",
+    "FusionModule",
+    "McFusionNet",
+    "McFusionStream",
+    "build_encoder",
+    "xavier_init",
+    "fusion_loss",
+]
+
+
+def build_encoder(config: McFusionConfig, pretrained: bool = True) -> tuple[nn.Module, int]:
+    """The shared 9-layer FlowNet-like encoder (:class:`vobench.learning.encoder.FlowNetEncoder`)
+    sized by ``config``, followed by a flatten.
+
+    Dropout: ``config.encoder_dropout`` after the first 8 layers, 0.5 after the last (DeepVO).
+    LeakyReLU(0.1) as in FlowNet / DeepVO: the paper's "ReLU" cites Maas et al. 2013, the
+    leaky rectifier paper. FlowNet weights (``config.pretrained_encoder``) load strictly.
+
+    Returns ``(module, feature_dim)``: ``module`` maps ``(N, 6, H, W)`` to ``(N, feature_dim)``.
+    """
+    from vobench.learning.encoder import FlowNetEncoder, load_flownet_weights
+
+    conv = FlowNetEncoder(in_channels=6, width=config.encoder_width,
+                          dropout=(config.encoder_dropout,) * 8 + (0.5,))
+    if pretrained and config.pretrained_encoder:
+        load_flownet_weights(conv, config.pretrained_encoder)
+    c, h, w = conv.output_shape(config.image_size)
+    return nn.Sequential(conv, nn.Flatten()), int(c * h * w)
+
+
+def xavier_init(module: nn.Module) -> None:
+    """Xavier-uniform for every weight matrix of ``module`` (the paper's init of non-CNN
+    parameters), zero biases; LSTM forget-gate biases 1 (standard practice, so early gradients
+    pass through the cell)."""
+    for name, p in module.named_parameters():
+        if p.dim() >= 2:
+            nn.init.xavier_uniform_(p)
+        elif "bias" in name:
+            nn.init.zeros_(p)
+            if name.split(".")[-1].startswith("bias_"):  # nn.LSTM biases (gate order i, f, g, o)
+                hidden = p.numel() // 4
+                with torch.no_grad():
+                    p[hidden:2 * hidden].fill_(0.5)  # b_ih + b_hh forget gates together = 1
+
+
+def window_lengths(available: torch.Tensor, window: int) -> torch.Tensor:
+    """Length of each sliding window: consecutive available pairs ending at ``t``, capped at ``window``.
+
+    ``available``: ``(B, T)`` bool. Returns ``(B, T)`` int64, 0 where the pair is missing.
+    Vectorised: distance to the last missing step via a running maximum.
+    """
+    b, t = available.shape
+    steps = torch.arange(t, device=available.device).expand(b, t)
+    last_missing = torch.where(available, torch.full_like(steps, -1), steps).cummax(dim=1).values
+    return (steps - last_missing).clamp(max=window) * available
+
+
+class CameraArm(nn.Module):
+    """One camera's arm: BiLSTM over the window of encoder features, then the MDN head.
+
+    The encoder is passed in (shared by several arms, or owned by this one).
+    """
+
+    def __init__(self, encoder: nn.Module, feature_dim: int, config: McFusionConfig):
+        super().__init__()
+        self.encoder = encoder
+        self.window = int(config.lstm_window)
+        self.lstm = nn.LSTM(feature_dim, config.lstm_hidden, num_layers=config.lstm_layers,
+                            batch_first=True, bidirectional=True)
+        self.head = MDNHead(2 * config.lstm_hidden, config.num_components, POSE_DIM,
+                            config.covariance, config.sigma_min)
+        xavier_init(self.lstm)
+        xavier_init(self.head)
+
+    def encode(self, pairs: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
+        """Features ``(B, T, F)`` of pairs ``(B, T, 6, H, W)``; zero where not ``available`` (B, T)."""
+        b, t = available.shape
+        flat_avail = available.reshape(-1)
+        if flat_avail.any():
+            feats = self.encoder(pairs.reshape(b * t, *pairs.shape[2:])[flat_avail])
+            out = feats.new_zeros(b * t, feats.shape[-1])
+            out[flat_avail] = feats
+        else:
+            out = pairs.new_zeros(b * t, self.lstm.input_size)
+        return out.reshape(b, t, -1)
+
+    def represent(self, feats: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
+        """``r_t`` ``(B, T, 2 hidden)`` from features ``(B, T, F)``: the final hidden states of both
+        directions of a BiLSTM run (zero initial state) over the window ending at ``t``.
+
+        Both directions' *final* states are used so each has seen the whole window (the forward
+        state ends at ``t``, the backward one at the window's first frame). Zero where missing.
+        """
+        b, t, f = feats.shape
+        lengths = window_lengths(available, self.window)                    # (B, T)
+        k = torch.arange(self.window, device=feats.device)
+        # window frames in time order at positions 0..L-1 (padding after them, for packing)
+        pos = (torch.arange(t, device=feats.device)[None, :, None] - lengths[..., None] + 1 + k).clamp(0, t - 1)
+        windows = feats[torch.arange(b, device=feats.device)[:, None, None], pos]   # (B, T, W, F)
+        flat_len = lengths.reshape(-1)
+        valid = flat_len > 0
+        out = feats.new_zeros(b * t, 2 * self.lstm.hidden_size)
+        if valid.any():
+            packed = pack_padded_sequence(windows.reshape(b * t, self.window, f)[valid],
+                                          flat_len[valid].cpu(), batch_first=True, enforce_sorted=False)
+            _, (h_n, _) = self.lstm(packed)
+            out[valid] = torch.cat([h_n[-2], h_n[-1]], dim=-1)
+        return out.reshape(b, t, -1)
+
+    def forward(self, pairs: torch.Tensor, available: torch.Tensor) -> MixtureParams:
+        """Standardised mixture ``(B, T, M, D)`` for pairs ``(B, T, 6, H, W)``, available ``(B, T)``."""
+        return self.head(self.represent(self.encode(pairs, available), available))
+
+
+class FusionModule(nn.Module):
+    """Fuse all cameras' mixtures: MLP (ReLU, dropout) -> LSTM -> MLP -> standardised 6-DoF pose.
+
+    Input per camera and step: ``alpha (M), mu (M D), sigma or log sigma (M D)``, zeroed when the
+    camera is missing, and its availability flag; all cameras concatenated in config order.
+    """
+
+    def __init__(self, config: McFusionConfig):
+        super().__init__()
+        m, d, c = config.num_components, POSE_DIM, len(config.cameras)
+        self.num_cameras = c
+        self.log_sigma = config.fusion_sigma_input == "log_sigma"
+        self.in_features = c * (m * (1 + 2 * d) + 1)
+        layers, width = [], self.in_features
+        for _ in range(max(1, config.fusion_layers)):
+            layers += [nn.Linear(width, config.fusion_hidden), nn.ReLU(), nn.Dropout(config.fusion_dropout)]
+            width = config.fusion_hidden
+        self.mlp_in = nn.Sequential(*layers)
+        self.rnn = nn.LSTM(width, config.fusion_rnn_hidden, batch_first=True)
+        self.mlp_out = nn.Sequential(nn.Linear(config.fusion_rnn_hidden, config.fusion_hidden), nn.ReLU(),
+                                     nn.Linear(config.fusion_hidden, d))
+        xavier_init(self)
+
+    def inputs(self, params: MixtureParams, available: torch.Tensor) -> torch.Tensor:
+        """Fusion MLP input ``(B, T, in_features)`` from mixtures ``(B, T, C, M, D)``, available ``(B, T, C)``."""
+        # clamp: a missing camera's sigma is 0 (masked below; keeps log's gradient finite)
+        sigma = params.sigma.clamp_min(1e-12).log() if self.log_sigma else params.sigma
+        per_cam = torch.cat([params.alpha, params.mu.flatten(-2), sigma.flatten(-2)], dim=-1)
+        avail = available.to(per_cam.dtype).unsqueeze(-1)
+        # where() rather than multiply: a missing camera's parameters may be anything (even NaN)
+        per_cam = torch.where(avail > 0, per_cam, torch.zeros_like(per_cam))
+        return torch.cat([per_cam, avail], dim=-1).flatten(-2)
+
+    def forward(self, params: MixtureParams, available: torch.Tensor, state=None):
+        """Returns ``(z (B, T, D) standardised fused pose, rnn_state)``; pass the state back to stream."""
+        q, state = self.rnn(self.mlp_in(self.inputs(params, available)), state)
+        return self.mlp_out(q), state
+
+
+def fusion_loss(pred: torch.Tensor, target: torch.Tensor, lambda_rot: float, mask: torch.Tensor | None = None):
+    """The paper's loss ``mean_t ||y_rho - z_rho||^2 + lambda ||y_phi - z_phi||^2`` in physical units
+    (m, rad) for ``(..., 6)`` tensors; ``mask`` ``(...)`` selects the steps that count."""
+    err = (pred - target) ** 2
+    per_step = err[..., :3].sum(-1) + lambda_rot * err[..., 3:].sum(-1)
+    if mask is None:
+        return per_step.mean()
+    mask = mask.to(per_step.dtype)
+    return (per_step * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+@dataclass
+class McFusionOutput:
+    """Network outputs for ``(B, T)`` steps (standardised units unless stated)."""
+
+    mixtures: MixtureParams            # (B, T, C, M, D), zeros where missing
+    available: torch.Tensor            # (B, T, C) bool
+    fused: torch.Tensor                # (B, T, D) physical units (m, rad)
+    state: tuple | None = None         # fusion LSTM state after the last step
+
+
+class McFusionNet(nn.Module):
+    """All arms, the target scaler and the fusion module.
+
+    Args:
+        config: :class:`McFusionConfig`.
+        encoder_factory: ``config -> (module, feature_dim)``; :func:`build_encoder` by default
+            (tests pass a small stand-in).
+        pretrained: load ``config.pretrained_encoder`` (False when a checkpoint follows).
+    """
+
+    def __init__(self, config: McFusionConfig, encoder_factory=None, pretrained: bool = True):
+        super().__init__()
+        self.config = config
+        factory = encoder_factory or (lambda cfg: build_encoder(cfg, pretrained=pretrained))
+        self.cameras = tuple(config.cameras)
+        self.scaler = TargetScaler(POSE_DIM)
+        if config.target_mean is not None and config.target_std is not None:
+            with torch.no_grad():
+                self.scaler.mean.copy_(torch.tensor(config.target_mean, dtype=torch.float64))
+                self.scaler.std.copy_(torch.tensor(config.target_std, dtype=torch.float64))
+                self.scaler.fitted.fill_(True)
+        if config.share_encoder:
+            shared, fdim = factory(config)
+            self.arms = nn.ModuleList(CameraArm(shared, fdim, config) for _ in self.cameras)
+        else:
+            arms = []
+            for _ in self.cameras:
+                enc, fdim = factory(config)
+                arms.append(CameraArm(enc, fdim, config))
+            self.arms = nn.ModuleList(arms)
+        self.fusion = FusionModule(config)
+
+    # ----------------------------------------------------------------- stage 1: arms
+    def _check_cameras(self, available: torch.Tensor, *others) -> None:
+        if available.shape[2] != len(self.arms) or any(o.shape[2] != len(self.arms) for o in others):
+            raise ConfigError(f"McFusionNet: expected {len(self.arms)} cameras on dim 2, got "
+                              f"{[tuple(o.shape) for o in (*others, available)]}")
+
+    def encode_features(self, pairs: torch.Tensor, available: torch.Tensor) -> torch.Tensor:
+        """Encoder features ``(B, T, C, F)`` of pairs ``(B, T, C, 6, H, W)`` (zero where missing).
+
+        All arms must share one feature size (true for every encoder built from one config).
+        """
+        self._check_cameras(available, pairs)
+        return torch.stack([arm.encode(pairs[:, :, c], available[:, :, c]) for c, arm in enumerate(self.arms)], dim=2)
+
+    def mixtures_from_features(self, feats: torch.Tensor, available: torch.Tensor) -> MixtureParams:
+        """Standardised mixtures ``(B, T, C, M, D)`` from features ``(B, T, C, F)`` (zeros where missing)."""
+        self._check_cameras(available, feats)
+        outs = [arm.head(arm.represent(feats[:, :, c], available[:, :, c])) for c, arm in enumerate(self.arms)]
+        mix = MixtureParams(*(torch.stack([getattr(o, k) for o in outs], dim=2) for k in ("log_alpha", "mu", "sigma")))
+        return zero_missing(mix, available)
+
+    def arm_mixtures(self, pairs: torch.Tensor, available: torch.Tensor) -> MixtureParams:
+        """Standardised mixtures ``(B, T, C, M, D)`` (zeros where missing).
+
+        ``pairs`` ``(B, T, C, 6, H, W)``, ``available`` ``(B, T, C)`` bool.
+        """
+        return self.mixtures_from_features(self.encode_features(pairs, available), available)
+
+    def arm_losses(self, pairs, available, targets) -> list:
+        """Each camera's mean NLL (standardised targets) of stage 1, a list of C scalars.
+
+        ``targets`` ``(B, T, D)`` physical relative vehicle poses. The cameras' losses are
+        independent (with a shared encoder only the conv weights receive several of them).
+        """
+        from vobench.mcfusion.mdn import mdn_nll
+
+        mix = self.arm_mixtures(pairs, available)
+        u = self.scaler.standardise(targets).to(mix.mu.dtype)
+        # missing entries carry sigma = 0: give them a harmless 1 (they are masked out anyway)
+        sigma = torch.where(available[..., None, None], mix.sigma, torch.ones_like(mix.sigma))
+        return [mdn_nll(MixtureParams(mix.log_alpha[:, :, c], mix.mu[:, :, c], sigma[:, :, c]), u, available[:, :, c])
+                for c in range(len(self.arms))]
+
+    def arm_loss(self, pairs, available, targets) -> torch.Tensor:
+        """Stage-1 loss: the sum over cameras of :meth:`arm_losses`."""
+        return torch.stack(self.arm_losses(pairs, available, targets)).sum()
+
+    @property
+    def arms_frozen(self) -> bool:
+        return self.config.stage == "fusion" and not self.config.finetune_arms
+
+    def train(self, mode: bool = True):
+        """Frozen arms (stage 2) stay in eval mode: no dropout, BatchNorm statistics fixed."""
+        super().train(mode)
+        if mode and self.arms_frozen:
+            self.arms.eval()
+        return self
+
+    # ----------------------------------------------------------------- stage 2: fusion
+    def fuse(self, mixtures: MixtureParams, available: torch.Tensor, state=None):
+        """Fused pose ``(B, T, D)`` in physical units and the fusion LSTM state."""
+        z, state = self.fusion(mixtures, available, state)
+        return self.scaler.destandardise(z), state
+
+    def forward(self, pairs, available, state=None, targets=None, mode: str = "outputs"):
+        """``mode="outputs"``: :class:`McFusionOutput`; ``"arm_losses"``: ``(C,)`` stage-1 NLLs;
+        ``"fusion_loss"``: the stage-2 scalar. The losses go through ``forward`` so a
+        DistributedDataParallel wrapper synchronises their gradients."""
+        if mode == "arm_losses":
+            return torch.stack(self.arm_losses(pairs, available, targets))
+        if mode == "fusion_loss":
+            return self.fusion_loss(pairs, available, targets)
+        if mode != "outputs":
+            raise ConfigError(f"McFusionNet.forward: unknown mode {mode!r}")
+        mix = self.arm_mixtures(pairs, available)
+        fused, state = self.fuse(mix, available, state)
+        return McFusionOutput(mix, available, fused, state)
+
+    def fusion_loss(self, pairs, available, targets, generator: torch.Generator | None = None):
+        """Stage-2 loss (paper's weighted MSE); arms frozen unless ``config.finetune_arms``.
+
+        Random camera dropout (``config.camera_dropout``) while training.
+        """
+        if self.training and self.config.camera_dropout > 0:
+            keep = torch.rand(available.shape, generator=generator, device=available.device) >= self.config.camera_dropout
+            available = available & keep
+        if self.config.finetune_arms:
+            mix = self.arm_mixtures(pairs, available)
+        else:
+            with torch.no_grad():
+                mix = self.arm_mixtures(pairs, available)
+            mix = mix.map(torch.Tensor.detach)
+        fused, _ = self.fuse(mix, available)
+        return fusion_loss(fused, targets.to(fused.dtype), self.config.lambda_rot)
+
+    def fusion_parameters(self):
+        """Parameters stage 2 optimises."""
+        return list(self.parameters()) if self.config.finetune_arms else list(self.fusion.parameters())
+
+    def arm_parameters(self):
+        return [p for n, p in self.named_parameters() if n.startswith("arms.")]
+
+    # ----------------------------------------------------------------- physical outputs
+    def physical_moments(self, mixtures: MixtureParams, available: torch.Tensor):
+        """Moment-matched mean ``(..., C, D)`` and covariance ``(..., C, D, D)`` in physical units
+        (m, rad), NaN where the camera is missing."""
+        mean, cov = moment_match(mixtures)
+        mean = self.scaler.destandardise(mean.double())
+        cov = self.scaler.cov_to_physical(cov.double())
+        nan = torch.tensor(float("nan"), dtype=torch.float64)
+        mean = torch.where(available[..., None], mean, nan)
+        cov = torch.where(available[..., None, None], cov, nan)
+        return mean, cov
+
+    def vo_estimates(self, mixtures: MixtureParams, available: torch.Tensor) -> torch.Tensor:
+        """Each camera's VO estimate ``(..., C, D)`` in physical units (``config.vo_estimate``), NaN if missing."""
+        if self.config.vo_estimate == "mixture_mean":
+            est = (mixtures.alpha.unsqueeze(-1) * mixtures.mu).sum(-2)
+        else:
+            best = mixtures.log_alpha.argmax(-1, keepdim=True)
+            est = torch.gather(mixtures.mu, -2, best[..., None].expand(*best.shape, mixtures.mu.shape[-1])).squeeze(-2)
+        est = self.scaler.destandardise(est.double())
+        return torch.where(available[..., None], est, torch.tensor(float("nan"), dtype=torch.float64))
+
+
+def zero_missing(mix: MixtureParams, available: torch.Tensor) -> MixtureParams:
+    """Mixtures with every parameter of a missing camera set to 0 (``available`` ``(..., C)``)."""
+    a = available.unsqueeze(-1)
+    return MixtureParams(torch.where(a, mix.log_alpha, torch.zeros_like(mix.log_alpha)),
+                         torch.where(a[..., None], mix.mu, torch.zeros_like(mix.mu)),
+                         torch.where(a[..., None], mix.sigma, torch.zeros_like(mix.sigma)))
+
+
+def _fold_batchnorm(encoder: nn.Module) -> nn.Module:
+    """An eval-mode copy of ``encoder`` with every ``Conv2d -> BatchNorm2d`` pair fused."""
+    import copy
+
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    enc = copy.deepcopy(encoder).eval()
+    for module in enc.modules():
+        if isinstance(module, nn.Sequential):
+            for i in range(len(module) - 1):
+                if isinstance(module[i], nn.Conv2d) and isinstance(module[i + 1], nn.BatchNorm2d):
+                    module[i] = fuse_conv_bn_eval(module[i], module[i + 1])
+                    module[i + 1] = nn.Identity()
+    return enc
+
+
+class McFusionStream:
+    """Causal frame-by-frame inference (batch 1): what a vehicle runs, and what the benchmark times.
+
+    Keeps each camera's last ``lstm_window`` encoder features (reset at a missing pair, matching
+    the offline :meth:`McFusionNet.arm_mixtures`) and the fusion LSTM state. Build it after the
+    weights are loaded and with the net in ``eval()``: the per-camera BiLSTM (one layer) and MDN
+    weights are stacked once, so each step runs all cameras' recurrences as batched matrix
+    products, and each frame's LSTM input projection is computed once (not once per window it
+    appears in). Multi-layer BiLSTMs fall back to one ``nn.LSTM`` call per camera.
+    """
+
+    def __init__(self, net: McFusionNet, fold_batchnorm: bool = True, batched: bool = True):
+        self.net = net
+        self.window = net.config.lstm_window
+        # inference copies of the encoders with each BatchNorm folded into its conv (eval-mode
+        # statistics): same function up to float rounding, ~10-20 % less encoder time here
+        self.encoders = [arm.encoder for arm in net.arms]
+        if fold_batchnorm:
+            folded = {}
+            self.encoders = [folded.setdefault(id(e), _fold_batchnorm(e)) for e in self.encoders]
+        self.hidden = net.arms[0].lstm.hidden_size
+        self.fast = batched and net.config.lstm_layers == 1
+        if self.fast:
+            with torch.no_grad():
+                def stack(name):
+                    return torch.stack([getattr(arm.lstm, name) for arm in net.arms])
+
+                # input weights stay per camera (views, no copy: they dominate the paper preset's
+                # memory); forward then backward gate pre-activations of one frame's features
+                self.w_ih = [(arm.lstm.weight_ih_l0, arm.lstm.weight_ih_l0_reverse) for arm in net.arms]
+                self.b = torch.cat([stack("bias_ih_l0") + stack("bias_hh_l0"),
+                                    stack("bias_ih_l0_reverse") + stack("bias_hh_l0_reverse")], 1)   # (C, 8H)
+                self.w_hh = (stack("weight_hh_l0").transpose(1, 2).contiguous(),
+                             stack("weight_hh_l0_reverse").transpose(1, 2).contiguous())   # (C, H, 4H)
+                heads = [arm.head for arm in net.arms]
+                self.w_head = [torch.stack([getattr(h, k).weight for h in heads]).transpose(1, 2).contiguous()
+                               for k in ("logits", "mu", "sigma")]
+                self.b_head = [torch.stack([getattr(h, k).bias for h in heads]) for k in ("logits", "mu", "sigma")]
+        self.reset()
+
+    def reset(self) -> None:
+        c = len(self.net.arms)
+        self.length = torch.zeros(c, dtype=torch.long)    # valid frames in each camera's window
+        self.proj = None                                  # (W, C, 8H) input projections, newest last
+        self.buffers = [[] for _ in range(c)]             # fallback path: raw features
+        self.state = None
+
+    def _features(self, pairs, avail):
+        net = self.net
+        if net.config.share_encoder:
+            if bool(avail.all()):
+                return self.encoders[0](pairs)
+            feats = pairs.new_zeros(len(net.arms), net.arms[0].lstm.input_size)
+            if avail.any():
+                feats[avail] = self.encoders[0](pairs[avail])
+            return feats
+        feats = pairs.new_zeros(len(net.arms), net.arms[0].lstm.input_size)
+        for c in torch.nonzero(avail).flatten().tolist():
+            feats[c] = self.encoders[c](pairs[c:c + 1])[0]
+        return feats
+
+    def _represent_fast(self, feats, avail):
+        c, h, w = len(self.net.arms), self.hidden, self.window
+        proj = torch.cat([torch.cat([wf @ feats[i], wr @ feats[i]]) for i, (wf, wr) in enumerate(self.w_ih)])
+        proj = proj.reshape(c, 8 * h) + self.b                                      # (C, 8H)
+        self.proj = proj[None] if self.proj is None else torch.cat([self.proj[-(w - 1):], proj[None]]) if w > 1 else proj[None]
+        self.length = torch.where(avail, (self.length + 1).clamp(max=w), torch.zeros_like(self.length))
+        n = self.proj.shape[0]
+        out = []
+        for d, order in ((0, range(n)), (1, range(n - 1, -1, -1))):
+            hs = feats.new_zeros(c, h)
+            cs = feats.new_zeros(c, h)
+            for p in order:
+                valid = (p >= n - self.length)[:, None]                            # (C, 1)
+                g = self.proj[p, :, 4 * h * d:4 * h * (d + 1)] + torch.bmm(hs[:, None], self.w_hh[d])[:, 0]
+                i, f, gg, o = g.chunk(4, dim=-1)
+                c_new = torch.sigmoid(f) * cs + torch.sigmoid(i) * torch.tanh(gg)
+                h_new = torch.sigmoid(o) * torch.tanh(c_new)
+                cs = torch.where(valid, c_new, cs)
+                hs = torch.where(valid, h_new, hs)
+            out.append(hs)
+        return torch.cat(out, dim=-1)                                                # (C, 2H)
+
+    def _represent_loop(self, feats, avail):
+        r = []
+        for c, arm in enumerate(self.net.arms):
+            if not avail[c]:
+                self.buffers[c] = []
+                r.append(feats.new_zeros(2 * arm.lstm.hidden_size))
+                continue
+            buf = self.buffers[c]
+            buf.append(feats[c])
+            del buf[:-self.window]
+            _, (h_n, _) = arm.lstm(torch.stack(buf)[None])
+            r.append(torch.cat([h_n[-2, 0], h_n[-1, 0]]))
+        return torch.stack(r)
+
+    @torch.no_grad()
+    def step(self, pairs: torch.Tensor, available: torch.Tensor) -> McFusionOutput:
+        """One time step: ``pairs`` ``(C, 6, H, W)``, ``available`` ``(C,)`` bool -> outputs with B = T = 1."""
+        net = self.net
+        avail = available.bool()
+        feats = self._features(pairs, avail)
+        if self.fast:
+            r = self._represent_fast(feats, avail)
+            raw = [torch.baddbmm(b[:, None], r[:, None], wt)[:, 0] for wt, b in zip(self.w_head, self.b_head)]
+            mix = net.arms[0].head.from_raw(*raw)                                     # heads share their sizes
+        else:
+            r = self._represent_loop(feats, avail)
+            mixes = [arm.head(r[c]) for c, arm in enumerate(net.arms)]
+            mix = MixtureParams(*(torch.stack([getattr(m, k) for m in mixes]) for k in ("log_alpha", "mu", "sigma")))
+        mix = mix.map(lambda x: x[None, None])
+        avail_bt = avail[None, None]
+        mix = zero_missing(mix, avail_bt)
+        fused, self.state = net.fuse(mix, avail_bt, self.state)
+        return McFusionOutput(mix, avail_bt, fused, self.state)
