@@ -285,3 +285,18 @@ def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, chec
     return MethodResult(est, "complete", "", len(stream), len(est),
                         {"camera": stream.channel, "checkpoint": os.fspath(checkpoint), "config": saved.name,
                          "ms_per_frame": 1000.0 * seconds / max(len(stream), 1)})
+
+
+def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
+        progress=True, **train_kwargs) -> dict:
+    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): train DeepVO into ``out_dir``.
+
+    ``resume=True`` continues a killed run and returns at once when all epochs are done.
+    Returns ``{"checkpoint": out_dir/best.pt, ...}``.
+    """
+    from vobench.learning.trainer import train
+
+    result = train(METHOD, train_sequences, val_sequences, out_dir, config=config, overrides=overrides,
+                   resume=resume, progress=progress, **train_kwargs)
+    return {"checkpoint": str(result.best_checkpoint), "epochs": result.epochs_done,
+            "best_metric": result.best_metric, "best_epoch": result.best_epoch}

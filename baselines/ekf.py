@@ -66,6 +66,9 @@ __all__ = [
     "tune",
     "load_config",
     "run_sequence",
+    "mcfusion_measurements",
+    "tune_on_sequences",
+    "fit",
     "relative_pose_to_twist",
     "twist_to_relative_pose",
     "relative_pose_to_twist_jacobian",
@@ -813,10 +816,12 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
 
     config = config or EkfConfig()
     if measurements is None:
-        raise ConfigError(
-            "ekf: the EKF baseline fuses MC-Fusion's per-camera MDN means and covariances; "
-            "MC-Fusion inference is not wired into the EKF yet, so pass measurements=CameraMeasurements(...) "
-            f"(got checkpoint={checkpoint!r} for sequence {getattr(sequence, 'name', sequence)!r})")
+        if checkpoint is None:
+            raise ConfigError(
+                "ekf: the EKF fuses MC-Fusion's per-camera MDN means and covariances; pass "
+                "checkpoint=<MC-Fusion checkpoint> (vobench run --method ekf --checkpoint runs/mcfusion/fusion/best.pt) "
+                f"or measurements=CameraMeasurements(...) (sequence {getattr(sequence, 'name', sequence)!r})")
+        measurements = mcfusion_measurements(sequence, checkpoint)
     if camera is not None:
         measurements = measurements.select([camera])
     result = fuse(measurements, config)
@@ -829,6 +834,76 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
                         info={"counts": result.counts(), "config": config.to_dict(),
                               "channels": list(measurements.channels)})
+
+
+def mcfusion_measurements(sequence, checkpoint) -> CameraMeasurements:
+    """Each camera's moment-matched MDN Gaussian from an MC-Fusion checkpoint, as EKF input.
+
+    Runs the checkpoint's per-camera arms over ``sequence`` (the fusion module's output is not
+    used); steps are the reference camera's frame pairs, missing cameras are NaN rows.
+    """
+    from vobench.mcfusion.inference import load_model, predict
+
+    net, mcf_config, _ = load_model(checkpoint)
+    prediction = predict(net, mcf_config, sequence, device=next(net.parameters()).device)
+    return prediction.to_ekf_measurements(split=getattr(sequence, "split", None))
+
+
+def tune_on_sequences(sequences, checkpoint, out_dir, spec: TuneSpec | None = None, progress: bool = True):
+    """Tune the EKF on training/validation ``sequences`` with MC-Fusion's outputs from ``checkpoint``.
+
+    Writes ``out_dir/config.json`` (the chosen :class:`EkfConfig`, what ``vobench run --method ekf
+    --config`` takes) and ``out_dir/tuning.json`` (the whole search table, grid and streams).
+
+    Returns:
+        ``(TuneResult, path of config.json)``.
+
+    Raises:
+        ConfigError: a test-split sequence among ``sequences``, or none with ground truth.
+    """
+    from pathlib import Path
+
+    from vobench.formats import atomic_write_text
+
+    streams, truths = [], []
+    for seq in sequences:
+        if getattr(seq, "split", None) == "test":
+            raise ConfigError(f"ekf tuning: sequence {seq.name} is in the test split; tune on train/val only")
+        meas = mcfusion_measurements(seq, checkpoint)
+        ref = seq.camera(None).ego_poses
+        if ref is None or len(ref) != meas.n_steps + 1:
+            continue
+        streams.append(meas)
+        truths.append(ref)
+    if not streams:
+        raise ConfigError("ekf tuning: no training/validation sequence with ground truth")
+    result = tune(streams, truths, spec, progress=progress)
+    out_dir = Path(out_dir)
+    result.save(out_dir / "tuning.json")
+    config_path = atomic_write_text(out_dir / "config.json", json.dumps(result.config.to_dict(), indent=2) + "\n")
+    return result, config_path
+
+
+def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
+        progress=True, **_unused) -> dict:
+    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): tune on train + val.
+
+    ``checkpoint`` is the MC-Fusion checkpoint whose per-camera outputs the EKF fuses. With
+    ``resume=True`` an existing ``out_dir/config.json`` is reused. Returns
+    ``{"config": out_dir/config.json, "checkpoint": checkpoint}``.
+    """
+    from pathlib import Path
+
+    if checkpoint is None:
+        raise ConfigError("ekf tuning needs the MC-Fusion checkpoint whose outputs it fuses (--checkpoint)")
+    config_path = Path(out_dir) / "config.json"
+    if not (resume and config_path.is_file()):
+        base = load_config(config) if isinstance(config, (str, Path)) else (config or EkfConfig())
+        if overrides:
+            base = base.replace(**overrides)
+        _, config_path = tune_on_sequences(list(train_sequences) + list(val_sequences), checkpoint, out_dir,
+                                           TuneSpec(base=base), progress=progress)
+    return {"config": str(config_path), "checkpoint": str(checkpoint)}
 
 
 # ====================================================================== synthetic streams

@@ -55,7 +55,7 @@ FULL = BenchmarkConfig()
 QUICK = BenchmarkConfig(
     data=Path("data/quick"), results=Path("runs/quick/results"), runs=Path("runs/quick"),
     synth={"scenes": 6, "frames": 48},
-    train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "fusion_epochs": 1}},
+    train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "epochs_fusion": 1}},
 )
 
 
@@ -91,26 +91,31 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
             return {"rendered": False}
         from vobench.synth import generate
 
-        generate(config.data, workers=config.workers, **config.synth)
+        generate(config.data, workers=config.workers, progress=progress, **config.synth)
         return {"rendered": True}
 
     stage("data", render)
     dataset = open_dataset(config.data)
-    checkpoints = {}
     methods = [m for m in config.methods if m in REGISTRY]
     for m in config.methods:
         if m not in REGISTRY:
             log(f"[benchmark] {m}: not available in this build, skipped")
+    fitted: dict = {}
     for method in methods:
         spec = REGISTRY[method]
-        if spec.needs_checkpoint and getattr(spec, "trainable", True) and method != "ekf":
-            checkpoints[method] = stage(f"train {method}", lambda m=method: _train(m, dataset, config, progress))["checkpoint"]
-    for method in methods:
-        spec = REGISTRY[method]
-        ckpt = checkpoints.get("mcfusion") if method == "ekf" else checkpoints.get(method)
-        summary = stage(f"run {method}", lambda m=method, c=ckpt: {"summary": run_method(
-            m, config.data, results, split=config.split, checkpoint=c, workers=config.workers,
-            progress=progress).line()})
+        if spec.load_fit() is not None:
+            # e.g. the EKF is tuned on, and runs on, MC-Fusion's per-camera outputs
+            upstream = fitted.get(spec.depends_on, {}).get("checkpoint") if spec.depends_on else None
+            if spec.depends_on and upstream is None:
+                log(f"[benchmark] {method}: needs {spec.depends_on} in the same benchmark, skipped")
+                continue
+            fitted[method] = stage(f"fit {method}", lambda m=method, u=upstream: _fit(m, dataset, config, progress, u))
+        elif spec.needs_checkpoint:
+            continue
+        info = fitted.get(method, {})
+        summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(
+            m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
+            workers=config.workers, progress=progress).line()})
         log(summary["summary"])
     stage("tables", lambda: {"files": [str(p) for p in write_tables(results)]})
     stage("plots", lambda: {"files": len(_plots(results, config.data))})
@@ -120,16 +125,13 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
     return record
 
 
-def _train(method: str, dataset, config: BenchmarkConfig, progress: bool) -> dict:
-    from vobench.learning.trainer import train
-
-    out = Path(config.runs) / method
-    # resume=True continues a killed run and returns at once when all epochs are done
-    result = train(method, dataset.sequences("train"), dataset.sequences("val"), out,
-                   overrides=config.train_overrides.get(method) or None, resume=(out / "last.pt").is_file(),
-                   progress=progress)
-    return {"checkpoint": str(result.best_checkpoint), "epochs": result.epochs_done,
-            "best_metric": result.best_metric, "best_epoch": result.best_epoch}
+def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None) -> dict:
+    """Train / tune ``method`` into ``runs/<method>``; resume=True continues a killed run and
+    returns at once when it already finished."""
+    fit = REGISTRY[method].load_fit()
+    return fit(list(dataset.sequences("train")), list(dataset.sequences("val")), Path(config.runs) / method,
+               overrides=config.train_overrides.get(method) or None, resume=True, checkpoint=checkpoint,
+               progress=progress)
 
 
 def write_tables(results) -> list:

@@ -63,11 +63,25 @@ class MethodSpec:
     alignment: str = "none"
     needs_checkpoint: bool = False
     description: str = ""
+    #: ``module:function`` that prepares what the method needs before it can run (training for
+    #: learned methods, tuning for the EKF): ``fit(train_sequences, val_sequences, out_dir, *,
+    #: config=None, overrides=None, resume=False, checkpoint=None, progress=True, **kw) -> dict``
+    #: with ``checkpoint`` and/or ``config`` paths for ``vobench run``. None: nothing to fit.
+    fit_function: str | None = None
+    #: a method whose fitted checkpoint this one consumes as its ``checkpoint`` (EKF: MC-Fusion)
+    depends_on: str | None = None
 
     def load(self):
         """Import the method module: returns ``(config_class, run_function)``."""
         mod = importlib.import_module(self.module)
         return getattr(mod, self.config_class), getattr(mod, self.run_function)
+
+    def load_fit(self):
+        """The ``fit`` function, or None for methods with nothing to fit."""
+        if self.fit_function is None:
+            return None
+        module, name = self.fit_function.split(":")
+        return getattr(importlib.import_module(module), name)
 
 
 REGISTRY: dict[str, MethodSpec] = {
@@ -81,12 +95,20 @@ REGISTRY: dict[str, MethodSpec] = {
     ),
     "deepvo": MethodSpec(
         "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
+        fit_function="baselines.deepvo:fit",
         description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
     ),
     "mcfusion": MethodSpec(
         "mcfusion", "vobench.mcfusion", "McFusionConfig", alignment="none", needs_checkpoint=True,
+        fit_function="vobench.mcfusion.method:fit",
         description="MC-Fusion: per-camera CNN + BiLSTM + MDN arms fused by a neural module (six cameras); "
                     "two-stage training (vobench.mcfusion.train_two_stage)",
+    ),
+    "ekf": MethodSpec(
+        "ekf", "baselines.ekf", "EkfConfig", alignment="none", needs_checkpoint=True,
+        fit_function="baselines.ekf:fit", depends_on="mcfusion",
+        description="EKF (filterpy) fusing the six cameras' MC-Fusion MDN means and covariances; "
+                    "--checkpoint is the MC-Fusion checkpoint, --config the tuned EKF config",
     ),
 }
 

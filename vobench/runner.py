@@ -11,7 +11,7 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
                                               (written last: its presence marks the sequence finished)
 
-Each sequence runs in its own forked worker process, so a crash (even a segfault) of one sequence
+Each sequence runs in its own (spawned) worker process, so a crash (even a segfault) of one sequence
 is recorded as ``failed`` and cannot kill the run. Sequences whose ``status.json`` says
 ``complete`` or ``NR`` are skipped on a rerun unless ``rerun=True``; ``failed`` ones are retried.
 """
@@ -19,9 +19,11 @@ is recorded as ``failed`` and cannot kill the run. Sequences whose ``status.json
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import json
 import multiprocessing as mp
 import os
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -77,7 +79,7 @@ def resolve_config(spec: MethodSpec, config=None):
     if dataclasses.is_dataclass(config):
         return config
     if isinstance(config, dict):
-        return config_from_dict(config_class, config)
+        return _from_dict(config_class, config)
     path = Path(str(config))
     if path.suffix == ".json" or path.is_file():
         if not path.is_file():
@@ -86,13 +88,19 @@ def resolve_config(spec: MethodSpec, config=None):
             values = json.loads(path.read_text())
         except json.JSONDecodeError as exc:
             raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-        return config_from_dict(config_class, values)
+        return _from_dict(config_class, values)
     presets = getattr(config_class, "presets", None)
     names = presets() if callable(presets) else {}
     if config not in names:
         raise ConfigError(f"{spec.name}: unknown config {config!r}; presets: {', '.join(['default', *names])} "
                           "(or a .json file)")
     return names[config]
+
+
+def _from_dict(config_class, values: dict):
+    # a config class may know how to read its JSON form (tuples stored as lists, ...)
+    from_dict = getattr(config_class, "from_dict", None)
+    return from_dict(values) if callable(from_dict) else config_from_dict(config_class, values)
 
 
 def _stats(result) -> dict:
@@ -185,6 +193,8 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
         kwargs = {"camera": camera}
         if spec.needs_checkpoint:
             kwargs["checkpoint"] = checkpoint
+        if "output_dir" in inspect.signature(run_fn).parameters:
+            kwargs["output_dir"] = seq_dir  # per-frame outputs (e.g. MC-Fusion's mixtures) saved with the run
         result: MethodResult = run_fn(sequence, config, **kwargs)
         status.update(status=result.status, reason=result.reason, frames_total=int(result.frames_total),
                       frames_tracked=int(result.frames_tracked),
@@ -219,7 +229,10 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
     return status
 
 
-def _child(spec, config, dataset_root, name, seq_dir, camera, checkpoint):
+def _child(spec, config, dataset_root, name, seq_dir, camera, checkpoint, parent_path):
+    import sys
+
+    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # e.g. a plugin method's folder
     from vobench.data import open_dataset
 
     try:
@@ -290,7 +303,9 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         else:
             todo.append(name)
     start = time.perf_counter()
-    ctx = mp.get_context("fork")
+    # spawn, not fork: a parent that already ran torch (e.g. `vobench benchmark` after training)
+    # would hand its OpenMP thread pool to a forked child in a state that deadlocks.
+    ctx = mp.get_context("spawn")
     running: dict = {}
     bar = tqdm(total=len(todo), desc=f"vobench run {method}", unit="seq", disable=not progress)
     pending = list(todo)
@@ -299,7 +314,8 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
             while pending and len(running) < max(1, int(workers)):
                 name = pending.pop(0)
                 proc = ctx.Process(target=_child, name=f"vobench-{method}-{name}",
-                                   args=(spec, cfg, str(data), name, str(method_dir / name), camera, checkpoint))
+                                   args=(spec, cfg, str(data), name, str(method_dir / name), camera, checkpoint,
+                                         list(sys.path)))
                 proc.start()
                 running[name] = proc
             time.sleep(0.02)

@@ -13,7 +13,10 @@ __all__ = ["add_parser", "run"]
 
 
 def add_parser(parser) -> None:
-    parser.add_argument("--method", required=True, help="learned method to train (deepvo, mcfusion)")
+    parser.add_argument("--method", required=True,
+                        help="method to fit: deepvo or mcfusion (training), ekf (tuning on MC-Fusion outputs)")
+    parser.add_argument("--checkpoint", default=None,
+                        help="ekf only: the MC-Fusion checkpoint whose per-camera outputs the EKF fuses")
     parser.add_argument("--data", required=True, help="dataset folder (nuScenes layout, synthetic, or KITTI)")
     parser.add_argument("--config", default=None,
                         help="preset name (default, paper) or a JSON file of config fields "
@@ -51,8 +54,8 @@ def _overrides(args) -> dict:
 
 def run(args) -> int:
     from vobench.data import open_dataset
-    from vobench.errors import DataError
-    from vobench.learning.trainer import train
+    from vobench.errors import ConfigError, DataError
+    from vobench.methods import get_method
 
     dataset = open_dataset(args.data)
     train_seqs = list(dataset.sequences(args.train_split))
@@ -63,10 +66,12 @@ def run(args) -> int:
     val_seqs = list(dataset.sequences(args.val_split)) if args.val_split else []
     config_name = Path(args.config).stem if args.config else "default"
     out = Path(args.out or Path("runs") / f"{args.method}-{config_name}")
-    result = train(args.method, train_seqs, val_seqs, out, config=args.config, overrides=_overrides(args) or None,
-                   resume=args.resume, workers=args.workers, device=args.device, max_steps=args.max_steps,
-                   progress=not args.no_progress, data_source=str(args.data))
-    if not args.no_progress and result.best_metric is not None:
-        print(f"vobench train: {args.method} {result.epochs_done} epoch(s), best {result.best_metric:.4f} "
-              f"(epoch {result.best_epoch}) -> {result.best_checkpoint}")
+    spec = get_method(args.method)
+    fit = spec.load_fit()
+    if fit is None:
+        raise ConfigError(f"method {args.method} has nothing to train or tune")
+    out_info = fit(train_seqs, val_seqs, out, config=args.config, overrides=_overrides(args) or None,
+                   resume=args.resume, checkpoint=args.checkpoint, progress=not args.no_progress,
+                   workers=args.workers, device=args.device, max_steps=args.max_steps, data_source=str(args.data))
+    print(f"vobench train: {args.method} -> " + ", ".join(f"{k} {v}" for k, v in out_info.items() if k in ("checkpoint", "config")))
     return 0

@@ -141,3 +141,21 @@ def train_two_stage(train_sequences, val_sequences, out_dir, config=None, overri
                               "arms_checkpoint": str(first.best_checkpoint)},
                    resume=resume, **train_kwargs)
     return first, second
+
+
+def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
+        progress=True, **train_kwargs) -> dict:
+    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): both training stages.
+
+    Returns ``{"checkpoint": out_dir/fusion/best.pt, ...}`` (the stage-2 checkpoint ``vobench run``
+    takes); raises :class:`vobench.errors.ConfigError` when ``max_steps`` stopped stage 1 early.
+    """
+    from vobench.errors import ConfigError
+
+    first, second = train_two_stage(train_sequences, val_sequences, out_dir, config=config, overrides=overrides,
+                                    resume=resume, progress=progress, **train_kwargs)
+    if second is None:
+        raise ConfigError(f"{out_dir}: stage 1 stopped early (max_steps); rerun with --resume to finish both stages")
+    return {"checkpoint": str(second.best_checkpoint), "arms_checkpoint": str(first.best_checkpoint),
+            "epochs": [first.epochs_done, second.epochs_done],
+            "best_metric": [first.best_metric, second.best_metric]}
