@@ -284,7 +284,7 @@ def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, chec
     seconds = time.perf_counter() - tick
     return MethodResult(est, "complete", "", len(stream), len(est),
                         {"camera": stream.channel, "checkpoint": os.fspath(checkpoint), "config": saved.name,
-                         "ms_per_frame": 1000.0 * seconds / max(len(stream), 1)})
+                         "ms_per_frame": 1000.0 * seconds / max(len(stream), 1)}, reference_camera=stream.channel)
 
 
 def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,

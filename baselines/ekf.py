@@ -51,7 +51,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from vobench import geometry
-from vobench.errors import ConfigError, DataError
+from vobench.errors import ConfigError, DataError, GeometryError, MetricError, TrajectoryError
 from vobench.trajectory import Trajectory
 
 __all__ = [
@@ -424,10 +424,24 @@ def rpe_per_frame(estimated_relative, true_relative):
         estimated_relative, true_relative: ``(T, 4, 4)`` motions ``T_(t-1)<-t``.
 
     Returns:
-        ``(translation error (T,) m, rotation error (T,) rad)`` of ``inv(true) @ estimated``.
+        ``(translation error (T,) m, rotation error (T,) rad)`` of ``inv(true) @ estimated``,
+        computed by :func:`vobench.evaluate.relative_errors` on the chained trajectories.
+
+    Raises:
+        MetricError: different step counts, or motions that are not SE(3).
     """
-    err = geometry.compose(geometry.inverse(true_relative), estimated_relative)
-    return np.linalg.norm(err[:, :3, 3], axis=1), geometry.rotation_angle(err[:, :3, :3])
+    from vobench.evaluate import relative_errors
+
+    try:
+        est = Trajectory.from_relative(estimated_relative)
+        ref = Trajectory.from_relative(true_relative)
+        n = len(ref)
+        pairs = np.c_[0:n - 1, 1:n]
+        trans, _ = relative_errors(ref, est, pairs, "trans_part")
+        rot, _ = relative_errors(ref, est, pairs, "angle_rad")
+    except (ValueError, TrajectoryError, GeometryError) as exc:
+        raise MetricError(f"rpe_per_frame: {exc}") from exc
+    return trans, rot
 
 
 # ====================================================================== the filter
@@ -802,8 +816,8 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
 
     The EKF consumes MC-Fusion's per-camera MDN outputs; until MC-Fusion inference is wired here,
     they must be passed as ``measurements``. ``camera`` restricts the fusion to one channel
-    (a single-camera EKF). The trajectory starts at the ground-truth pose nearest to the first
-    measurement time when the sequence has ground truth (RPE does not depend on the start).
+    (a single-camera EKF). The trajectory starts at the identity, like DeepVO's and MC-Fusion's:
+    a method never reads ground truth (RPE does not depend on the start; APE aligns first).
 
     Returns:
         :class:`vobench.methods.MethodResult` whose ``info`` holds the per-camera
@@ -825,12 +839,8 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
     if camera is not None:
         measurements = measurements.select([camera])
     result = fuse(measurements, config)
-    start = None
-    gt = getattr(sequence, "groundtruth", None) if sequence is not None else None
-    if gt is not None and gt.timestamps is not None and len(gt):
-        start = gt.poses[int(np.argmin(np.abs(gt.timestamps - measurements.timestamps[0])))]
     name = f"ekf:{getattr(sequence, 'name', measurements.name)}"
-    return MethodResult(result.trajectory(start=start, name=name), "complete",
+    return MethodResult(result.trajectory(name=name), "complete",
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
                         info={"counts": result.counts(), "config": config.to_dict(),
                               "channels": list(measurements.channels)})

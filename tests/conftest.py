@@ -58,3 +58,22 @@ def shared_data() -> Path:
     if not SHARED_DATA.is_dir():
         pytest.skip(f"shared data folder {SHARED_DATA} is absent")
     return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def tiny_benchmark(tmp_path_factory):
+    """A whole `vobench benchmark` on a tiny synthetic set (every method, trained for one epoch).
+
+    Returns the :class:`vobench.benchmark.BenchmarkConfig` it ran with (``.data``, ``.results``,
+    ``.runs``) and its stage record. Shared by the pipeline and notebook tests.
+    """
+    from vobench.benchmark import BenchmarkConfig, run_benchmark
+
+    root = tmp_path_factory.mktemp("tiny_benchmark")
+    small = {"image_size": [32, 96], "epochs": 1}
+    config = BenchmarkConfig(
+        data=root / "data", results=root / "results", runs=root / "runs",
+        synth={"scenes": 6, "frames": 18, "size": (32, 96), "seed": 1},
+        train_overrides={"deepvo": small, "mcfusion": {**small, "epochs_fusion": 1}}, workers=2)
+    record = run_benchmark(config, progress=False, log=lambda *_: None)
+    return config, record

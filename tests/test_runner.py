@@ -95,6 +95,7 @@ def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
         rpe.process_data((copy.deepcopy(ref), copy.deepcopy(est)))
         for stat in ("rmse", "mean", "median", "std", "min", "max", "sse"):
             assert m["rpe"][stat] == pytest.approx(rpe.get_statistic(metrics.StatisticsType(stat)), rel=1e-9, abs=1e-12)
+        est.align_origin(ref)  # methods without Sim(3): APE after evo's --align_origin
         ape = metrics.APE(metrics.PoseRelation.translation_part)
         ape.process_data((ref, est))
         assert m["ape"]["rmse"] == pytest.approx(ape.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
@@ -120,9 +121,10 @@ def test_failures_are_isolated(dataset, noisy_method, tmp_path):
     raised = read_status(out / "noisy" / "scene-0103")
     assert "deliberate failure" in raised["reason"]
     assert "Traceback" in (out / "noisy" / "scene-0103" / "error.log").read_text()
-    # failed sequences are retried on a rerun; finished ones are skipped
-    summary = run_method(noisy_method, dataset, out, split=None, progress=False)
-    assert summary.skipped == 1 and summary.counts == {"complete": 2, "NR": 1}
+    # failed sequences are retried on a rerun (and fail again here); finished ones are skipped
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2,
+                         config={"crash_on": "scene-0061", "raise_on": "scene-0103"})
+    assert summary.skipped == 1 and summary.counts == {"failed": 2, "NR": 1}
 
 
 def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
@@ -144,7 +146,7 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
     finished = [p.parent.name for p in out_killed.glob("noisy/*/status.json")]
     assert 1 <= len(finished) < 3
     assert not list(out_killed.rglob("*.tmp"))  # atomic writes: no half-written result left behind
-    resumed = run_method(noisy_method, dataset, out_killed, split=None, progress=False)
+    resumed = run_method(noisy_method, dataset, out_killed, split=None, progress=False, config={"delay": 1.5})
     assert resumed.skipped == len(finished)
     run_method(noisy_method, dataset, out_clean, split=None, progress=False)
     a = tables.format_table(tables.summarise(out_killed), "csv")
@@ -164,3 +166,20 @@ def test_cli_run_and_errors(dataset, tmp_path, capsys):
     assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--out", str(out),
                  "--only", "scene-9999"]) == 2
     assert "scene-9999" in capsys.readouterr().err
+    # a sequence outside the requested split is refused, not silently scored as "test"
+    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--out", str(out), "--split", "test",
+                 "--only", "scene-0061"]) == 2
+    assert "not in split" in capsys.readouterr().err
+
+
+def test_results_of_another_config_are_redone(dataset, noisy_method, tmp_path):
+    out = tmp_path / "results"
+    run_method(noisy_method, dataset, out, split=None, progress=False)
+    before = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
+    again = run_method(noisy_method, dataset, out, split=None, progress=False)
+    assert again.skipped == 3
+    changed = run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2})
+    assert changed.skipped == 0
+    after = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
+    assert after > before
+    assert read_status(out / "noisy" / "scene-0061")["config_sha256"] != ""

@@ -157,6 +157,14 @@ def write_tables(results) -> list:
             if len(per):
                 written.append(formats.atomic_write_text(out / f"table1_cameras_{cond}.md",
                                                          tables.format_table(per, "md")))
+    from vobench.mcfusion.calibration import calibration_frame, summarise_calibration
+
+    frame = calibration_frame(results)
+    if len(frame):
+        for by, name in ((("camera",), "calibration"), (("condition", "camera"), "calibration_by_condition")):
+            table = summarise_calibration(frame, by=by)
+            written.append(formats.atomic_write_text(out / f"{name}.md", tables.frame_to_markdown(table)))
+            written.append(formats.atomic_write_text(out / f"{name}.csv", table.to_csv(index=False, float_format="%.6g")))
     return written
 
 

@@ -31,6 +31,8 @@ class MethodResult:
             monocular methods up to scale (the evaluator aligns with Sim(3)). None when NR/failed.
         status: one of :data:`STATUSES`.
         reason: why NR/failed (empty when complete).
+        reference_camera: the camera whose frame times the estimate is at (its ego poses are the
+            ground truth); None: the ``camera`` the method was asked for, else the default camera.
         frames_total: frames of the sequence the method was given.
         frames_tracked: frames with an estimate.
         info: method-specific numbers (re-initialisations, inliers, ...), JSON-serialisable.
@@ -45,6 +47,7 @@ class MethodResult:
     frames_tracked: int = 0
     info: dict = field(default_factory=dict)
     camera_estimates: dict = field(default_factory=dict)
+    reference_camera: str | None = None
 
     def __post_init__(self):
         if self.status not in STATUSES:
@@ -70,6 +73,8 @@ class MethodSpec:
     fit_function: str | None = None
     #: a method whose fitted checkpoint this one consumes as its ``checkpoint`` (EKF: MC-Fusion)
     depends_on: str | None = None
+    #: the checkpoint stores the method's config (learned methods): run with it unless asked otherwise
+    config_in_checkpoint: bool = False
 
     def load(self):
         """Import the method module: returns ``(config_class, run_function)``."""
@@ -95,12 +100,12 @@ REGISTRY: dict[str, MethodSpec] = {
     ),
     "deepvo": MethodSpec(
         "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
-        fit_function="baselines.deepvo:fit",
+        fit_function="baselines.deepvo:fit", config_in_checkpoint=True,
         description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
     ),
     "mcfusion": MethodSpec(
         "mcfusion", "vobench.mcfusion", "McFusionConfig", alignment="none", needs_checkpoint=True,
-        fit_function="vobench.mcfusion.method:fit",
+        fit_function="vobench.mcfusion.method:fit", config_in_checkpoint=True,
         description="MC-Fusion: per-camera CNN + BiLSTM + MDN arms fused by a neural module (six cameras); "
                     "two-stage training (vobench.mcfusion.train_two_stage)",
     ),

@@ -13,7 +13,8 @@ from vobench import formats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
 
-__all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes", "plot_all"]
+__all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
+           "plot_calibration", "plot_all"]
 
 
 def _plt():
@@ -119,6 +120,32 @@ def plot_condition_boxes(results_dir, out_path):
     return _save(fig, out_path)
 
 
+def plot_calibration(results_dir, out_path, method: str = "mcfusion"):
+    """Per camera: empirical coverage of the moment-matched Gaussian's 1-sigma / 2-sigma intervals
+    (mean over the 6 dimensions) and of the 6-D Mahalanobis regions, against the nominal levels."""
+    from vobench.mcfusion.calibration import P_1SIGMA, P_2SIGMA, calibration_frame, summarise_calibration
+
+    plt = _plt()
+    frame = calibration_frame(results_dir, method)
+    if frame.empty:
+        raise DataError(f"{results_dir}: no {method} calibration figures (run `vobench run --method {method}`)")
+    table = summarise_calibration(frame, by=("camera",))
+    x = np.arange(len(table))
+    fig, ax = plt.subplots(figsize=(9, 4))
+    for k, (col, label) in enumerate((("coverage_1sigma", "1σ per dim"), ("coverage_2sigma", "2σ per dim"),
+                                      ("mahalanobis_1sigma", "1σ 6-D"), ("mahalanobis_2sigma", "2σ 6-D"))):
+        ax.bar(x + (k - 1.5) * 0.2, table[col], width=0.2, label=label)
+    ax.axhline(P_1SIGMA, color="k", ls="--", lw=1)
+    ax.axhline(P_2SIGMA, color="k", ls=":", lw=1)
+    ax.set_xticks(x, [c.replace("CAM_", "") for c in table["camera"]], rotation=20)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("empirical coverage")
+    ax.set_title(f"{method}: calibration of each camera's MDN (dashed/dotted: nominal 68.3 % / 95.4 %)")
+    ax.legend(fontsize=8, ncol=4)
+    ax.grid(alpha=0.3, axis="y")
+    return _save(fig, out_path)
+
+
 def _save(fig, out_path):
     plt = _plt()
     out_path = Path(out_path)
@@ -159,4 +186,6 @@ def plot_all(results_dir, out_dir, data=None, sequences=None) -> list:
         written += plot_trajectories(results_dir, name, out_dir / f"trajectory_{name}", image)
         written += plot_error_over_time(results_dir, name, out_dir / f"error_{name}")
     written += plot_condition_boxes(results_dir, out_dir / "rpe_by_condition")
+    if list(results_dir.glob("mcfusion/*/status.json")):
+        written += plot_calibration(results_dir, out_dir / "calibration_mcfusion")
     return written

@@ -11,18 +11,21 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
                                               (written last: its presence marks the sequence finished)
 
-Each sequence runs in its own (spawned) worker process, so a crash (even a segfault) of one sequence
+Each sequence runs in its own worker process (a fresh interpreter), so a crash (even a segfault) of one sequence
 is recorded as ``failed`` and cannot kill the run. Sequences whose ``status.json`` says
-``complete`` or ``NR`` are skipped on a rerun unless ``rerun=True``; ``failed`` ones are retried.
+``complete`` or ``NR`` *and* records the same config and checkpoint hashes are skipped on a rerun
+unless ``rerun=True``; ``failed`` ones, and results of another config or checkpoint, are redone.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import inspect
 import json
-import multiprocessing as mp
 import os
+import pickle
+import subprocess
 import sys
 import time
 import traceback
@@ -72,8 +75,14 @@ class RunSummary:
 
 
 def resolve_config(spec: MethodSpec, config=None):
-    """A method's config from ``None`` (its default), a preset name, a JSON file path or a dict."""
+    """A method's config from ``None`` (its default), a preset name, a JSON file path or a dict.
+
+    For methods that run a checkpoint, ``None`` stays None: they use the config stored in the
+    checkpoint (a default config could contradict a checkpoint trained with another preset).
+    """
     config_class, _ = spec.load()
+    if config is None and spec.config_in_checkpoint:
+        return None
     if config is None or (isinstance(config, str) and config == "default"):
         return config_class()
     if dataclasses.is_dataclass(config):
@@ -129,16 +138,20 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
                             align=alignment, t_max_diff=_STAMP_TOLERANCE)
     rpe_rot = evaluate.evaluate(gt, est, metric="rpe", relation="angle_deg", delta=1, unit="frames",
                                 align=alignment, t_max_diff=_STAMP_TOLERANCE)
-    ape = evaluate.evaluate(gt, est, metric="ape", relation="trans_part", align=alignment,
+    # A method without alignment starts at its own origin (identity): APE compares it after
+    # evo's --align_origin (first poses coincide); monocular methods keep their Sim(3).
+    ape_alignment = "origin" if alignment == "none" else alignment
+    ape = evaluate.evaluate(gt, est, metric="ape", relation="trans_part", align=ape_alignment,
                             t_max_diff=_STAMP_TOLERANCE)
     metrics["rpe"] = {**_stats(rpe), "errors": rpe.errors.tolist(), "unit": "m",
                       "definition": "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"}
     metrics["rpe_rot"] = {**_stats(rpe_rot), "errors": rpe_rot.errors.tolist(), "unit": "deg",
                           "definition": "RPE rotation angle, delta 1 frame"}
     metrics["ape"] = {**_stats(ape), "errors": ape.errors.tolist(), "unit": "m",
-                      "definition": f"APE translation part after {alignment} alignment"}
+                      "alignment": ape_alignment,
+                      "definition": f"APE translation part after {ape_alignment} alignment"}
     try:
-        kitti = evaluate.evaluate(gt, est, metric="kitti", align=alignment, t_max_diff=_STAMP_TOLERANCE)
+        kitti = evaluate.evaluate(gt, est, metric="kitti", align=ape_alignment, t_max_diff=_STAMP_TOLERANCE)
         metrics["kitti"] = {k: float(v) for k, v in kitti.stats.items()}
     except VobenchError as exc:  # path shorter than the shortest KITTI segment
         metrics["kitti"] = {"unavailable": str(exc)}
@@ -157,6 +170,11 @@ def read_status(seq_dir) -> dict | None:
         return None
 
 
+def _config_dict(cfg) -> dict:
+    to_dict = getattr(cfg, "to_dict", None)
+    return to_dict() if callable(to_dict) else json.loads(json.dumps(dataclasses.asdict(cfg), default=_json_default))
+
+
 def _write_json(path, obj) -> None:
     formats.atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
 
@@ -171,21 +189,26 @@ def _json_default(obj):
     raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
 
 
-def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, checkpoint=None) -> dict:
+def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, checkpoint=None,
+                     provenance: dict | None = None) -> dict:
     """Run ``spec`` on one sequence and write its folder; returns the status record.
 
     Exceptions inside the method are caught and recorded as ``failed`` (with the traceback in
-    ``error.log``); the status file is written last.
+    ``error.log``); the status file is written last. ``provenance`` (config and checkpoint
+    hashes) is stored in the status so a rerun can tell whether the result is still current.
     """
     seq_dir = Path(seq_dir)
     seq_dir.mkdir(parents=True, exist_ok=True)
-    for stale in ("status.json", "metrics.json", "error.log"):
-        (seq_dir / stale).unlink(missing_ok=True)
+    # the status goes first (the folder is unfinished from here on), then every earlier output
+    (seq_dir / "status.json").unlink(missing_ok=True)
+    for stale in [*seq_dir.glob("*.tum"), *seq_dir.glob("*.npz"), seq_dir / "metrics.json", seq_dir / "error.log"]:
+        stale.unlink(missing_ok=True)
     stream_name = camera or sequence.default_camera
     status = {
         "method": spec.name, "sequence": sequence.name, "dataset": sequence.dataset,
         "condition": sequence.condition, "description": sequence.description,
         "flags": dict(sequence.flags), "camera": stream_name, "alignment": spec.alignment,
+        **(provenance or {}),
     }
     start = time.perf_counter()
     try:
@@ -206,7 +229,8 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
             formats.write_tum(seq_dir / "estimate.tum", result.estimate)
             for channel, traj in (result.camera_estimates or {}).items():
                 formats.write_tum(seq_dir / f"estimate_{channel}.tum", traj)
-            gt_stream = sequence.camera(stream_name)
+            status["reference_camera"] = result.reference_camera or stream_name
+            gt_stream = sequence.camera(status["reference_camera"])
             groundtruth = gt_stream.ego_poses
             if groundtruth is None or len(groundtruth) == 0:
                 status["metrics"] = "no ground truth"
@@ -229,22 +253,40 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
     return status
 
 
-def _child(spec, config, dataset_root, name, seq_dir, camera, checkpoint, parent_path):
-    import sys
+def _write_failed(seq_dir, record: dict, reason: str, log: str | None = None) -> dict:
+    seq_dir = Path(seq_dir)
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    if log:
+        formats.atomic_write_text(seq_dir / "error.log", log)
+    status = {**record, "status": "failed", "reason": reason, "runtime_s": None}
+    _write_json(seq_dir / "status.json", status)
+    return status
 
-    sys.path[:0] = [p for p in parent_path if p not in sys.path]  # e.g. a plugin method's folder
-    from vobench.data import open_dataset
 
-    try:
-        sequence = open_dataset(dataset_root).sequence(name)
-    except Exception as exc:  # noqa: BLE001
-        Path(seq_dir).mkdir(parents=True, exist_ok=True)
-        formats.atomic_write_text(Path(seq_dir) / "error.log", traceback.format_exc())
-        _write_json(Path(seq_dir) / "status.json", {
-            "method": spec.name, "sequence": name, "status": "failed",
-            "reason": f"{type(exc).__name__}: {exc}", "runtime_s": 0.0})
-        return
-    process_sequence(spec, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint)
+def _worker_main(job_path) -> int:
+    """Entry point of one sequence's worker process: ``python -m vobench.runner JOB``.
+
+    The job file holds the parent's ``sys.path`` (so plug-in methods import) and then the pickled
+    ``(spec, config, sequence, seq_dir, camera, checkpoint, provenance)``.
+    """
+    with open(job_path, "rb") as fh:
+        sys.path[:0] = [p for p in pickle.load(fh) if p not in sys.path]
+        spec, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(fh)
+    process_sequence(spec, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance)
+    return 0
+
+
+def _launch(job: tuple, seq_dir: Path, threads: int) -> subprocess.Popen:
+    # A fresh interpreter per sequence (not fork: a parent that already ran torch, e.g. the
+    # benchmark after training, would hand a forked child an OpenMP pool that deadlocks; not
+    # multiprocessing's spawn: it re-runs the caller's __main__ script in every child).
+    seq_dir.mkdir(parents=True, exist_ok=True)
+    job_path = seq_dir / ".job.pkl"
+    with open(job_path, "wb") as fh:
+        pickle.dump(list(sys.path), fh)
+        pickle.dump(job, fh)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    return subprocess.Popen([sys.executable, "-m", "vobench.runner", str(job_path)], env=env)
 
 
 def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
@@ -281,14 +323,20 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         unknown = sorted(set(only) - set(dataset.sequence_names(None)))
         if unknown:
             raise DataError(f"{data}: no sequence named {', '.join(unknown)}")
-        names = [n for n in names if n in set(only)] or list(only)
+        outside = sorted(set(only) - set(names))
+        if outside and split is not None:
+            raise DataError(f"{data}: {', '.join(outside)} not in split {split!r} (use --split all)")
+        names = [n for n in names if n in set(only)]
     if not names:
         raise DataError(f"{data}: no sequences in split {split!r}")
     method_dir = Path(out_dir) / method
     method_dir.mkdir(parents=True, exist_ok=True)
     seed = getattr(cfg, "seed", None)
+    config_dict = None if cfg is None else _config_dict(cfg)
+    provenance = {"config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True, default=str).encode()).hexdigest(),
+                  "checkpoint_sha256": file_sha256(checkpoint)}
     _write_json(method_dir / "run.json", run_record(
-        method=method, config=dataclasses.asdict(cfg), seed=seed, data=str(Path(data).resolve()),
+        method=method, config=config_dict, seed=seed, data=str(Path(data).resolve()),
         dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
         checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
         sequences=names,
@@ -297,44 +345,56 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
     todo = []
     for name in names:
         st = read_status(method_dir / name)
-        if st and st.get("status") in FINISHED and not rerun:
+        current = st is not None and all(st.get(k) == v for k, v in provenance.items())
+        if st and st.get("status") in FINISHED and current and not rerun:
             summary.skipped += 1
             summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
         else:
             todo.append(name)
     start = time.perf_counter()
-    # spawn, not fork: a parent that already ran torch (e.g. `vobench benchmark` after training)
-    # would hand its OpenMP thread pool to a forked child in a state that deadlocks.
-    ctx = mp.get_context("spawn")
     running: dict = {}
+    threads = max(1, (os.cpu_count() or 1) // max(1, int(workers)))
     bar = tqdm(total=len(todo), desc=f"vobench run {method}", unit="seq", disable=not progress)
     pending = list(todo)
+
+    def finished(name, st):
+        summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
+        bar.update(1)
+        bar.set_postfix_str(f"{name}: {st['status']}")
+
     try:
         while pending or running:
             while pending and len(running) < max(1, int(workers)):
                 name = pending.pop(0)
-                proc = ctx.Process(target=_child, name=f"vobench-{method}-{name}",
-                                   args=(spec, cfg, str(data), name, str(method_dir / name), camera, checkpoint,
-                                         list(sys.path)))
-                proc.start()
-                running[name] = proc
-            time.sleep(0.02)
-            for name, proc in list(running.items()):
-                if proc.is_alive():
+                seq_dir = method_dir / name
+                record = {"method": method, "sequence": name, "condition": "unknown", **provenance}
+                try:
+                    sequence = dataset.sequence(name)
+                except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run
+                    finished(name, _write_failed(seq_dir, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
                     continue
-                proc.join()
+                job = (spec, cfg, sequence, str(seq_dir), camera, checkpoint, provenance)
+                running[name] = (_launch(job, seq_dir, threads), record)
+            time.sleep(0.02)
+            for name, (proc, record) in list(running.items()):
+                if proc.poll() is None:
+                    continue
                 del running[name]
+                (method_dir / name / ".job.pkl").unlink(missing_ok=True)
                 st = read_status(method_dir / name)
                 if st is None:  # the worker died without writing its status (crash, OOM kill)
-                    st = {"method": method, "sequence": name, "status": "failed",
-                          "reason": f"worker process died (exit code {proc.exitcode})", "runtime_s": None}
-                    _write_json(method_dir / name / "status.json", st)
-                summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
-                bar.update(1)
-                bar.set_postfix_str(f"{name}: {st['status']}")
+                    st = _write_failed(method_dir / name, {**record, "condition": getattr(
+                        dataset.sequence(name), "condition", "unknown")},
+                        f"worker process died (exit code {proc.returncode})")
+                finished(name, st)
     finally:
-        for proc in running.values():
+        for proc, _ in running.values():
             proc.kill()
+            proc.wait()
         bar.close()
     summary.seconds = time.perf_counter() - start
     return summary
+
+
+if __name__ == "__main__":  # pragma: no cover - the worker entry point, exercised by every run
+    sys.exit(_worker_main(sys.argv[1]))

@@ -35,6 +35,7 @@ __all__ = [
     "format_table",
     "SCALE_NOTES",
     "alignments_of",
+    "frame_to_markdown",
 ]
 
 METRICS = ("rpe", "ape", "kitti")
@@ -64,20 +65,17 @@ def load_results(results_dir) -> pd.DataFrame:
     rows = []
     for status_path in sorted(root.glob("*/*/status.json")):
         seq_dir = status_path.parent
-        try:
-            status = json.loads(status_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DataError(f"{status_path}: corrupt status file ({exc.msg})") from None
+        status = _read_json(status_path, "status")
         base = {
             "method": status.get("method", seq_dir.parent.name),
             "sequence": status.get("sequence", seq_dir.name),
-            "condition": status.get("condition", "day"),
+            "condition": status.get("condition") or "unknown",
             "status": status.get("status", "failed"),
             "alignment": status.get("alignment", "none"),
         }
         metrics = {}
         if base["status"] == "complete" and (seq_dir / "metrics.json").is_file():
-            metrics = json.loads((seq_dir / "metrics.json").read_text())
+            metrics = _read_json(seq_dir / "metrics.json", "metrics")
         elif base["status"] == "complete":
             base["status"] = "no ground truth"
         rows.append({**base, "camera": "", **_flatten(metrics)})
@@ -85,6 +83,13 @@ def load_results(results_dir) -> pd.DataFrame:
             rows.append({**base, "camera": channel, **_flatten(cam_metrics)})
     columns = ["method", "sequence", "condition", "camera", "status", "alignment"]
     return pd.DataFrame(rows, columns=None if rows else columns)
+
+
+def _read_json(path: Path, what: str) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: corrupt {what} file ({exc.msg} at line {exc.lineno}); rerun that sequence") from None
 
 
 def _flatten(metrics: dict) -> dict:
@@ -99,6 +104,8 @@ def _flatten(metrics: dict) -> dict:
     for k in ("t_rel", "r_rel"):
         if k in kitti:
             out[f"kitti_{k}"] = kitti[k]
+    if "unavailable" in kitti:
+        out["kitti_unavailable"] = True
     return out
 
 
@@ -112,7 +119,9 @@ def _cell(group: pd.DataFrame, metric: str, aggregate: str) -> dict:
     done = done.dropna(subset=have) if have else done.iloc[0:0]
     out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum())}
     if len(done) == 0:
-        return {**out, **{k: np.nan for k in _STAT_KEYS}}
+        # complete sequences without a value: the metric is undefined there (KITTI: path < 100 m)
+        n_undefined = int((group["status"] == "complete").sum())
+        return {**out, **{k: np.nan for k in _STAT_KEYS}, "n_undefined": n_undefined}
     if metric == "kitti":
         # t_rel (%) and r_rel (deg/100 m) averaged over sequences; reported in the rmse/max columns
         return {**out, "rmse": float(done["kitti_t_rel"].mean()), "max": float(done["kitti_r_rel"].mean()),
@@ -168,10 +177,12 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
             for cam in [*cameras, ""]:
                 group = mdf[mdf["camera"] == cam]
                 rows.append({"method": method, "condition": split, "camera": cam, **_cell(group, metric, aggregate)})
-    return pd.DataFrame(rows, columns=CSV_COLUMNS)
+    return pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0})
 
 
 def _fmt_cell(row, metric: str) -> str:
+    if row["n_sequences"] == 0 and row.get("n_undefined", 0):
+        return "n/a (path < 100 m)" if metric == "kitti" else "n/a"
     if row["n_sequences"] == 0:
         return f"NR ({row['n_nr']})" if row["n_nr"] else "NR"
     if metric == "kitti":
@@ -202,7 +213,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
         wide = wide.reindex(summary["method"].drop_duplicates())
         wide = wide[[c for c in (*CONDITIONS, "all") if c in wide.columns]]
     wide = wide.fillna("–")
-    unit = {"rpe": "RPE translation (m per frame, delta 1 frame)", "ape": "APE translation (m)",
+    unit = {"rpe": "RPE translation (m per frame, delta 1 frame)",
+            "ape": "APE translation (m; methods without Sim(3) are compared after aligning their first pose, evo's --align_origin)",
             "kitti": "KITTI t_rel (%) / r_rel (deg/100 m)"}[metric]
     head = "RMSE / Max / Mean±std" if metric != "kitti" else "t_rel / r_rel"
     notes = [f"{unit}; cells: {head}."]
@@ -234,3 +246,14 @@ def alignments_of(results_dir) -> dict:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def frame_to_markdown(frame: pd.DataFrame, digits: int = 3) -> str:
+    """A plain Markdown table of a DataFrame (floats with ``digits`` decimals)."""
+    def cell(v):
+        return f"{v:.{digits}f}" if isinstance(v, (float, np.floating)) else str(v)
+
+    cols = list(frame.columns)
+    lines = ["| " + " | ".join(map(str, cols)) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join(lines) + "\n"

@@ -10,7 +10,7 @@ from scipy.stats import chi2
 
 from baselines import ekf
 from vobench import geometry
-from vobench.errors import ConfigError, DataError
+from vobench.errors import ConfigError, DataError, MetricError
 
 P0 = np.array([1.0, 0.25, 0.25, 0.01, 0.01, 0.04])
 MEAN0 = np.array([8.0, 0.0, 0.0, 0.0, 0.0, 0.02])
@@ -302,3 +302,31 @@ def test_run_sequence_needs_measurements():
     assert list(single.info["counts"]) == ["CAM_1"]
     with pytest.raises(ConfigError, match="no camera 'CAM_9'"):
         ekf.run_sequence(None, ekf.EkfConfig(), camera="CAM_9", measurements=m)
+
+
+def test_run_sequence_starts_at_identity_without_reading_ground_truth():
+    class Sequence:  # a sequence whose ground truth must stay unread by a method
+        name = "seq"
+
+        @property
+        def groundtruth(self):
+            raise AssertionError("run_sequence read the ground truth")
+
+    m, _, _ = _stream(31, 40)
+    result = ekf.run_sequence(Sequence(), ekf.EkfConfig(), measurements=m)
+    np.testing.assert_array_equal(result.estimate.poses[0], np.eye(4))
+    np.testing.assert_allclose(result.estimate.poses, ekf.fuse(m).trajectory().poses, rtol=0, atol=0)
+    assert result.estimate.name == "ekf:seq"
+
+
+def test_rpe_per_frame_equals_direct_composition():
+    m, poses, _ = _stream(32, 120)
+    rel = geometry.consecutive_relative_poses(poses)
+    est = ekf.fuse(m).relative_poses
+    trans, rot = ekf.rpe_per_frame(est, rel)
+    err = geometry.compose(geometry.inverse(rel), est)  # independent reference: inv(true) @ estimated
+    assert trans.shape == rot.shape == (120,)
+    np.testing.assert_allclose(trans, np.linalg.norm(err[:, :3, 3], axis=1), rtol=0, atol=1e-9)
+    np.testing.assert_allclose(rot, geometry.rotation_angle(err[:, :3, :3]), rtol=0, atol=1e-9)
+    with pytest.raises(MetricError, match="same number of poses"):
+        ekf.rpe_per_frame(est[:-1], rel)

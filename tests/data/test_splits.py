@@ -48,3 +48,25 @@ def test_split_file_validation(tmp_path):
     path.write_text("[1, 2")
     with pytest.raises(DataError, match="not valid JSON"):
         read_split_file(path)
+
+
+def test_split_file_train_val_test_must_be_disjoint(tmp_path):
+    path = tmp_path / "vobench_splits.json"
+    path.write_text(json.dumps({"train": ["a", "b", "c"], "val": ["b"], "test": ["c", "d"],
+                                "night_test": ["a"]}))  # other splits may share scenes
+    with pytest.raises(DataError) as info:
+        read_split_file(path)
+    msg = str(info.value)
+    assert str(path) in msg and "b (train/val)" in msg and "c (train/test)" in msg
+    assert "a (" not in msg and "d (" not in msg
+
+
+def test_dataset_merged_splits_must_be_disjoint(tmp_path):
+    from nuscenes_fixture import build_mini_nuscenes
+
+    from vobench.data import open_dataset
+
+    # the file overrides only "train"; the official "val" list (holding scene-0103) still applies
+    build_mini_nuscenes(tmp_path, version="v1.0-synth", splits={"train": ["scene-0061", "scene-0103"]})
+    with pytest.raises(DataError, match=r"vobench_splits.json: 1 scene\(s\).*scene-0103 \(train/val\)"):
+        open_dataset(tmp_path)

@@ -65,6 +65,30 @@ def test_existing_run_and_incompatible_resume(tiny_sequences, tiny_config, tmp_p
     assert more.epochs_done == 2
 
 
+def test_training_on_the_test_split_is_refused(tiny_sequences, tiny_config, tmp_path):
+    from dataclasses import replace
+
+    on_test = replace(tiny_sequences[1], split="test")
+    with pytest.raises(ConfigError, match=f"training sequence\\(s\\) {on_test.name} belong to the test split"):
+        train("deepvo", [tiny_sequences[0], on_test], [], tmp_path / "run", config=tiny_config(epochs=1),
+              progress=False)
+    assert not (tmp_path / "run").exists()
+    # validating on a test sequence stays the caller's choice
+    result = train("deepvo", tiny_sequences[:1], [on_test], tmp_path / "run", config=tiny_config(epochs=1),
+                   progress=False)
+    assert result.epochs_done == 1 and "val_rpe_trans_rmse" in result.history[0]
+
+
+def test_resume_without_config_checks_the_overrides(tiny_sequences, tiny_config, tmp_path):
+    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
+    with pytest.raises(CheckpointError, match=r"lstm_hidden \(saved 32, requested 64\)"):
+        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"lstm_hidden": 64},
+              resume=True, progress=False)
+    more = train("deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"epochs": 2},
+                 resume=True, progress=False)
+    assert more.epochs_done == 2
+
+
 def test_checkpoint_of_another_method_is_refused(tiny_sequences, tiny_config, tmp_path):
     train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
     blob = torch.load(tmp_path / "run" / "last.pt", weights_only=True)

@@ -226,3 +226,35 @@ def test_lens_drops_change_only_their_neighbourhood():
     far = np.hypot(xx - 40.0, yy - 20.0) > 1.2 * 8.0
     assert np.array_equal(out[far], img[far])  # the rest of the image is untouched
     assert np.abs(out[~far] - img[~far]).mean() > 0.05  # the drop refracts what is behind it
+
+
+def test_manifest_is_written_last(tmp_path, monkeypatch):
+    from vobench.synth import writer
+
+    written = []
+    for name in ("atomic_write_bytes", "atomic_write_text"):
+        real = getattr(writer, name)
+        monkeypatch.setattr(writer, name, lambda path, data, _real=real: written.append(Path(path)) or _real(path, data))
+    root = generate(tmp_path / "ds", scenes=1, frames=4, size=(32, 96), progress=False)
+    assert written[-1] == root / "vobench_synth.json"
+    assert any(p.suffix == ".jpg" for p in written)  # images went through the atomic writer too
+    assert {p.name for p in written[:-1]} >= {f"{t}.json" for t in writer.TABLES}
+    assert written.count(root / "vobench_synth.json") == 1
+
+
+def test_partial_output_is_rendered_again(tiny, tmp_path):
+    import shutil
+
+    root = tmp_path / "ds"
+    shutil.copytree(tiny, root)
+    (root / "vobench_synth.json").unlink()  # a render killed before its manifest
+    stray = root / "samples" / "CAM_FRONT" / "left_over.jpg"
+    stray.write_bytes(b"half a jpeg")
+    (root / "v1.0-synth" / "scene.json").write_text("[")
+    assert generate(root, workers=1, progress=False, **TINY) == root
+    assert not stray.exists() and _tree_hash(root) == _tree_hash(tiny)
+    # anything else in the folder still makes it refuse
+    (root / "vobench_synth.json").unlink()
+    (root / "notes.txt").write_text("keep")
+    with pytest.raises(ConfigError, match="not a vobench synthetic dataset"):
+        generate(root, workers=1, progress=False, **TINY)

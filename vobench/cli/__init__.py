@@ -68,6 +68,11 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"vobench {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a file the user named cannot be read or written
+        if args.debug:
+            raise
+        print(f"vobench {args.command}: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"vobench {args.command}: interrupted", file=sys.stderr)
         return 130

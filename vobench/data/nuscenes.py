@@ -60,7 +60,7 @@ import numpy as np
 from vobench import geometry
 from vobench.data.base import CameraStream, Dataset, Sequence, read_image_size
 from vobench.data.conditions import condition_from_description
-from vobench.data.splits import OFFICIAL_SPLITS, official_split_of, read_split_file
+from vobench.data.splits import OFFICIAL_SPLITS, check_disjoint, official_split_of, read_split_file
 from vobench.errors import ConfigError, DataError, GeometryError
 from vobench.trajectory import Trajectory
 
@@ -284,6 +284,12 @@ class NuScenes(Dataset):
         self._load()
         split_path = self.version_dir / SPLIT_FILE
         self.custom_splits = read_split_file(split_path) if split_path.is_file() else {}
+        # A split file may override only some of train/val/test; the official lists fill the
+        # rest, so the merged view (restricted to this version's scenes) must stay disjoint too.
+        present = set(self._scene_index)
+        check_disjoint({split: [n for n in self.custom_splits.get(split, OFFICIAL_SPLITS[split]) if n in present]
+                        for split in ("train", "val", "test")},
+                       where=split_path if self.custom_splits else self.version_dir)
 
     # ------------------------------------------------------------------ indexing
     def _table(self, name):

@@ -26,6 +26,7 @@ __all__ = [
     "official_splits",
     "official_split_of",
     "read_split_file",
+    "check_disjoint",
     "is_static",
     "DEFAULT_MIN_PATH_LENGTH",
 ]
@@ -55,7 +56,8 @@ def read_split_file(path) -> dict:
     """Read a split file (JSON object: split name -> list of names; ``_``-prefixed keys ignored).
 
     Raises:
-        DataError: unreadable JSON, or a value that is not a list of strings (names the key).
+        DataError: unreadable JSON, a value that is not a list of strings (names the key), or a
+            scene listed in more than one of train/val/test (names the scenes).
     """
     path = Path(path)
     try:
@@ -73,7 +75,34 @@ def read_split_file(path) -> dict:
         if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
             raise DataError(f"{path}: split {key!r} must be a list of scene-name strings")
         out[key] = list(names)
+    check_disjoint(out, where=path)
     return out
+
+
+#: Splits that must never share a scene: a scene in two of them would leak into training or scoring.
+DISJOINT_SPLITS = ("train", "val", "test")
+
+
+def check_disjoint(splits: dict, where, names=DISJOINT_SPLITS) -> None:
+    """Raise :class:`DataError` when a scene is listed in more than one of ``names`` (train/val/test).
+
+    Args:
+        splits: split name -> iterable of scene/sequence names; splits not in ``names`` are ignored
+            (e.g. the devkit's ``mini_train`` holds two official val scenes by design).
+        where: the file (or dataset) the splits come from, named in the message.
+
+    Raises:
+        DataError: naming ``where`` and every scene found in more than one split, with its splits.
+    """
+    seen: dict = {}
+    for split in names:
+        for name in dict.fromkeys(splits.get(split, ())):
+            seen.setdefault(name, []).append(split)
+    shared = {name: found for name, found in seen.items() if len(found) > 1}
+    if shared:
+        listed = ", ".join(f"{name} ({'/'.join(found)})" for name, found in sorted(shared.items()))
+        raise DataError(f"{where}: {len(shared)} scene(s) in more than one of "
+                        f"{'/'.join(names)}: {listed}")
 
 
 def is_static(sequence, min_path_length: float = DEFAULT_MIN_PATH_LENGTH) -> bool:

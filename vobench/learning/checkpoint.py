@@ -15,15 +15,15 @@ It is written with ``torch.save`` to a temporary file in the same folder, fsynce
 
 from __future__ import annotations
 
-import os
+import io
 import random
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from vobench.errors import CheckpointError
+from vobench.formats import atomic_write_bytes
 
 __all__ = [
     "FORMAT",
@@ -81,22 +81,10 @@ def save_checkpoint(path, payload: dict) -> Path:
     bad = check_finite_state(payload.get("model", {}))
     if bad is not None:
         raise CheckpointError(f"{path}: not written: model tensor {bad!r} holds NaN/inf")
-    path.parent.mkdir(parents=True, exist_ok=True)
     blob = {"format": FORMAT, "version": VERSION, **payload}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(blob, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-    return path
+    buffer = io.BytesIO()
+    torch.save(blob, buffer)
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_checkpoint(path, method: str | None = None, map_location="cpu") -> dict:

@@ -154,8 +154,10 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
         progress: show the tqdm bar (rank 0).
 
     Raises:
-        ConfigError: ``out_dir`` already holds a run and ``resume`` is False.
-        CheckpointError: ``last.pt`` is of another method or an incompatible config.
+        ConfigError: ``out_dir`` already holds a run and ``resume`` is False, or a training
+            sequence's ``split`` is ``"test"`` (names it).
+        CheckpointError: ``last.pt`` is of another method or an incompatible config (also for
+            ``overrides`` of non-resumable fields when resuming with ``config=None``).
         DataError: no training window (every stream shorter than the window).
         TrainingError: non-finite loss (names the step; the last good checkpoint is kept).
     """
@@ -166,6 +168,12 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
     ctx = ddp_util.setup_distributed(device)
     log = (lambda msg: tqdm.write(msg)) if (ctx.is_main and progress) else (lambda msg: None)
     try:
+        train_sequences = list(train_sequences)
+        # Training on a test split would leak it into the scores; validating on one is the caller's call.
+        on_test = [s.name for s in train_sequences if getattr(s, "split", None) == "test"]
+        if on_test:
+            raise ConfigError(f"training sequence(s) {', '.join(on_test)} belong to the test split; "
+                              f"train on train (or val) sequences only")
         module = method_module(method)
         cls = type(module.PRESETS["default"])
         ckpt = None
@@ -175,17 +183,16 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
         if resume and last_path.exists():
             ckpt = load_checkpoint(last_path, method)
             saved = config_from_json(cls, ckpt["config_json"], f"{last_path} config")
-            if config is None:
-                config = load_config(cls, module.PRESETS, saved, overrides)
-            else:
-                wanted = load_config(cls, module.PRESETS, config, overrides)
-                diffs = [f for f in config_differences(saved, wanted)
-                         if f not in cls.RESUMABLE_FIELDS and f != "name" and getattr(wanted, f) is not None]
-                if diffs:
-                    raise CheckpointError(
-                        f"{last_path}: cannot resume with another config; differing field(s): "
-                        + ", ".join(f"{f} (saved {getattr(saved, f)!r}, requested {getattr(wanted, f)!r})" for f in diffs))
-                config = dataclasses.replace(saved, **{f: getattr(wanted, f) for f in cls.RESUMABLE_FIELDS})
+            # config=None resumes the stored config; overrides then face the same check as an
+            # explicit config: only RESUMABLE_FIELDS may change.
+            wanted = load_config(cls, module.PRESETS, saved if config is None else config, overrides)
+            diffs = [f for f in config_differences(saved, wanted)
+                     if f not in cls.RESUMABLE_FIELDS and f != "name" and getattr(wanted, f) is not None]
+            if diffs:
+                raise CheckpointError(
+                    f"{last_path}: cannot resume with another config; differing field(s): "
+                    + ", ".join(f"{f} (saved {getattr(saved, f)!r}, requested {getattr(wanted, f)!r})" for f in diffs))
+            config = dataclasses.replace(saved, **{f: getattr(wanted, f) for f in cls.RESUMABLE_FIELDS})
         else:
             config = load_config(cls, module.PRESETS, config, overrides)
             config = module.prepare_config(config, train_sequences)

@@ -22,7 +22,7 @@ from scipy.stats import chi2, norm
 from vobench.errors import MetricError
 
 __all__ = ["P_1SIGMA", "P_2SIGMA", "gaussian_log_density", "mixture_log_density", "camera_calibration",
-           "calibration_report"]
+           "calibration_report", "calibration_frame", "summarise_calibration"]
 
 #: probability mass within 1 and 2 standard deviations of a 1-D Gaussian
 P_1SIGMA = float(norm.cdf(1) - norm.cdf(-1))
@@ -104,3 +104,45 @@ def calibration_report(mean, cov, target, cameras, mixture=None) -> dict:
     return {name: camera_calibration(mean[:, c], cov[:, c], target,
                                      None if mixture is None else tuple(np.asarray(a)[:, c] for a in mixture))
             for c, name in enumerate(cameras)}
+
+
+def calibration_frame(results_dir, method: str = "mcfusion"):
+    """Per-sequence, per-camera calibration figures stored by ``vobench run --method mcfusion``.
+
+    Returns a pandas DataFrame with columns sequence, condition, camera, n, nll_gaussian,
+    nll_mixture, coverage_1sigma / coverage_2sigma (mean over the 6 dimensions),
+    mahalanobis_1sigma / mahalanobis_2sigma (6-D). Empty when no sequence has them.
+    """
+    import json
+    from pathlib import Path
+
+    import pandas as pd
+
+    rows = []
+    for status_path in sorted(Path(results_dir).glob(f"{method}/*/status.json")):
+        status = json.loads(status_path.read_text())
+        for camera, cal in ((status.get("info") or {}).get("calibration") or {}).items():
+            rows.append({"sequence": status.get("sequence"), "condition": status.get("condition"), "camera": camera,
+                         "n": cal["n"], "nll_gaussian": cal["nll_gaussian"], "nll_mixture": cal["nll_mixture"],
+                         "coverage_1sigma": float(np.mean(cal["coverage_1sigma"])),
+                         "coverage_2sigma": float(np.mean(cal["coverage_2sigma"])),
+                         "mahalanobis_1sigma": cal["mahalanobis_1sigma"],
+                         "mahalanobis_2sigma": cal["mahalanobis_2sigma"]})
+    return pd.DataFrame(rows)
+
+
+def summarise_calibration(frame, by=("camera",)):
+    """Step-weighted means of :func:`calibration_frame` per group (``by`` columns), plus the
+    nominal coverages for comparison (0.683 / 0.954 for a calibrated Gaussian)."""
+    if frame.empty:
+        return frame
+    cols = ["nll_gaussian", "nll_mixture", "coverage_1sigma", "coverage_2sigma", "mahalanobis_1sigma",
+            "mahalanobis_2sigma"]
+    weighted = frame[cols].multiply(frame["n"], axis=0)
+    weighted[list(by)] = frame[list(by)]
+    weighted["n"] = frame["n"]
+    grouped = weighted.groupby(list(by), sort=False).sum(numeric_only=True)
+    out = grouped[cols].divide(grouped["n"], axis=0)
+    out.insert(0, "n", grouped["n"].astype(int))
+    out["nominal_1sigma"], out["nominal_2sigma"] = P_1SIGMA, P_2SIGMA
+    return out.reset_index()

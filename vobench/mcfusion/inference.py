@@ -264,4 +264,5 @@ def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, ch
         path = pred.save(Path(output_dir) / "mcfusion_outputs.npz")
         info["outputs"] = os.fspath(path)
     frames = len(pred) + 1
-    return MethodResult(estimate, "complete", "", frames, frames, info, camera_estimates=per_camera)
+    return MethodResult(estimate, "complete", "", frames, frames, info, camera_estimates=per_camera,
+                        reference_camera=saved.reference_camera)

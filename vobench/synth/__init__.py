@@ -62,7 +62,7 @@ def render_scene(task) -> tuple:
 
 
 def _parse_conditions(conditions) -> tuple:
-    from vobench.synth.conditions import CONDITIONS
+    from vobench.data.base import CONDITIONS
 
     if isinstance(conditions, str):
         conditions = [c.strip() for c in conditions.split(",") if c.strip()]
@@ -73,13 +73,28 @@ def _parse_conditions(conditions) -> tuple:
     return conditions
 
 
+def _is_partial_output(root: Path) -> bool:
+    """True when ``root`` holds only what a killed render leaves: the output folders (and the
+    temporary file of a manifest write cut short), no manifest."""
+    from vobench.synth import writer
+
+    for entry in root.iterdir():
+        if entry.name in writer.OUTPUT_FOLDERS and entry.is_dir():
+            continue
+        if entry.name.startswith(f".{writer.MANIFEST}.") and entry.name.endswith(".tmp") and entry.is_file():
+            continue
+        return False
+    return True
+
+
 def generate(out_dir, scenes: int = DEFAULTS["scenes"], frames: int = DEFAULTS["frames"],
              size=DEFAULTS["size"], conditions=DEFAULTS["conditions"], seed: int = DEFAULTS["seed"],
              workers: int = 1, progress: bool = True, overwrite: bool = True) -> Path:
     """Render a synthetic dataset into ``out_dir`` (the dataset root) and return that path.
 
     Args:
-        out_dir: dataset root (created; an existing synthetic dataset there is replaced).
+        out_dir: dataset root (created; an existing synthetic dataset there is replaced, and so
+            is the partial output of a killed render: only its folders, no manifest).
         scenes: number of scenes (>= 1). Scene ``i`` has condition ``conditions[i % len]``.
         frames: camera frames per camera per scene before dropped sweeps (>= 2; 12 per second,
             a keyframe every 6th).
@@ -104,13 +119,19 @@ def generate(out_dir, scenes: int = DEFAULTS["scenes"], frames: int = DEFAULTS["
                           f"frames={frames}, size={h}x{w}, workers={workers}")
     root = Path(out_dir)
     if root.exists() and any(root.iterdir()):
-        if not (root / "vobench_synth.json").is_file():
-            raise ConfigError(f"{root}: exists and is not a vobench synthetic dataset; refusing to write into it")
-        if not overwrite:
-            raise ConfigError(f"{root}: a synthetic dataset already exists (overwrite=False)")
-        for sub in ("samples", "sweeps", "ground_truth", writer.VERSION):
+        manifest_path = root / writer.MANIFEST
+        if manifest_path.is_file():
+            if not overwrite:
+                raise ConfigError(f"{root}: a synthetic dataset already exists (overwrite=False)")
+        elif not _is_partial_output(root):
+            raise ConfigError(f"{root}: exists and is not a vobench synthetic dataset (no {writer.MANIFEST}, and "
+                              f"entries other than {', '.join(writer.OUTPUT_FOLDERS)}); refusing to write into it")
+        # The manifest goes first: should this clean-up be killed, the folder reads as partial.
+        manifest_path.unlink(missing_ok=True)
+        for sub in writer.OUTPUT_FOLDERS:
             shutil.rmtree(root / sub, ignore_errors=True)
-        (root / "vobench_synth.json").unlink()
+        for tmp in root.glob(f".{writer.MANIFEST}.*.tmp"):
+            tmp.unlink(missing_ok=True)
     root.mkdir(parents=True, exist_ok=True)
     tasks = [(str(root), int(seed), i, conditions, int(frames), (h, w)) for i in range(scenes)]
     records = {}

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from vobench.data.base import CONDITIONS  # the one definition; re-exported here
 from vobench.errors import ConfigError
 
 __all__ = [
@@ -31,9 +32,6 @@ __all__ = [
     "apply_lens_weather",
     "expose",
 ]
-
-#: Condition names, in table order.
-CONDITIONS = ("day", "rain", "night")
 
 
 @dataclass(frozen=True)

@@ -19,20 +19,21 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from vobench import geometry
-from vobench.formats import atomic_write_text, write_tum
+from vobench.formats import atomic_write_bytes, atomic_write_text, write_tum
 from vobench.synth.render import CHANNELS
 from vobench.synth.scene import KEYFRAME_EVERY, Scene
 from vobench.trajectory import Trajectory
 
 __all__ = [
     "VERSION",
+    "MANIFEST",
+    "OUTPUT_FOLDERS",
     "TABLES",
     "token",
     "logfile_name",
@@ -44,6 +45,10 @@ __all__ = [
 
 #: Version folder name of a synthetic dataset.
 VERSION = "v1.0-synth"
+#: The manifest (generation arguments), written last: its presence marks a finished dataset.
+MANIFEST = "vobench_synth.json"
+#: The entries of a synthetic dataset root besides the manifest (folders).
+OUTPUT_FOLDERS = ("samples", "sweeps", VERSION, "ground_truth")
 #: Tables written, in the devkit's order.
 TABLES = ("category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
           "log", "scene", "sample", "sample_data", "sample_annotation", "map")
@@ -75,15 +80,11 @@ def image_relpath(scene: Scene, channel: str, t_us: int, key: bool) -> str:
 
 
 def write_image(root: Path, relpath: str, rgb: np.ndarray) -> None:
-    """JPEG-encode (fixed quality, deterministic) and write via a temporary name + rename."""
+    """JPEG-encode (fixed quality, deterministic) and write atomically (:func:`vobench.formats.atomic_write_bytes`)."""
     ok, buf = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:  # pragma: no cover - OpenCV failure
         raise RuntimeError(f"JPEG encoding failed for {relpath}")
-    path = root / relpath
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(buf.tobytes())
-    os.replace(tmp, path)
+    atomic_write_bytes(root / relpath, buf.tobytes())
 
 
 def scene_records(scene: Scene) -> dict:
@@ -200,8 +201,9 @@ def _dump(rows) -> str:
 
 def write_tables(root: Path, records: list, splits: dict, manifest: dict, scenes: list) -> None:
     """Write every table of the dataset (records of all scenes, in scene order), the splits,
-    the ground-truth TUM files and the manifest. Tables go last, atomically, so an interrupted
-    run never leaves a dataset that looks complete."""
+    the ground-truth TUM files and, LAST, the manifest ``vobench_synth.json``. Every file is
+    written atomically and the manifest only after all tables (and, in :func:`generate`, all
+    images), so a killed render never leaves a folder that looks like a finished dataset."""
     root = Path(root)
     tables = {t: [] for t in TABLES}
     tables["sensor"] = [{"token": sensor_token(ch), "channel": ch, "modality": "camera"} for ch in CHANNELS]
@@ -214,8 +216,8 @@ def write_tables(root: Path, records: list, splits: dict, manifest: dict, scenes
         ts = np.unique(np.array([r["timestamp"] for r in rec["ego_pose"]], dtype=np.int64))
         traj = Trajectory(scene.ego_poses_us(ts), ts * 1e-6, name=scene.name)
         write_tum(root / "ground_truth" / f"{scene.name}.txt", traj)
-    atomic_write_text(root / "vobench_synth.json", json.dumps(manifest, indent=2, sort_keys=True))
     version = root / VERSION
     atomic_write_text(version / "vobench_splits.json", json.dumps(splits, indent=2))
     for t in TABLES:
         atomic_write_text(version / f"{t}.json", _dump(tables[t]))
+    atomic_write_text(root / MANIFEST, json.dumps(manifest, indent=2, sort_keys=True))

@@ -1,0 +1,88 @@
+"""The whole pipeline on a tiny synthetic set: every method fitted and run, tables from the stored
+files equal evo run on them, the EKF tuned on train/val only, calibration and figures written."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from vobench import tables
+from vobench.data import open_dataset
+
+
+def test_every_method_ran_on_the_test_split(tiny_benchmark):
+    config, record = tiny_benchmark
+    test_names = set(open_dataset(config.data).sequence_names("test"))
+    for method in ("zero-motion", "orb", "deepvo", "mcfusion", "ekf"):
+        run = json.loads((config.results / method / "run.json").read_text())
+        assert set(run["sequences"]) == test_names
+        statuses = {json.loads((config.results / method / n / "status.json").read_text())["status"] for n in test_names}
+        assert statuses <= {"complete", "NR"}, (method, statuses)
+    summary = tables.summarise(config.results)
+    assert {"zero-motion", "deepvo", "mcfusion", "ekf"} <= set(summary.method)
+    assert (config.results / "tables" / "table2_rpe.md").is_file()
+    assert (config.results / "tables" / "table1_cameras.md").is_file()
+    assert (config.results / "tables" / "calibration.md").is_file()
+    assert (config.results / "plots" / "rpe_by_condition.png").is_file()
+    assert record["stages"]["fit mcfusion"]["checkpoint"].endswith("fusion/best.pt")
+
+
+def test_ekf_was_tuned_on_train_and_val_only(tiny_benchmark):
+    config, _ = tiny_benchmark
+    tuning = json.loads((config.runs / "ekf" / "tuning.json").read_text())
+    dataset = open_dataset(config.data)
+    allowed = set(dataset.sequence_names("train")) | set(dataset.sequence_names("val"))
+    tuned_on = {s["name"] if isinstance(s, dict) else s for s in tuning["streams"]}
+    assert tuned_on and tuned_on <= allowed
+    run = json.loads((config.results / "ekf" / "run.json").read_text())
+    assert run["config"] == json.loads((config.runs / "ekf" / "config.json").read_text())
+
+
+def test_stored_metrics_equal_evo_on_the_saved_files(tiny_benchmark):
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    config, _ = tiny_benchmark
+    checked = 0
+    for method in ("mcfusion", "ekf", "orb"):
+        for seq_dir in sorted((config.results / method).iterdir()):
+            if not (seq_dir / "metrics.json").is_file():
+                continue
+            stored = json.loads((seq_dir / "metrics.json").read_text())
+            ref = file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum"))
+            est = file_interface.read_tum_trajectory_file(str(seq_dir / "estimate.tum"))
+            ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
+            if stored["alignment"] == "sim3":
+                est.align(ref, correct_scale=True)
+            rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.frames)
+            rpe.process_data((copy.deepcopy(ref), copy.deepcopy(est)))
+            assert stored["rpe"]["rmse"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
+            assert stored["rpe"]["max"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.max), rel=1e-9)
+            checked += 1
+            for camera, cam in stored.get("cameras", {}).items():
+                cam_est = file_interface.read_tum_trajectory_file(str(seq_dir / f"estimate_{camera}.tum"))
+                r2, e2 = sync.associate_trajectories(
+                    file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum")), cam_est, max_diff=1e-4)
+                rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.frames)
+                rpe.process_data((r2, e2))
+                assert cam["rpe"]["rmse"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
+    assert checked >= 3
+    # the paper's aggregation: the table cell is the mean of the stored per-sequence RMSEs
+    rows = tables.load_results(config.results)
+    mcf = rows[(rows.method == "mcfusion") & (rows.camera == "") & (rows.status == "complete")]
+    cell = tables.summarise(config.results).query("method == 'mcfusion' and condition == 'all'").iloc[0]
+    assert cell.rmse == pytest.approx(np.mean(mcf.rpe_rmse), rel=1e-12)
+
+
+def test_mcfusion_outputs_saved_with_the_run(tiny_benchmark):
+    from vobench.mcfusion.inference import McFusionPrediction
+
+    config, _ = tiny_benchmark
+    seq_dir = next(p.parent for p in sorted((config.results / "mcfusion").glob("*/mcfusion_outputs.npz")))
+    pred = McFusionPrediction.load(seq_dir / "mcfusion_outputs.npz")
+    assert pred.mean.shape[1:] == (6, 6) and pred.cov.shape[1:] == (6, 6, 6)
+    ok = pred.available
+    assert np.isfinite(pred.mean[ok]).all() and np.isnan(pred.mean[~ok]).all()
