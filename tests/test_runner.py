@@ -183,3 +183,34 @@ def test_results_of_another_config_are_redone(dataset, noisy_method, tmp_path):
     after = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
     assert after > before
     assert read_status(out / "noisy" / "scene-0061")["config_sha256"] != ""
+
+
+def test_reference_methods(dataset, tmp_path):
+    from vobench.data import open_dataset
+    from baselines.reference import ConstantVelocityConfig, run_constant_velocity
+
+    seq = open_dataset(dataset).sequence("scene-0061")  # constant speed and yaw rate in the fixture
+    res = run_constant_velocity(seq, ConstantVelocityConfig())
+    gt = seq.camera().ego_poses
+    assert np.allclose(res.estimate.timestamps, gt.timestamps)
+    # independent reconstruction: mean twist from matrix logarithms, chained with matrix exponentials
+    from scipy.linalg import expm, logm
+
+    dts = np.diff(gt.timestamps)
+    rel = [np.linalg.inv(a) @ b for a, b in zip(gt.poses[:-1], gt.poses[1:])]
+    mean_hat = np.mean([np.real(logm(r)) / dt for r, dt in zip(rel, dts)], axis=0)
+    pose, poses = np.eye(4), [np.eye(4)]
+    for dt in dts:
+        pose = pose @ expm(mean_hat * dt)
+        poses.append(pose)
+    assert np.abs(res.estimate.poses - np.array(poses)).max() < 1e-9
+    # the fixture drives a circular arc with small roll/pitch wobble: the oracle explains most of it
+    from vobench.evaluate import evaluate
+
+    cv = evaluate(gt, res.estimate).stats["rmse"]
+    assert cv < 0.1 * np.sqrt(np.mean(np.linalg.norm(np.diff(gt.positions, axis=0), axis=1) ** 2))
+    out = tmp_path / "r"
+    run_method("zero-motion", dataset, out, split=None, progress=False)
+    zero = json.loads((out / "zero-motion" / "scene-0061" / "metrics.json").read_text())
+    steps = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
+    assert zero["rpe"]["rmse"] == pytest.approx(np.sqrt(np.mean(steps**2)), rel=1e-9)

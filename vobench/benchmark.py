@@ -20,7 +20,7 @@ from vobench.provenance import run_record
 __all__ = ["BenchmarkConfig", "QUICK", "FULL", "run_benchmark"]
 
 #: methods in the order they run (EKF consumes MC-Fusion's per-camera outputs)
-METHOD_ORDER = ("zero-motion", "orb", "deepvo", "mcfusion", "ekf")
+METHOD_ORDER = ("zero-motion", "constant-velocity", "orb", "deepvo", "mcfusion", "ekf")
 
 
 @dataclass

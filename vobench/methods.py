@@ -94,6 +94,10 @@ REGISTRY: dict[str, MethodSpec] = {
         "zero-motion", "baselines.reference", "ZeroMotionConfig",
         description="reference: the vehicle never moves (identity poses); every method must beat it",
     ),
+    "constant-velocity": MethodSpec(
+        "constant-velocity", "baselines.reference", "ConstantVelocityConfig", run_function="run_constant_velocity",
+        description="oracle reference: moves at the ground truth's mean velocity and turn rate",
+    ),
     "orb": MethodSpec(
         "orb", "baselines.orb", "OrbConfig", alignment="sim3",
         description="OpenCV ORB monocular VO (front camera), scale by Sim(3) Umeyama alignment",

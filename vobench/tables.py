@@ -49,7 +49,7 @@ SCALE_NOTES = {
     "se3": "SE(3) alignment before scoring",
     "none": "metric scale predicted by the method, no alignment",
 }
-_METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion")
+_METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion", "zero-motion", "constant-velocity")
 
 
 def load_results(results_dir) -> pd.DataFrame:
@@ -223,6 +223,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
     notes.append("NR: no result (method's own rule, or failed); NR sequences are excluded and counted.")
     for method, mode in (alignments or {}).items():
         notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")
+    if (summary["method"] == "constant-velocity").any():
+        notes.append("constant-velocity is an oracle reference: it moves at the ground truth's mean velocity.")
     cols = list(wide.columns)
     first = "method" if not by_camera else "camera"
     if fmt == "md":
