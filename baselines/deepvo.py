@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import os
 import time
-from collections import OrderedDict
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -42,7 +41,7 @@ import torch
 from torch import nn
 
 from vobench.errors import CheckpointError, ConfigError, DataError
-from vobench.learning.checkpoint import load_checkpoint
+from vobench.learning.checkpoint import load_model_cached
 from vobench.learning.config import TrainConfig, config_differences, config_from_json
 from vobench.learning.encoder import DEFAULT_DROPOUT, FlowNetEncoder, load_flownet_weights
 from vobench.learning.labels import ROTATION, TRANSLATION, trajectory_from_labels
@@ -234,10 +233,6 @@ def predict_sequence(model: DeepVONet, config: DeepVOConfig, sequence, camera=No
     return trajectory_from_labels(labels, stream.timestamps, name=sequence.name, frame="world<-vehicle")
 
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 2
-
-
 def load_model(checkpoint, device=None) -> tuple[DeepVONet, DeepVOConfig]:
     """Model (eval mode) and config of a DeepVO checkpoint, cached per process (path, mtime, device).
 
@@ -245,24 +240,16 @@ def load_model(checkpoint, device=None) -> tuple[DeepVONet, DeepVOConfig]:
         CheckpointError: missing/corrupt file, another method's checkpoint, or parameters that do
             not fit the stored config.
     """
-    path = Path(checkpoint).resolve()
-    dev = torch.device(device or "cpu")
-    key = (str(path), path.stat().st_mtime_ns if path.is_file() else None, str(dev))
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    blob = load_checkpoint(path, METHOD)
-    config = config_from_json(DeepVOConfig, blob["config_json"], f"{path} config")
-    model = DeepVONet(config)
-    try:
-        model.load_state_dict(blob["model"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: parameters do not fit its DeepVO config ({str(exc).splitlines()[0]})") from None
-    model.to(dev).eval()
-    _CACHE[key] = (model, config)
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return model, config
+    def build(path, blob, dev):
+        config = config_from_json(DeepVOConfig, blob["config_json"], f"{path} config")
+        model = DeepVONet(config)
+        try:
+            model.load_state_dict(blob["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path}: parameters do not fit its DeepVO config ({str(exc).splitlines()[0]})") from None
+        return model.to(dev).eval(), config
+
+    return load_model_cached(checkpoint, METHOD, build, device)
 
 
 def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, checkpoint=None, device=None) -> MethodResult:

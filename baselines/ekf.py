@@ -177,11 +177,9 @@ class EkfConfig:
     @classmethod
     def from_dict(cls, values: dict) -> "EkfConfig":
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - names)
-        if unknown:
-            raise ConfigError(f"EkfConfig: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
-        return cls(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in values.items()})
+        from vobench.configs import config_from_dict
+
+        return config_from_dict(cls, values, "EkfConfig")
 
     def replace(self, **changes) -> "EkfConfig":
         return dataclasses.replace(self, **changes)

@@ -64,7 +64,7 @@ from scipy.spatial.transform import Rotation
 
 from vobench import geometry
 from vobench.errors import AssociationError, GeometryError, MetricError
-from vobench.trajectory import ALIGN_MODES, Trajectory, _take, align as align_trajectory, associate_indices
+from vobench.trajectory import ALIGN_MODES, Trajectory, _take, align as align_trajectory, associate_indices, sim3_matrix
 
 __all__ = [
     "PoseRelation",
@@ -175,10 +175,7 @@ class AlignmentInfo:
     @property
     def sim3(self) -> np.ndarray:
         """``[[scale R, t], [0, 1]]`` (4, 4), evo's ``alignment_transformation_sim3``."""
-        out = np.eye(4)
-        out[:3, :3] = self.scale * self.rotation
-        out[:3, 3] = self.translation
-        return out
+        return sim3_matrix(self.rotation, self.translation, self.scale)
 
 
 @dataclass(frozen=True, eq=False)

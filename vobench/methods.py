@@ -8,14 +8,13 @@ entry in :data:`REGISTRY`.
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 from dataclasses import dataclass, field
 
 from vobench.errors import ConfigError
 from vobench.trajectory import Trajectory
 
-__all__ = ["STATUSES", "MethodResult", "MethodSpec", "REGISTRY", "get_method", "config_from_dict"]
+__all__ = ["STATUSES", "MethodResult", "MethodSpec", "REGISTRY", "get_method"]
 
 #: ``complete``: a full estimate; ``NR``: no result by the method's own stated rule (reason given);
 #: ``failed``: the method crashed (the error message is the reason).
@@ -126,12 +125,3 @@ def get_method(name: str) -> MethodSpec:
     if name not in REGISTRY:
         raise ConfigError(f"unknown method {name!r}; available: {', '.join(REGISTRY)}")
     return REGISTRY[name]
-
-
-def config_from_dict(config_class, values: dict):
-    """Build a config dataclass from a dict, rejecting unknown keys with a clear message."""
-    names = {f.name for f in dataclasses.fields(config_class)}
-    unknown = sorted(set(values) - names)
-    if unknown:
-        raise ConfigError(f"{config_class.__name__}: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(names))}")
-    return config_class(**values)

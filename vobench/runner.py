@@ -36,7 +36,8 @@ import numpy as np
 
 from vobench import formats
 from vobench.errors import ConfigError, DataError, VobenchError
-from vobench.methods import MethodResult, MethodSpec, config_from_dict, get_method
+from vobench.configs import config_from_dict, load_config
+from vobench.methods import MethodResult, MethodSpec, get_method
 from vobench.provenance import file_sha256, run_record
 from vobench.trajectory import Trajectory, align, associate
 
@@ -75,41 +76,19 @@ class RunSummary:
 
 
 def resolve_config(spec: MethodSpec, config=None):
-    """A method's config from ``None`` (its default), a preset name, a JSON file path or a dict.
+    """A method's config from ``None`` (its default), a preset name, a JSON file path (optional
+    ``"base"`` preset), a dict of fields or an instance (see :func:`vobench.configs.load_config`).
 
-    For methods that run a checkpoint, ``None`` stays None: they use the config stored in the
-    checkpoint (a default config could contradict a checkpoint trained with another preset).
+    For methods whose checkpoint stores their config, ``None`` stays None: they run with the
+    checkpoint's config (a default config could contradict a checkpoint trained with another preset).
     """
     config_class, _ = spec.load()
     if config is None and spec.config_in_checkpoint:
         return None
-    if config is None or (isinstance(config, str) and config == "default"):
-        return config_class()
-    if dataclasses.is_dataclass(config):
-        return config
     if isinstance(config, dict):
-        return _from_dict(config_class, config)
-    path = Path(str(config))
-    if path.suffix == ".json" or path.is_file():
-        if not path.is_file():
-            raise ConfigError(f"{path}: config file not found")
-        try:
-            values = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ConfigError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno})") from None
-        return _from_dict(config_class, values)
-    presets = getattr(config_class, "presets", None)
-    names = presets() if callable(presets) else {}
-    if config not in names:
-        raise ConfigError(f"{spec.name}: unknown config {config!r}; presets: {', '.join(['default', *names])} "
-                          "(or a .json file)")
-    return names[config]
-
-
-def _from_dict(config_class, values: dict):
-    # a config class may know how to read its JSON form (tuples stored as lists, ...)
-    from_dict = getattr(config_class, "from_dict", None)
-    return from_dict(values) if callable(from_dict) else config_from_dict(config_class, values)
+        return config_from_dict(config_class, config, f"{spec.name} config")
+    presets = config_class.presets() if callable(getattr(config_class, "presets", None)) else {}
+    return load_config(config_class, {"default": config_class(), **presets}, config)
 
 
 def _stats(result) -> dict:
@@ -171,8 +150,7 @@ def read_status(seq_dir) -> dict | None:
 
 
 def _config_dict(cfg) -> dict:
-    to_dict = getattr(cfg, "to_dict", None)
-    return to_dict() if callable(to_dict) else json.loads(json.dumps(dataclasses.asdict(cfg), default=_json_default))
+    return json.loads(json.dumps(dataclasses.asdict(cfg), default=_json_default))
 
 
 def _write_json(path, obj) -> None:

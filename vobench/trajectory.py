@@ -26,6 +26,7 @@ __all__ = [
     "umeyama",
     "Alignment",
     "align",
+    "sim3_matrix",
     "ALIGN_MODES",
 ]
 
@@ -304,10 +305,15 @@ class Alignment:
     @property
     def sim3(self) -> np.ndarray:
         """``[[c R, t], [0, 1]]`` (4, 4), evo's ``alignment_transformation_sim3``."""
-        out = np.eye(4)
-        out[:3, :3] = self.scale * self.rotation
-        out[:3, 3] = self.translation
-        return out
+        return sim3_matrix(self.rotation, self.translation, self.scale)
+
+
+def sim3_matrix(rotation, translation, scale: float) -> np.ndarray:
+    """The similarity ``p' = scale * rotation @ p + translation`` as ``[[c R, t], [0, 1]]`` (4, 4)."""
+    out = np.eye(4)
+    out[:3, :3] = scale * np.asarray(rotation, dtype=np.float64)
+    out[:3, 3] = translation
+    return out
 
 
 def align(est: Trajectory, ref: Trajectory, mode: str = "sim3", n_to_align: int = -1) -> Alignment:

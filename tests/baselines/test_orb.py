@@ -307,7 +307,8 @@ def test_missing_intrinsics_raise_data_error(tmp_path):
 
 
 def test_config_validation_and_registry():
-    from vobench.methods import config_from_dict, get_method
+    from vobench.configs import config_from_dict
+    from vobench.methods import get_method
 
     with pytest.raises(ConfigError):
         OrbConfig(size=(8, 8))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import random
+from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from vobench.errors import CheckpointError
 from vobench.formats import atomic_write_bytes
 
 __all__ = [
+    "load_model_cached",
     "FORMAT",
     "VERSION",
     "save_checkpoint",
@@ -111,3 +113,27 @@ def load_checkpoint(path, method: str | None = None, map_location="cpu") -> dict
     if method is not None and blob["method"] != method:
         raise CheckpointError(f"{path}: checkpoint of method {blob['method']!r}, expected {method!r}")
     return blob
+
+
+_MODEL_CACHE: OrderedDict = OrderedDict()
+_MODEL_CACHE_SIZE = 2
+
+
+def load_model_cached(checkpoint, method: str, build, device=None):
+    """``build(path, blob, device)`` of a checkpoint, cached per process by (method, path, mtime, device).
+
+    A run calls a method once per sequence; the cache loads each checkpoint once. ``blob`` is
+    :func:`load_checkpoint`'s result; ``build`` returns whatever the method needs (model, config...).
+    A rewritten checkpoint (new mtime) is loaded again.
+    """
+    path = Path(checkpoint).resolve()
+    dev = torch.device(device or "cpu")
+    key = (method, str(path), path.stat().st_mtime_ns if path.is_file() else None, str(dev))
+    if key in _MODEL_CACHE:
+        _MODEL_CACHE.move_to_end(key)
+        return _MODEL_CACHE[key]
+    value = build(path, load_checkpoint(path, method), dev)
+    _MODEL_CACHE[key] = value
+    while len(_MODEL_CACHE) > _MODEL_CACHE_SIZE:
+        _MODEL_CACHE.popitem(last=False)
+    return value

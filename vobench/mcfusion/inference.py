@@ -30,7 +30,6 @@ import dataclasses
 import io
 import os
 import time
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -40,7 +39,7 @@ import torch
 from vobench.data.base import synchronise
 from vobench.errors import CheckpointError, DataError
 from vobench.formats import atomic_write_bytes
-from vobench.learning.checkpoint import load_checkpoint
+from vobench.learning.checkpoint import load_model_cached
 from vobench.learning.config import config_differences, config_from_json
 from vobench.learning.labels import relative_pose_labels, trajectory_from_labels
 from vobench.learning.windows import normalise_images
@@ -178,10 +177,6 @@ def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> 
         mean=np64(mean), cov=np64(cov), vo=np64(vo), fused=np64(fused), vo_estimate=config.vo_estimate)
 
 
-_CACHE: OrderedDict = OrderedDict()
-_CACHE_SIZE = 2
-
-
 def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, dict]:
     """Network (eval mode), config and checkpoint summary of an MC-Fusion checkpoint, cached per
     process by (path, mtime, device).
@@ -189,25 +184,17 @@ def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, di
     Raises:
         CheckpointError: missing/corrupt, another method's, or parameters that do not fit its config.
     """
-    path = Path(checkpoint).resolve()
-    dev = torch.device(device or "cpu")
-    key = (str(path), path.stat().st_mtime_ns if path.is_file() else None, str(dev))
-    if key in _CACHE:
-        _CACHE.move_to_end(key)
-        return _CACHE[key]
-    blob = load_checkpoint(path, METHOD)
-    config = config_from_json(McFusionConfig, blob["config_json"], f"{path} config")
-    net = McFusionNet(config, pretrained=False)
-    try:
-        net.load_state_dict(blob["model"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: parameters do not fit its MC-Fusion config ({str(exc).splitlines()[0]})") from None
-    net.to(dev).eval()
-    summary = {"epoch": blob.get("epoch"), "best_metric": blob.get("best_metric"), "stage": config.stage}
-    _CACHE[key] = (net, config, summary)
-    while len(_CACHE) > _CACHE_SIZE:
-        _CACHE.popitem(last=False)
-    return net, config, summary
+    def build(path, blob, dev):
+        config = config_from_json(McFusionConfig, blob["config_json"], f"{path} config")
+        net = McFusionNet(config, pretrained=False)
+        try:
+            net.load_state_dict(blob["model"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path}: parameters do not fit its MC-Fusion config ({str(exc).splitlines()[0]})") from None
+        summary = {"epoch": blob.get("epoch"), "best_metric": blob.get("best_metric"), "stage": config.stage}
+        return net.to(dev).eval(), config, summary
+
+    return load_model_cached(checkpoint, METHOD, build, device)
 
 
 #: fields a run may change without retraining
