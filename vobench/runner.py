@@ -134,7 +134,8 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
         metrics["kitti"] = {k: float(v) for k, v in kitti.stats.items()}
     except VobenchError as exc:  # path shorter than the shortest KITTI segment
         metrics["kitti"] = {"unavailable": str(exc)}
-    alignment_result = align(est, gt, mode=alignment)
+    # the stored aligned estimate (for plots) uses the APE alignment: Sim(3), or the first pose
+    alignment_result = align(est, gt, mode=ape_alignment)
     metrics["scale"] = float(alignment_result.scale)
     metrics["sim3"] = alignment_result.sim3.tolist()
     return metrics, gt, alignment_result.estimate
