@@ -111,6 +111,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
                 continue
             fitted[method] = stage(f"fit {method}", lambda m=method, u=upstream: _fit(m, dataset, config, progress, u))
         elif spec.needs_checkpoint:
+            log(f"[benchmark] {method}: needs a checkpoint and has no fit hook, skipped")
             continue
         info = fitted.get(method, {})
         summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(

@@ -91,6 +91,17 @@ KITTI_LENGTHS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0, 800.0)
 _EPS = np.finfo(np.float64).eps
 
 
+def _parse_member(cls, value, aliases: dict, what: str):
+    """``cls`` member from a member, its value, an alias, or an evo enum member of the same name."""
+    if isinstance(value, cls):
+        return value
+    name = getattr(value, "name", value)  # also accepts evo's own enum members
+    try:
+        return cls(aliases.get(name, name))
+    except ValueError:
+        raise MetricError(f"unknown {what} {value!r}; expected one of {', '.join(m.value for m in cls)}") from None
+
+
 class PoseRelation(str, Enum):
     """How a pose error becomes a number; member names are evo's CLI names (``-r``)."""
 
@@ -105,16 +116,7 @@ class PoseRelation(str, Enum):
     @classmethod
     def parse(cls, value) -> "PoseRelation":
         """Accept a member, its name, or evo's API name (``translation_part``, ``rotation_angle_deg``...)."""
-        if isinstance(value, cls):
-            return value
-        name = getattr(value, "name", value)  # also accepts evo's own PoseRelation members
-        name = _EVO_RELATION_NAMES.get(name, name)
-        try:
-            return cls(name)
-        except ValueError:
-            raise MetricError(
-                f"unknown pose relation {value!r}; expected one of {', '.join(m.value for m in cls)}"
-            ) from None
+        return _parse_member(cls, value, _EVO_RELATION_NAMES, "pose relation")
 
     @property
     def evo_name(self) -> str:
@@ -150,16 +152,8 @@ class DeltaUnit(str, Enum):
 
     @classmethod
     def parse(cls, value) -> "DeltaUnit":
-        if isinstance(value, cls):
-            return value
-        name = getattr(value, "name", value)
-        name = {"f": "frames", "m": "meters", "d": "degrees", "r": "radians", "s": "seconds"}.get(name, name)
-        try:
-            return cls(name)
-        except ValueError:
-            raise MetricError(
-                f"unknown delta unit {value!r}; expected one of {', '.join(m.value for m in cls)}"
-            ) from None
+        return _parse_member(cls, value, {"f": "frames", "m": "meters", "d": "degrees", "r": "radians",
+                                          "s": "seconds"}, "delta unit")
 
 
 @dataclass(frozen=True)

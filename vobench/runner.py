@@ -113,15 +113,14 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
 
     gt, est = associate(groundtruth, estimate, max_diff=_STAMP_TOLERANCE)
     metrics: dict = {"alignment": alignment, "n_matched": len(est), "n_groundtruth": len(groundtruth)}
-    rpe = evaluate.evaluate(gt, est, metric="rpe", relation="trans_part", delta=1, unit="frames",
-                            align=alignment, t_max_diff=_STAMP_TOLERANCE)
-    rpe_rot = evaluate.evaluate(gt, est, metric="rpe", relation="angle_deg", delta=1, unit="frames",
-                                align=alignment, t_max_diff=_STAMP_TOLERANCE)
     # A method without alignment starts at its own origin (identity): APE compares it after
     # evo's --align_origin (first poses coincide); monocular methods keep their Sim(3).
     ape_alignment = "origin" if alignment == "none" else alignment
-    ape = evaluate.evaluate(gt, est, metric="ape", relation="trans_part", align=ape_alignment,
-                            t_max_diff=_STAMP_TOLERANCE)
+    aligned_ape = align(est, gt, mode=ape_alignment)
+    rpe_est = est if alignment == "none" else aligned_ape.estimate  # RPE of "none" is unaligned
+    rpe = evaluate.rpe(gt, rpe_est, relation="trans_part", delta=1, unit="frames")
+    rpe_rot = evaluate.rpe(gt, rpe_est, relation="angle_deg", delta=1, unit="frames")
+    ape = evaluate.ape(gt, aligned_ape.estimate, relation="trans_part")
     metrics["rpe"] = {**_stats(rpe), "errors": rpe.errors.tolist(), "unit": "m",
                       "definition": "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"}
     metrics["rpe_rot"] = {**_stats(rpe_rot), "errors": rpe_rot.errors.tolist(), "unit": "deg",
@@ -130,15 +129,14 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
                       "alignment": ape_alignment,
                       "definition": f"APE translation part after {ape_alignment} alignment"}
     try:
-        kitti = evaluate.evaluate(gt, est, metric="kitti", align=ape_alignment, t_max_diff=_STAMP_TOLERANCE)
+        kitti = evaluate.kitti_odometry(gt, aligned_ape.estimate)
         metrics["kitti"] = {k: float(v) for k, v in kitti.stats.items()}
     except VobenchError as exc:  # path shorter than the shortest KITTI segment
         metrics["kitti"] = {"unavailable": str(exc)}
-    # the stored aligned estimate (for plots) uses the APE alignment: Sim(3), or the first pose
-    alignment_result = align(est, gt, mode=ape_alignment)
-    metrics["scale"] = float(alignment_result.scale)
-    metrics["sim3"] = alignment_result.sim3.tolist()
-    return metrics, gt, alignment_result.estimate
+    # the stored aligned estimate (for plots) is the APE one: Sim(3), or the first pose
+    metrics["scale"] = float(aligned_ape.scale)
+    metrics["sim3"] = aligned_ape.sim3.tolist()
+    return metrics, gt, aligned_ape.estimate
 
 
 def read_status(seq_dir) -> dict | None:
@@ -353,7 +351,7 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
                     finished(name, _write_failed(seq_dir, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
                     continue
                 job = (spec, cfg, sequence, str(seq_dir), camera, checkpoint, provenance)
-                running[name] = (_launch(job, seq_dir, threads), record)
+                running[name] = (_launch(job, seq_dir, threads), {**record, "condition": sequence.condition})
             time.sleep(0.02)
             for name, (proc, record) in list(running.items()):
                 if proc.poll() is None:
@@ -362,9 +360,7 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
                 (method_dir / name / ".job.pkl").unlink(missing_ok=True)
                 st = read_status(method_dir / name)
                 if st is None:  # the worker died without writing its status (crash, OOM kill)
-                    st = _write_failed(method_dir / name, {**record, "condition": getattr(
-                        dataset.sequence(name), "condition", "unknown")},
-                        f"worker process died (exit code {proc.returncode})")
+                    st = _write_failed(method_dir / name, record, f"worker process died (exit code {proc.returncode})")
                 finished(name, st)
     finally:
         for proc, _ in running.values():

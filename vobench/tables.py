@@ -104,19 +104,13 @@ def _flatten(metrics: dict) -> dict:
     for k in ("t_rel", "r_rel"):
         if k in kitti:
             out[f"kitti_{k}"] = kitti[k]
-    if "unavailable" in kitti:
-        out["kitti_unavailable"] = True
     return out
 
 
 def _cell(group: pd.DataFrame, metric: str, aggregate: str) -> dict:
     done = group[group["status"] == "complete"]
-    if metric == "kitti":
-        need = ["kitti_t_rel"]
-    else:
-        need = [f"{metric}_rmse"]
-    have = [c for c in need if c in done.columns]
-    done = done.dropna(subset=have) if have else done.iloc[0:0]
+    key = "kitti_t_rel" if metric == "kitti" else f"{metric}_rmse"
+    done = done.dropna(subset=[key]) if key in done.columns else done.iloc[0:0]
     out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum())}
     if len(done) == 0:
         # complete sequences without a value: the metric is undefined there (KITTI: path < 100 m)

@@ -51,6 +51,15 @@ def image_statistics(sequences, size, camera=None, max_frames: int = 256) -> tup
     return tuple(float(v) for v in x.mean(axis=0)), tuple(float(v) for v in std)
 
 
+def _labelled_stream(seq, channel):
+    """``seq.camera(channel)``, which must have ground-truth poses to make training labels from."""
+    stream = seq.camera(channel)
+    if stream.ego_poses is None:
+        raise DataError(f"sequence {seq.name} camera {stream.channel}: no ground-truth poses, "
+                        f"cannot make training labels")
+    return stream
+
+
 def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
     """First-frame indices of the windows of ``window`` frames every ``stride`` frames."""
     if n_frames < window:
@@ -88,10 +97,7 @@ class WindowDataset(Dataset):
         index = []
         for seq in sequences:
             for channel in ([None] if cameras is None else list(cameras)):
-                stream = seq.camera(channel)
-                if stream.ego_poses is None:
-                    raise DataError(f"sequence {seq.name} camera {stream.channel}: no ground-truth poses, "
-                                    f"cannot make training labels")
+                stream = _labelled_stream(seq, channel)
                 starts = window_starts(len(stream), self.window, self.stride)
                 if len(starts) == 0:
                     self.skipped.append((seq.name, stream.channel, len(stream)))
@@ -144,10 +150,7 @@ class SyncWindowDataset(Dataset):
         self.mean, self.std, self.cache = mean, std, cache
         self.streams, self.skipped, index = [], [], []
         for seq in sequences:
-            ref = seq.camera(reference)
-            if ref.ego_poses is None:
-                raise DataError(f"sequence {seq.name} camera {ref.channel}: no ground-truth poses, "
-                                f"cannot make training labels")
+            ref = _labelled_stream(seq, reference)
             starts = window_starts(len(ref), self.window, self.stride)
             if len(starts) == 0:
                 self.skipped.append((seq.name, ref.channel, len(ref)))
