@@ -8,7 +8,9 @@ roll, pitch, yaw rad; :mod:`vobench.learning.labels`). Loss
 
 Presets: ``paper`` (184x608 input, full-width encoder, LSTM 2x1000, Adagrad 5e-4, batch 8,
 windows of 7 frames: DeepVO-pytorch) and the CPU-sized ``default`` (64x192, encoder width 0.25,
-LSTM 2x256, Adam 1e-3). Every size is a :class:`DeepVOConfig` field.
+LSTM 2x256, Adam 3e-4, light dropout, zero-initialised output layer; meant to start from the
+flow-pretrained encoder of ``vobench pretrain``, as the benchmark does). Every size is a
+:class:`DeepVOConfig` field.
 
 Inference contract (what ``vobench run`` calls for methods with ``needs_checkpoint=True``)::
 
@@ -67,8 +69,16 @@ class DeepVOConfig(TrainConfig):
         rotation_weight: weight of the angle MSE in the loss (100: DeepVO, MC-Fusion).
         init: ``kaiming`` (DeepVO-pytorch) or ``xavier`` (MC-Fusion) for the LSTM and Linear head;
             LSTM forget-gate bias 1 either way.
-        flownet_weights: optional path of FlowNet encoder weights (state_dict) loaded strictly at
-            the start of training (only with ``encoder_width = 1``).
+        zero_head: start the Linear head at zero (the first prediction is zero motion). With
+            ``init`` the head's first outputs are large (a first loss of ~29 at 64x192, almost all
+            of it rotation), whose gradients reach a pretrained encoder before it is used.
+            Measured on the 24-scene data with the flow-pretrained encoder and the default's
+            dropout: kaiming head + Adam 1e-3 stayed at 0.52-0.56 m validation RPE over 4 epochs
+            (predicting the mean motion: 0.40 m); zero head + Adam 3e-4 reached 0.28 m in 200 steps
+            (the two changes were measured together).
+        flownet_weights: optional path of encoder weights loaded strictly at the start of
+            training: FlowNet's (``encoder_width = 1``), or those of ``vobench pretrain`` (DIS-flow
+            pretraining at any width; what the default benchmark uses).
         inference_batch: frame pairs per encoder batch at inference.
     """
 
@@ -80,6 +90,7 @@ class DeepVOConfig(TrainConfig):
     lstm_dropout: float = 0.5
     rotation_weight: float = 100.0
     init: str = "kaiming"
+    zero_head: bool = False
     flownet_weights: str | None = None
     inference_batch: int = 64
 
@@ -102,8 +113,12 @@ class DeepVOConfig(TrainConfig):
 
 
 PRESETS: dict[str, DeepVOConfig] = {
-    # CPU-sized: ~1.5M parameters at 64x192; see benchmarks/deepvo.py for its throughput.
-    "default": DeepVOConfig(name="default"),
+    # CPU-sized: ~2.5M parameters at 64x192; see benchmarks/deepvo.py for its throughput. Dropout
+    # and learning rate for fine-tuning a pretrained encoder: DeepVO-pytorch's 0.2 per conv layer,
+    # 0.5 after conv6 and 0.5 in the LSTM, at Adam 1e-3, kept the validation error at the level of
+    # predicting the mean motion on the default data (with or without pretraining).
+    "default": DeepVOConfig(name="default", lr=3e-4, stride=2, epochs=15, conv_dropout=(0.0,) * 8 + (0.2,),
+                            lstm_dropout=0.2, zero_head=True),
     # DeepVO-pytorch's settings (184x608, full encoder, LSTM 2x1000, Adagrad 5e-4, batch 8, 7 frames).
     "paper": DeepVOConfig(name="paper", image_size=(184, 608), encoder_width=1.0, lstm_hidden=1000,
                           lstm_layers=2, optimizer="adagrad", lr=5e-4, batch_size=8, window=7, stride=6,
@@ -132,7 +147,10 @@ class DeepVONet(nn.Module):
                 if name.startswith("bias_ih"):  # gate order i, f, g, o: forget-gate bias 1
                     n = p.shape[0] // 4
                     p.data[n:2 * n].fill_(1.0)
-        init(self.head.weight)
+        if config.zero_head:
+            nn.init.zeros_(self.head.weight)
+        else:
+            init(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
     def encode_pairs(self, pairs: torch.Tensor) -> torch.Tensor:
@@ -171,7 +189,7 @@ class DeepVOMethod:
     def train_dataset(self, sequences):
         c = self.config
         return WindowDataset(sequences, c.window, c.stride, c.image_size, cameras=[c.camera],
-                             mean=c.image_mean, std=c.image_std)
+                             mean=c.image_mean, std=c.image_std, skips=c.frame_skips, reverse=c.reverse_windows)
 
     def loss(self, model, batch: dict, device):
         pred = model(batch["images"].to(device, non_blocking=True))

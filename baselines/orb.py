@@ -14,7 +14,8 @@ Pipeline (one camera of a :class:`vobench.data.Sequence`, any resolution):
    which is what the relative-scale propagation below needs, and (c) it costs a detection only
    at keyframes, so 1600x900 runs in real time on one core (``benchmarks/orb.py``).
 3. **Two-view geometry** keyframe -> frame: ``cv2.findEssentialMat`` with the camera's K
-   (RANSAC, prob 0.999, threshold ~1 px scaled with resolution), ``cv2.recoverPose``, and
+   (MAGSAC++ through OpenCV's USAC, prob 0.999, threshold ~1 px scaled with resolution),
+   ``cv2.recoverPose``, and
    triangulation of the inliers (positive depth in both views, reprojection error, parallax).
 4. **Static vehicle**: a frame whose median pixel displacement from the keyframe is below
    ``static_parallax_px`` holds the keyframe pose (no E is estimated from noise) and keeps the
@@ -92,7 +93,11 @@ class OrbConfig:
         reference_width: image width the pixel thresholds refer to.
         min_pixel_scale: floor of the pixel-threshold scale (KLT precision does not shrink below
             a fraction of a pixel at low resolution).
-        ransac_method: ``"RANSAC"`` or an OpenCV USAC variant (``"USAC_MAGSAC"``, ...).
+        ransac_method: ``"RANSAC"`` or an OpenCV USAC variant (``"USAC_MAGSAC"``, ...). Default
+            MAGSAC++: on the real KITTI 06 excerpt it gives 0.0148 m translation RPE against
+            plain RANSAC's 0.0359 m (APE after Sim(3) 0.067 vs 0.072 m); on the synthetic
+            validation scenes it is better by day (0.46 vs 0.53 m) and at night (0.40 vs
+            0.51 m) and worse in rain (0.76 vs 0.61 m).
         ransac_prob: RANSAC confidence.
         ransac_threshold_px: RANSAC epipolar distance threshold.
         max_reprojection_px: max reprojection error of a triangulated point (both views).
@@ -126,7 +131,7 @@ class OrbConfig:
     fb_threshold_px: float = 1.0
     reference_width: float = 1280.0
     min_pixel_scale: float = 0.5
-    ransac_method: str = "RANSAC"
+    ransac_method: str = "USAC_MAGSAC"
     ransac_prob: float = 0.999
     ransac_threshold_px: float = 1.0
     max_reprojection_px: float = 2.0

@@ -30,6 +30,22 @@ def test_every_method_ran_on_the_test_split(tiny_benchmark):
     assert record["stages"]["fit mcfusion"]["checkpoint"].endswith("fusion/best.pt")
 
 
+def test_learned_methods_start_from_the_flow_pretrained_encoder(tiny_benchmark):
+    import torch
+
+    from vobench.learning.checkpoint import load_checkpoint
+
+    config, record = tiny_benchmark
+    encoder = record["stages"]["pretrain encoder"]["encoder"]
+    assert encoder == str(config.runs / "encoder" / "encoder.pt")
+    deepvo = json.loads(load_checkpoint(config.runs / "deepvo" / "best.pt", "deepvo")["config_json"])
+    arms = json.loads(load_checkpoint(config.runs / "mcfusion" / "arms" / "best.pt", "mcfusion")["config_json"])
+    assert deepvo["flownet_weights"] == encoder and arms["pretrained_encoder"] == encoder
+    history = json.loads((config.runs / "encoder" / "encoder.json").read_text())["history"]
+    assert history and np.isfinite(history[-1]["train_epe"])
+    assert torch.load(encoder, weights_only=True)["conv1.0.weight"].shape[1] == 6
+
+
 def test_ekf_was_tuned_on_train_and_val_only(tiny_benchmark):
     config, _ = tiny_benchmark
     tuning = json.loads((config.runs / "ekf" / "tuning.json").read_text())

@@ -33,6 +33,10 @@ class BenchmarkConfig:
         runs: training runs root (``runs/<method>/best.pt``).
         synth: keyword arguments of :func:`vobench.synth.generate` (empty: its defaults).
         train_overrides: per learned method, config fields to override (e.g. epochs).
+        pretrain: fields of :class:`vobench.learning.flow_pretrain.FlowPretrainConfig`: the
+            encoder is first pretrained on DIS optical flow of the training split (``runs/encoder``)
+            and every learned method starts from it (its ``encoder_weights_field``, unless
+            ``train_overrides`` sets that field). None: no pretraining (encoders start at random).
         methods: which methods to run.
         workers: parallel processes for rendering and for the runner.
         split: the split methods are scored on.
@@ -43,6 +47,7 @@ class BenchmarkConfig:
     runs: Path = Path("runs")
     synth: dict = field(default_factory=dict)
     train_overrides: dict = field(default_factory=dict)
+    pretrain: dict | None = field(default_factory=dict)
     methods: tuple = METHOD_ORDER
     workers: int = 2
     split: str = "test"
@@ -56,6 +61,7 @@ QUICK = BenchmarkConfig(
     data=Path("data/quick"), results=Path("runs/quick/results"), runs=Path("runs/quick"),
     synth={"scenes": 6, "frames": 48},
     train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "epochs_fusion": 1}},
+    pretrain={"epochs": 1, "stride": 8},
 )
 
 
@@ -101,6 +107,10 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         if m not in REGISTRY:
             log(f"[benchmark] {m}: not available in this build, skipped")
     fitted: dict = {}
+    encoder_weights = None
+    if config.pretrain is not None and any(REGISTRY[m].encoder_weights_field for m in methods):
+        info = stage("pretrain encoder", lambda: _pretrain(dataset, config, progress))
+        encoder_weights = info["encoder"]
     for method in methods:
         spec = REGISTRY[method]
         if spec.load_fit() is not None:
@@ -109,7 +119,8 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
             if spec.depends_on and upstream is None:
                 log(f"[benchmark] {method}: needs {spec.depends_on} in the same benchmark, skipped")
                 continue
-            fitted[method] = stage(f"fit {method}", lambda m=method, u=upstream: _fit(m, dataset, config, progress, u))
+            fitted[method] = stage(f"fit {method}", lambda m=method, u=upstream: _fit(m, dataset, config, progress, u,
+                                                                               encoder_weights))
         elif spec.needs_checkpoint:
             log(f"[benchmark] {method}: needs a checkpoint and has no fit hook, skipped")
             continue
@@ -126,13 +137,28 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
     return record
 
 
-def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None) -> dict:
+def _pretrain(dataset, config: BenchmarkConfig, progress: bool) -> dict:
+    """Flow-pretrain the encoder into ``runs/encoder`` (returns at once when it already finished)."""
+    from vobench.configs import config_from_dict
+    from vobench.learning.flow_pretrain import FlowPretrainConfig, pretrain_encoder
+
+    record = pretrain_encoder(dataset.sequences("train"), dataset.sequences("val"), Path(config.runs) / "encoder",
+                              config_from_dict(FlowPretrainConfig, dict(config.pretrain), "benchmark pretrain"),
+                              progress=progress, resume=True)
+    last = record["history"][-1] if record["history"] else {}
+    return {"encoder": record["encoder"], "train_pairs": record["train_pairs"],
+            **{k: last[k] for k in ("train_epe", "val_epe_conv6", "val_zero_flow_epe_conv6") if k in last}}
+
+
+def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None, encoder_weights=None) -> dict:
     """Train / tune ``method`` into ``runs/<method>``; resume=True continues a killed run and
     returns at once when it already finished."""
-    fit = REGISTRY[method].load_fit()
-    return fit(list(dataset.sequences("train")), list(dataset.sequences("val")), Path(config.runs) / method,
-               overrides=config.train_overrides.get(method) or None, resume=True, checkpoint=checkpoint,
-               progress=progress)
+    spec = REGISTRY[method]
+    overrides = dict(config.train_overrides.get(method) or {})
+    if encoder_weights and spec.encoder_weights_field:
+        overrides.setdefault(spec.encoder_weights_field, str(encoder_weights))
+    return spec.load_fit()(list(dataset.sequences("train")), list(dataset.sequences("val")), Path(config.runs) / method,
+                           overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
 
 
 def write_tables(results) -> list:

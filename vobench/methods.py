@@ -74,6 +74,9 @@ class MethodSpec:
     depends_on: str | None = None
     #: the checkpoint stores the method's config (learned methods): run with it unless asked otherwise
     config_in_checkpoint: bool = False
+    #: config field taking encoder weights to start training from (learned methods): the benchmark
+    #: fills it with its flow-pretrained encoder (:mod:`vobench.learning.flow_pretrain`)
+    encoder_weights_field: str | None = None
 
     def load(self):
         """Import the method module: returns ``(config_class, run_function)``."""
@@ -103,12 +106,13 @@ REGISTRY: dict[str, MethodSpec] = {
     ),
     "deepvo": MethodSpec(
         "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
-        fit_function="baselines.deepvo:fit", config_in_checkpoint=True,
+        fit_function="baselines.deepvo:fit", config_in_checkpoint=True, encoder_weights_field="flownet_weights",
         description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
     ),
     "mcfusion": MethodSpec(
         "mcfusion", "vobench.mcfusion", "McFusionConfig", alignment="none", needs_checkpoint=True,
         fit_function="vobench.mcfusion.method:fit", config_in_checkpoint=True,
+        encoder_weights_field="pretrained_encoder",
         description="MC-Fusion: per-camera CNN + BiLSTM + MDN arms fused by a neural module (six cameras); "
                     "two-stage training (vobench.mcfusion.train_two_stage)",
     ),

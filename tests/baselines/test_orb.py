@@ -356,12 +356,13 @@ def test_kitti06_beats_zero_motion_and_constant_velocity(kitti06):
     cv_rpe, cv_ape = score(cv, "rpe"), score(cv, "ape")
     rot = dict(metric="rpe", relation="angle_deg", delta=1, unit="frames", align="sim3")
     orb_rot, cv_rot = evaluate(gt, est, **rot).stats["rmse"], evaluate(gt, cv, **rot).stats["rmse"]
-    assert orb_rpe < 0.1 * zero_rpe
+    assert orb_rpe < 0.02 * zero_rpe
     assert orb_ape < 0.05 * zero_ape
     # KITTI 06's first 51 frames are a straight road at constant speed (steps 1.19-1.21 m,
     # ~0.05 deg/frame): repeating an accurate first step is nearly exact frame to frame, so its
-    # translation RPE (measured 0.011 m) is below the VO's (0.036 m) and is not asserted; the
-    # accumulated error (APE) and the per-frame rotation error show what the VO measures
+    # translation RPE (measured 0.009 m) is below the VO's (0.015 m) and is not asserted; the
+    # accumulated error (APE 0.067 vs 0.197 m) and the per-frame rotation error (0.059 vs
+    # 0.168 deg) show what the VO measures
     assert orb_ape < 0.5 * cv_ape
     assert orb_rot < cv_rot
     assert res.info["reinitialisations"] == 0

@@ -64,3 +64,22 @@ def test_flownet_weights_fail_loudly(tmp_path):
         load_flownet_weights(FlowNetEncoder(width=0.5), _flownet_file(tmp_path, source))
     with pytest.raises(CheckpointError, match="not found"):
         load_flownet_weights(FlowNetEncoder(width=0.5), tmp_path / "nope.pth")
+
+
+def test_encoder_loads_from_a_vobench_deepvo_checkpoint(tmp_path):
+    from baselines.deepvo import DeepVOConfig, DeepVONet
+    from vobench.learning.checkpoint import save_checkpoint
+
+    torch.manual_seed(3)
+    config = DeepVOConfig(encoder_width=0.125, lstm_hidden=8, lstm_layers=1, image_size=(32, 96))
+    net = DeepVONet(config)
+    path = save_checkpoint(tmp_path / "deepvo.pt", {"method": "deepvo", "config_json": "{}", "model": net.state_dict()})
+    target = FlowNetEncoder(width=0.125)
+    load_flownet_weights(target, path)
+    for k, v in net.encoder.state_dict().items():
+        assert torch.equal(target.state_dict()[k], v), k
+    with pytest.raises(CheckpointError, match="shape mismatch"):
+        load_flownet_weights(FlowNetEncoder(width=0.25), path)
+    empty = save_checkpoint(tmp_path / "other.pt", {"method": "ekf", "config_json": "{}", "model": {"w": torch.zeros(1)}})
+    with pytest.raises(CheckpointError, match="no encoder"):
+        load_flownet_weights(target, empty)

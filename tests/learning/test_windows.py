@@ -1,4 +1,4 @@
-"""Training windows: consecutive frames of one camera, labels from that camera's ego poses."""
+"""Training windows: frames of one camera, labels from that camera's ego poses; skip/reverse augmentation."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,10 @@ import torch
 
 from vobench.errors import DataError
 from vobench.learning.labels import stream_labels
-from vobench.learning.windows import SyncWindowDataset, WindowDataset, image_statistics, normalise_images, window_starts
+from vobench import geometry
+from vobench.learning.labels import labels_to_relative_poses
+from vobench.learning.windows import (SyncWindowDataset, WindowDataset, image_statistics, normalise_images, window_index,
+                                     window_starts)
 
 
 def test_window_starts():
@@ -53,3 +56,51 @@ def test_sync_windows_of_several_cameras(sequence_factory):
     np.testing.assert_allclose(item["labels"].numpy(), stream_labels(seq.camera("CAM_FRONT"))[:3], rtol=1e-6, atol=1e-7)
     back = seq.camera("CAM_BACK").image(1, size=(24, 72))
     np.testing.assert_allclose(item["images"][1, 1].permute(1, 2, 0).numpy(), back / 255.0 - 0.5, atol=1e-6)
+
+
+def test_window_index_rows_fit_the_stream():
+    rows = window_index(10, 4, 3, skips=(1, 2), reverse=True)
+    # skip 1: starts 0, 3, 6; skip 2 spans 7 frames: starts 0, 3; each forwards and backwards
+    assert len(rows) == 2 * (3 + 2)
+    last = rows[:, 0] + (4 - 1) * rows[:, 1]
+    assert last.max() == 9 and (last < 10).all()
+    np.testing.assert_array_equal(window_index(10, 4, 3)[:, 0], window_starts(10, 4, 3))
+    with pytest.raises(DataError, match="frame skips"):
+        WindowDataset([], window=3, skips=(0,))
+
+
+def test_skipped_and_reversed_windows_carry_the_motion_of_the_served_frames(sequence_factory):
+    seq = sequence_factory(frames=12)
+    stream = seq.camera()
+    ds = WindowDataset([seq], window=3, stride=4, size=(24, 72), skips=(2,), reverse=True)
+    poses = stream.ego_poses.poses
+    for i in range(len(ds)):
+        start, skip, rev = ds.index[i, 1:]
+        item = ds[i]
+        ks = start + skip * np.arange(3)
+        ks = ks[::-1] if rev else ks
+        # labels composed back give the served frames' relative poses (full SE(3))
+        rel = labels_to_relative_poses(item["labels"].numpy().astype(np.float64))
+        expected = geometry.consecutive_relative_poses(poses[ks])
+        np.testing.assert_allclose(rel, expected, atol=2e-6)
+        frame = stream.image(int(ks[1]), size=(24, 72))
+        np.testing.assert_allclose(item["images"][1].permute(1, 2, 0).numpy(), frame / 255.0 - 0.5, atol=1e-6)
+    # a reversed window's motions are the inverses of the forward window's, in reverse order
+    j = int(np.flatnonzero((ds.index[:, 1] == ds.index[0, 1]) & (ds.index[:, 3] == 1))[0])
+    assert ds.index[0, 3] == 0
+    fwd, bwd = ds[0]["labels"].numpy().astype(np.float64), ds[j]["labels"].numpy().astype(np.float64)
+    np.testing.assert_allclose(labels_to_relative_poses(bwd)[::-1],
+                               geometry.inverse(labels_to_relative_poses(fwd)), atol=2e-6)
+
+
+def test_sync_windows_skip_on_the_reference_camera(sequence_factory):
+    cams = ("CAM_FRONT", "CAM_BACK")
+    seq = sequence_factory(frames=10, cameras=cams)
+    ds = SyncWindowDataset([seq], cams, window=3, stride=10, size=(24, 72), skips=(3,), reverse=True)
+    assert len(ds) == 2
+    item = ds[1]  # backwards: reference frames 6, 3, 0
+    back = seq.camera("CAM_BACK").image(3, size=(24, 72))
+    np.testing.assert_allclose(item["images"][1, 1].permute(1, 2, 0).numpy(), back / 255.0 - 0.5, atol=1e-6)
+    poses = seq.camera("CAM_FRONT").ego_poses.poses[[6, 3, 0]]
+    np.testing.assert_allclose(labels_to_relative_poses(item["labels"].numpy().astype(np.float64)),
+                               geometry.consecutive_relative_poses(poses), atol=2e-6)

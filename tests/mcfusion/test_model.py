@@ -59,11 +59,13 @@ def test_arm_window_representation_matches_explicit_bilstm(tiny_encoder_factory)
             torch.testing.assert_close(r[bi, ti], torch.cat([h[-2, 0], h[-1, 0]]), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("share,layers,cov", [(True, 1, "diagonal"), (False, 1, "isotropic"), (True, 2, "diagonal")])
-def test_streaming_equals_offline_with_missing_cameras(tiny_encoder_factory, share, layers, cov):
-    """Batched fast path (1 layer) and per-camera fallback (2 layers) both equal the offline pass."""
+@pytest.mark.parametrize("share,layers,cov,fusion", [(True, 1, "diagonal", "window"), (False, 1, "isotropic", "sequence"),
+                                                     (True, 2, "diagonal", "window"), (True, 1, "diagonal", "sequence")])
+def test_streaming_equals_offline_with_missing_cameras(tiny_encoder_factory, share, layers, cov, fusion):
+    """Batched fast path (1 layer) and per-camera fallback (2 layers) both equal the offline pass,
+    with the fusion over sliding training-length windows or over the whole sequence."""
     torch.manual_seed(1)
-    cfg = small_config(share_encoder=share, lstm_layers=layers, covariance=cov)
+    cfg = small_config(share_encoder=share, lstm_layers=layers, covariance=cov, fusion_inference=fusion)
     net = McFusionNet(cfg, tiny_encoder_factory).eval()
     net.scaler.fit(np.random.default_rng(0).normal(size=(50, 6)) * 0.1)
     t, c = 11, 3
@@ -74,11 +76,13 @@ def test_streaming_equals_offline_with_missing_cameras(tiny_encoder_factory, sha
     avail[0, 6, :] = False  # every camera missing at one step
     with torch.no_grad():
         offline = net(pairs, avail)
+        fused = offline.fused if fusion == "sequence" else net.fuse_windowed(offline.mixtures, avail, cfg.window - 1)
+    assert t > cfg.window  # several windows
     for fold, tol in ((False, 1e-5), (True, 1e-4)):  # BatchNorm folding: same function up to rounding
         stream = McFusionStream(net, fold_batchnorm=fold)
         for k in range(t):
             out = stream.step(pairs[0, k], avail[0, k])
-            torch.testing.assert_close(out.fused[0, 0], offline.fused[0, k], rtol=tol, atol=tol)
+            torch.testing.assert_close(out.fused[0, 0], fused[0, k], rtol=tol, atol=tol)
             torch.testing.assert_close(out.mixtures.mu[0, 0], offline.mixtures.mu[0, k], rtol=tol, atol=tol)
 
 
@@ -244,3 +248,23 @@ def test_config_presets_and_validation():
     with pytest.raises(ConfigError):
         McFusionConfig(reference_camera="CAM_NOPE")
     assert dataclasses.replace(McFusionConfig(), cameras=["CAM_FRONT"]).cameras == ("CAM_FRONT",)
+
+
+def test_windowed_fusion_restarts_from_a_zero_state_for_each_window(tiny_encoder_factory):
+    torch.manual_seed(4)
+    cfg = small_config()
+    net = McFusionNet(cfg, tiny_encoder_factory).eval()
+    k = cfg.window - 1
+    t = k + 4
+    pairs, avail = torch.randn(1, t, 3, 6, H, W), torch.ones(1, t, 3, dtype=torch.bool)
+    with torch.no_grad():
+        mix = net(pairs, avail).mixtures
+        windowed = net.fuse_windowed(mix, avail, k)
+        for step in range(t):
+            lo = max(0, step - k + 1)
+            clip = mix.map(lambda x: x[:, lo:step + 1])
+            expected, _ = net.fuse(clip, avail[:, lo:step + 1])
+            torch.testing.assert_close(windowed[0, step], expected[0, -1])
+        carried, _ = net.fuse(mix, avail)
+    assert not torch.allclose(windowed[0, k:], carried[0, k:])  # the carried state differs after one window
+    torch.testing.assert_close(windowed[0, :k], carried[0, :k])

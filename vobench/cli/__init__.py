@@ -22,6 +22,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("vobench.cli.run", "run a method over every sequence of a split and store trajectories + metrics"),
     "table": ("vobench.cli.table", "print the per-condition / per-camera tables from stored results"),
     "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion)"),
+    "pretrain": ("vobench.cli.pretrain", "pretrain the learned methods' encoder on OpenCV DIS optical flow"),
     "plot": ("vobench.cli.plot", "draw trajectories, error over time and per-condition box plots"),
     "benchmark": ("vobench.cli.benchmark", "the whole study on the embedded default data: render, train, run, tables, plots"),
 }

@@ -56,6 +56,11 @@ class TrainConfig:
         lr_patience, lr_factor, lr_min: ReduceLROnPlateau on the validation metric.
         window: frames per training window (window - 1 frame pairs / labels).
         stride: frames between the starts of consecutive training windows.
+        frame_skips: training windows are also drawn over every ``s``-th frame for each ``s``
+            listed (``(1,)``: consecutive frames only); the same images then come with ``s`` times
+            the motion, so the motion cannot be guessed from the scene (see
+            :func:`vobench.learning.windows.window_index`). Inference always uses consecutive frames.
+        reverse_windows: also train on every window played backwards (the inverse motions).
         image_size: network input ``(H, W)`` in pixels.
         image_mean, image_std: per-channel statistics of ``rgb / 255 - 0.5`` used to normalise the
             input; None: measured on the training frames when training starts (then stored).
@@ -79,6 +84,8 @@ class TrainConfig:
     lr_min: float = 1e-6
     window: int = 6
     stride: int = 5
+    frame_skips: tuple = (1,)
+    reverse_windows: bool = False
     image_size: tuple = (64, 192)
     image_mean: tuple | None = None
     image_std: tuple | None = None
@@ -97,6 +104,9 @@ class TrainConfig:
             raise ConfigError(f"{type(self).__name__}.optimizer must be one of {OPTIMIZERS}, got {self.optimizer!r}")
         if self.window < 2:
             raise ConfigError(f"{type(self).__name__}.window must be >= 2 frames (one pair), got {self.window}")
+        object.__setattr__(self, "frame_skips", tuple(int(v) for v in self.frame_skips))
+        if not self.frame_skips or min(self.frame_skips) < 1 or len(set(self.frame_skips)) != len(self.frame_skips):
+            raise ConfigError(f"{type(self).__name__}.frame_skips must be distinct integers >= 1, got {self.frame_skips}")
         if self.stride < 1 or self.batch_size < 1 or self.epochs < 0:
             raise ConfigError(f"{type(self).__name__}: stride and batch_size must be >= 1 and epochs >= 0")
         if len(self.image_size) != 2 or min(self.image_size) < 8:

@@ -94,8 +94,9 @@ class FlowNetEncoder(nn.Module):
 def load_flownet_weights(encoder: FlowNetEncoder, path) -> int:
     """Load FlowNet encoder weights from a user-supplied ``state_dict`` file, strictly.
 
-    The file may hold a bare state dict or ``{"state_dict": ...}`` (FlowNetPytorch checkpoints);
-    keys may carry a ``module.`` prefix (saved from DataParallel). Extra keys (conv6_1, decoder)
+    The file may hold a bare state dict, ``{"state_dict": ...}`` (FlowNetPytorch checkpoints), or
+    be a vobench checkpoint whose model has an ``encoder`` (DeepVO's: its ``encoder.*`` tensors are
+    used, so MC-Fusion can start from a DeepVO encoder trained on the same split); keys may carry a ``module.`` prefix (saved from DataParallel). Extra keys (conv6_1, decoder)
     are ignored. Every encoder parameter and buffer must be present with the same shape
     (BatchNorm's ``num_batches_tracked`` counter excepted: old files lack it). Returns the number
     of tensors loaded.
@@ -111,7 +112,15 @@ def load_flownet_weights(encoder: FlowNetEncoder, path) -> int:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise CheckpointError(f"{path}: cannot read FlowNet weights ({exc})") from None
-    state = blob.get("state_dict", blob) if isinstance(blob, dict) else None
+    from vobench.learning.checkpoint import FORMAT
+
+    if isinstance(blob, dict) and blob.get("format") == FORMAT and isinstance(blob.get("model"), dict):
+        # a vobench checkpoint (e.g. DeepVO trained on the same split): its encoder's tensors
+        state = {k[len("encoder."):]: v for k, v in blob["model"].items() if k.startswith("encoder.")}
+        if not state:
+            raise CheckpointError(f"{path}: vobench {blob.get('method')} checkpoint holds no encoder.* tensors")
+    else:
+        state = blob.get("state_dict", blob) if isinstance(blob, dict) else None
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: expected a state_dict (a dict of tensors)")
     state = {(k[7:] if k.startswith("module.") else k): v for k, v in state.items()}

@@ -1,8 +1,12 @@
 """Training windows over camera streams, and the image normalisation every learned method uses.
 
-A *window* is ``L`` consecutive frames of one camera of one sequence, with the ``L - 1``
-relative-pose labels between them (:mod:`vobench.learning.labels`, from that camera's own ego
-poses). :class:`WindowDataset` serves them to a ``torch.utils.data.DataLoader``;
+A *window* is ``L`` frames of one camera of one sequence, with the ``L - 1`` relative-pose labels
+between them (:mod:`vobench.learning.labels`, from that camera's own ego poses). By default the
+frames are consecutive; two training augmentations (:func:`window_index`) reuse the same images
+with other motions, so that a network cannot memorise "this scene moves at this speed" and has to
+read the motion from the images: *frame skips* (every ``s``-th frame: the same views, ``s`` times
+the motion) and *time reversal* (the frames backwards: the inverse motions). Labels are always
+computed from the ego poses of the frames actually served, by full SE(3) composition. :class:`WindowDataset` serves them to a ``torch.utils.data.DataLoader``;
 :class:`SyncWindowDataset` serves windows of several cameras synchronised on a reference camera
 (MC-Fusion's input).
 
@@ -21,7 +25,8 @@ from vobench.data.base import synchronise
 from vobench.errors import DataError
 from vobench.learning.labels import relative_pose_labels
 
-__all__ = ["normalise_images", "image_statistics", "WindowDataset", "SyncWindowDataset", "window_starts"]
+__all__ = ["normalise_images", "image_statistics", "WindowDataset", "SyncWindowDataset", "window_starts", "window_index",
+           "window_frames"]
 
 
 def normalise_images(images, mean=None, std=None) -> torch.Tensor:
@@ -67,6 +72,36 @@ def window_starts(n_frames: int, window: int, stride: int) -> np.ndarray:
     return np.arange(0, n_frames - window + 1, stride, dtype=np.int64)
 
 
+def window_index(n_frames: int, window: int, stride: int, skips=(1,), reverse: bool = False) -> np.ndarray:
+    """Windows of one stream as rows ``(start, skip, reversed)`` int64 ``(N, 3)``.
+
+    For every frame skip ``s`` in ``skips``: windows of frames ``start + s * (0 .. window - 1)``
+    starting every ``stride`` frames (those that fit in ``n_frames``); with ``reverse`` each window
+    also appears backwards (``reversed = 1``). ``skips=(1,)``, ``reverse=False``: the consecutive
+    windows of :func:`window_starts`.
+    """
+    rows = []
+    for skip in skips:
+        span = (window - 1) * int(skip) + 1
+        starts = window_starts(n_frames, span, stride)
+        for rev in ((0, 1) if reverse else (0,)):
+            rows.append(np.stack([starts, np.full(len(starts), skip), np.full(len(starts), rev)], axis=1))
+    return np.concatenate(rows).astype(np.int64) if rows else np.zeros((0, 3), dtype=np.int64)
+
+
+def window_frames(start: int, skip: int, reversed_: int, window: int) -> np.ndarray:
+    """Frame indices ``(window,)`` of one :func:`window_index` row, in the order they are served."""
+    frames = start + skip * np.arange(window, dtype=np.int64)
+    return frames[::-1].copy() if reversed_ else frames
+
+
+def _check_skips(skips) -> tuple:
+    skips = tuple(int(s) for s in skips)
+    if not skips or min(skips) < 1 or len(set(skips)) != len(skips):
+        raise DataError(f"frame skips must be distinct integers >= 1, got {skips}")
+    return skips
+
+
 class WindowDataset(Dataset):
     """Windows of ``window`` consecutive frames of single camera streams.
 
@@ -79,32 +114,35 @@ class WindowDataset(Dataset):
             camera of every sequence is a separate stream of windows (labels from its own ego poses).
         mean, std: normalisation (see :func:`normalise_images`).
         cache: keep decoded frames in the process-wide LRU cache.
+        skips, reverse: training augmentations (see :func:`window_index`); the defaults serve
+            consecutive frames forwards only.
 
     Items are dicts: ``images`` float32 ``(L, 3, H, W)``, ``labels`` float32 ``(L-1, 6)``
-    (translation m, rpy rad; vehicle frame of the earlier frame), ``stream`` int (index into
-    :attr:`streams`), ``start`` int (first frame index).
+    (translation m, rpy rad; vehicle frame of the earlier served frame), ``stream`` int (index into
+    :attr:`streams`), ``start`` int (first frame index of the window in time order).
 
     Raises:
         DataError: no stream has ``window`` frames (names the longest stream and the window).
     """
 
     def __init__(self, sequences, window: int, stride: int = 1, size=(64, 192), cameras=None,
-                 mean=None, std=None, cache: bool = True):
+                 mean=None, std=None, cache: bool = True, skips=(1,), reverse: bool = False):
         self.window, self.stride, self.size = int(window), int(stride), (int(size[0]), int(size[1]))
         self.mean, self.std, self.cache = mean, std, cache
-        self.streams = []  # (sequence name, channel, CameraStream, labels float64 (F-1, 6))
+        self.skips, self.reverse = _check_skips(skips), bool(reverse)
+        self.streams = []  # (sequence name, channel, CameraStream, poses float64 (F, 4, 4))
         self.skipped = []  # (sequence name, channel, frames) of streams shorter than the window
         index = []
         for seq in sequences:
             for channel in ([None] if cameras is None else list(cameras)):
                 stream = _labelled_stream(seq, channel)
-                starts = window_starts(len(stream), self.window, self.stride)
-                if len(starts) == 0:
+                rows = window_index(len(stream), self.window, self.stride, self.skips, self.reverse)
+                if len(rows) == 0:
                     self.skipped.append((seq.name, stream.channel, len(stream)))
                     continue
                 sid = len(self.streams)
-                self.streams.append((seq.name, stream.channel, stream, relative_pose_labels(stream.ego_poses.poses)))
-                index.append(np.stack([np.full(len(starts), sid), starts], axis=1))
+                self.streams.append((seq.name, stream.channel, stream, stream.ego_poses.poses))
+                index.append(np.concatenate([np.full((len(rows), 1), sid), rows], axis=1))
         if not index:
             longest = max(self.skipped, key=lambda s: s[2], default=("-", "-", 0))
             raise DataError(
@@ -120,12 +158,13 @@ class WindowDataset(Dataset):
         return self.window - 1
 
     def __getitem__(self, i: int) -> dict:
-        sid, start = (int(v) for v in self.index[i])
-        _, _, stream, labels = self.streams[sid]
-        frames = np.stack([stream.image(k, size=self.size, cache=self.cache) for k in range(start, start + self.window)])
+        sid, start, skip, rev = (int(v) for v in self.index[i])
+        _, _, stream, poses = self.streams[sid]
+        ks = window_frames(start, skip, rev, self.window)
+        frames = np.stack([stream.image(int(k), size=self.size, cache=self.cache) for k in ks])
         return {
             "images": normalise_images(frames, self.mean, self.std),
-            "labels": torch.from_numpy(labels[start:start + self.window - 1].astype(np.float32)),
+            "labels": torch.from_numpy(relative_pose_labels(poses[ks]).astype(np.float32)),
             "stream": sid,
             "start": start,
         }
@@ -137,22 +176,24 @@ class SyncWindowDataset(Dataset):
     Frames are matched to the reference camera's frames by nearest timestamp
     (:func:`vobench.data.synchronise`, ``max_diff`` s); a camera frame missing within a window is
     zero-filled and flagged in ``present``. Labels are the vehicle motion between the reference
-    camera's frames (its ego poses).
+    camera's frames (its ego poses). ``skips`` and ``reverse`` are the augmentations of
+    :func:`window_index`, applied to the reference camera's frames.
 
     Items: ``images`` float32 ``(C, L, 3, H, W)``, ``present`` bool ``(C, L)``, ``labels`` float32
     ``(L-1, 6)``, ``stream`` int (sequence index), ``start`` int (reference frame index).
     """
 
     def __init__(self, sequences, cameras, window: int, stride: int = 1, size=(64, 192), reference=None,
-                 mean=None, std=None, max_diff: float = 0.05, cache: bool = True):
+                 mean=None, std=None, max_diff: float = 0.05, cache: bool = True, skips=(1,), reverse: bool = False):
         self.cameras = tuple(cameras)
         self.window, self.stride, self.size = int(window), int(stride), (int(size[0]), int(size[1]))
         self.mean, self.std, self.cache = mean, std, cache
+        self.skips, self.reverse = _check_skips(skips), bool(reverse)
         self.streams, self.skipped, index = [], [], []
         for seq in sequences:
             ref = _labelled_stream(seq, reference)
-            starts = window_starts(len(ref), self.window, self.stride)
-            if len(starts) == 0:
+            rows = window_index(len(ref), self.window, self.stride, self.skips, self.reverse)
+            if len(rows) == 0:
                 self.skipped.append((seq.name, ref.channel, len(ref)))
                 continue
             _, idx = synchronise(seq, ref.channel, max_diff=max_diff)
@@ -160,9 +201,8 @@ class SyncWindowDataset(Dataset):
             if missing:
                 raise DataError(f"sequence {seq.name}: no camera(s) {', '.join(missing)}; has {', '.join(seq.cameras)}")
             sid = len(self.streams)
-            self.streams.append((seq, np.stack([idx[c] for c in self.cameras]),
-                                 relative_pose_labels(ref.ego_poses.poses)))
-            index.append(np.stack([np.full(len(starts), sid), starts], axis=1))
+            self.streams.append((seq, np.stack([idx[c] for c in self.cameras]), ref.ego_poses.poses))
+            index.append(np.concatenate([np.full((len(rows), 1), sid), rows], axis=1))
         if not index:
             longest = max(self.skipped, key=lambda s: s[2], default=("-", "-", 0))
             raise DataError(f"no training window: every reference stream is shorter than the window of "
@@ -173,10 +213,11 @@ class SyncWindowDataset(Dataset):
         return len(self.index)
 
     def __getitem__(self, i: int) -> dict:
-        sid, start = (int(v) for v in self.index[i])
-        seq, frame_idx, labels = self.streams[sid]
+        sid, start, skip, rev = (int(v) for v in self.index[i])
+        seq, frame_idx, poses = self.streams[sid]
         h, w = self.size
-        picks = frame_idx[:, start:start + self.window]  # (C, L)
+        ks = window_frames(start, skip, rev, self.window)
+        picks = frame_idx[:, ks]  # (C, L)
         frames = np.zeros((len(self.cameras), self.window, h, w, 3), dtype=np.uint8)
         for c, channel in enumerate(self.cameras):
             stream = seq.cameras[channel]
@@ -187,5 +228,5 @@ class SyncWindowDataset(Dataset):
         present = torch.from_numpy(picks >= 0)
         images = images * present[..., None, None, None]
         return {"images": images, "present": present,
-                "labels": torch.from_numpy(labels[start:start + self.window - 1].astype(np.float32)),
+                "labels": torch.from_numpy(relative_pose_labels(poses[ks]).astype(np.float32)),
                 "stream": sid, "start": start}

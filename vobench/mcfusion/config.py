@@ -33,8 +33,12 @@ class McFusionConfig(TrainConfig):
         sync_max_diff: seconds beyond which a camera's nearest frame counts as missing.
         image_size: network input ``(H, W)``.
         encoder_width: channel multiplier of the 9-layer encoder (1.0 = DeepVO's 64..1024).
-        encoder_dropout: dropout after each conv layer except the last (DeepVO: 0.2; last 0.5).
-        pretrained_encoder: FlowNet weights to initialise the encoder (paper), or None.
+        encoder_dropout: dropout after each conv layer except the last (DeepVO: 0.2).
+        encoder_last_dropout: dropout after the last conv layer (DeepVO: 0.5). The default's
+            lighter dropout (0 and 0.2) and Adam 3e-4 (paper: 1e-3) are for fine-tuning the
+            flow-pretrained encoder; with DeepVO's values DeepVO did not learn on the default data.
+        pretrained_encoder: encoder weights to start from: FlowNet's (paper), those of
+            ``vobench pretrain`` (DIS-flow pretraining; the default benchmark's), or None.
         share_encoder: one encoder for all cameras (each camera keeps its own BiLSTM and MDN).
             The paper trains its arms independently (``paper``: False). ``default``: True, because
             on a CPU budget every camera's frames then train the same convolutional features
@@ -66,17 +70,23 @@ class McFusionConfig(TrainConfig):
         target_mean, target_std: per-dimension label standardisation; None: measured on the
             training labels by :func:`vobench.mcfusion.method.prepare_config` (then stored).
         inference_chunk: time steps whose images are encoded at once at inference (memory bound).
+        fusion_inference: ``window``: each step's fused pose comes from the fusion LSTM run from a
+            zero state over the ``window - 1`` steps ending there, as in training (clips of
+            ``window - 1`` steps); ``sequence``: one LSTM state carried over the whole sequence.
     """
 
     name: str = "default"
     window: int = 9
     stride: int = 4
+    lr: float = 3e-4
+    epochs: int = 12
     grad_clip: float = 5.0
     cameras: tuple = NUSCENES_CAMERAS
     reference_camera: str = "CAM_FRONT"
     sync_max_diff: float = 0.05
     encoder_width: float = 0.25
-    encoder_dropout: float = 0.2
+    encoder_dropout: float = 0.0
+    encoder_last_dropout: float = 0.2
     pretrained_encoder: str | None = None
     share_encoder: bool = True
     lstm_window: int = 5
@@ -93,13 +103,14 @@ class McFusionConfig(TrainConfig):
     fusion_sigma_input: str = "sigma"
     lambda_rot: float = 100.0
     camera_dropout: float = 0.1
-    epochs_fusion: int = 20
+    epochs_fusion: int = 10
     finetune_arms: bool = False
     stage: str = "arms"
     arms_checkpoint: str | None = None
     target_mean: tuple | None = None
     target_std: tuple | None = None
     inference_chunk: int = 32
+    fusion_inference: str = "window"
 
     ARCHITECTURE_FIELDS: typing.ClassVar[tuple] = (
         "image_size", "cameras", "encoder_width", "share_encoder", "lstm_hidden", "lstm_layers", "num_components",
@@ -123,6 +134,7 @@ class McFusionConfig(TrainConfig):
             (self.lambda_rot >= 0, "lambda_rot must be >= 0"),
             (self.stage in ("arms", "fusion"), "stage must be 'arms' or 'fusion'"),
             (self.inference_chunk >= 1, "inference_chunk must be >= 1"),
+            (self.fusion_inference in ("window", "sequence"), "fusion_inference must be 'window' or 'sequence'"),
             (self.target_std is None or (len(self.target_std) == 6 and min(self.target_std) > 0),
              "target_std must be 6 positive values"),
             (self.target_mean is None or len(self.target_mean) == 6, "target_mean must be 6 values"),
@@ -146,7 +158,8 @@ class McFusionConfig(TrainConfig):
         formula, fusion inputs as stated (alpha, mu, sigma), ~70 epochs.
         """
         return cls(
-            name="paper", image_size=(184, 608), encoder_width=1.0, encoder_dropout=0.2, share_encoder=False,
+            name="paper", image_size=(184, 608), encoder_width=1.0, encoder_dropout=0.2, encoder_last_dropout=0.5,
+            lr=1e-3, share_encoder=False,
             lstm_hidden=512, lstm_layers=1, covariance="isotropic", fusion_hidden=256, fusion_rnn_hidden=256,
             fusion_sigma_input="sigma", epochs=70, epochs_fusion=70, camera_dropout=0.0, window=7, stride=3,
         )

@@ -129,7 +129,9 @@ def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> 
     """Run the network (eval mode: the caller's job) over ``sequence``.
 
     Images are decoded and encoded ``config.inference_chunk`` steps at a time; the BiLSTM windows
-    and the fusion LSTM then run over the whole sequence (the fusion state carries across it).
+    then run over the whole sequence, and the fusion LSTM either over sliding windows of the
+    training clip's length (``config.fusion_inference = "window"``) or once over the whole
+    sequence (``"sequence"``: the state carries across it).
     """
     device = torch.device(device or next(net.parameters()).device)
     times, frames, available = step_availability(sequence, config)
@@ -159,7 +161,10 @@ def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> 
     feats = torch.cat(feats)[None].to(device)                                    # (1, T, C, F)
     avail_t = torch.from_numpy(available)[None].to(device)
     mix = net.mixtures_from_features(feats, avail_t)
-    fused, _ = net.fuse(mix, avail_t)
+    if config.fusion_inference == "window":
+        fused = net.fuse_windowed(mix, avail_t, config.window - 1)
+    else:
+        fused, _ = net.fuse(mix, avail_t)
     mean, cov = net.physical_moments(mix, avail_t)
     vo = net.vo_estimates(mix, avail_t)
     phys = net.scaler.mixture_to_physical(mix.map(lambda x: x.double()))
@@ -198,7 +203,7 @@ def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, di
 
 
 #: fields a run may change without retraining
-RUNTIME_FIELDS = ("vo_estimate", "inference_chunk", "sync_max_diff")
+RUNTIME_FIELDS = ("vo_estimate", "inference_chunk", "sync_max_diff", "fusion_inference")
 
 
 def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, checkpoint=None, device=None,

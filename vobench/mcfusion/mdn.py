@@ -159,6 +159,7 @@ def moment_match(params: MixtureParams):
     mean = (alpha * params.mu).sum(-2)
     dev = params.mu - mean.unsqueeze(-2)                                   # (..., M, D)
     spread = torch.einsum("...m,...md,...me->...de", params.alpha, dev, dev)
+    spread = 0.5 * (spread + spread.transpose(-1, -2))  # exactly symmetric (einsum rounds (d, e) and (e, d) apart)
     within = torch.diag_embed((alpha * params.sigma**2).sum(-2))
     return mean, within + spread
 

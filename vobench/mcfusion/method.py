@@ -54,7 +54,8 @@ class McFusionMethod:
     def train_dataset(self, sequences):
         c = self.config
         return SyncWindowDataset(sequences, c.cameras, c.window, c.stride, c.image_size, reference=c.reference_camera,
-                                 mean=c.image_mean, std=c.image_std, max_diff=c.sync_max_diff)
+                                 mean=c.image_mean, std=c.image_std, max_diff=c.sync_max_diff,
+                                 skips=c.frame_skips, reverse=c.reverse_windows)
 
     def loss(self, model, batch: dict, device):
         pairs, available, labels = batch_to_pairs(batch, device)

@@ -47,7 +47,8 @@ def build_encoder(config: McFusionConfig, pretrained: bool = True) -> tuple[nn.M
     """The shared 9-layer FlowNet-like encoder (:class:`vobench.learning.encoder.FlowNetEncoder`)
     sized by ``config``, followed by a flatten.
 
-    Dropout: ``config.encoder_dropout`` after the first 8 layers, 0.5 after the last (DeepVO).
+    Dropout: ``config.encoder_dropout`` after the first 8 layers, ``config.encoder_last_dropout``
+    after the last (DeepVO: 0.2 and 0.5).
     LeakyReLU(0.1) as in FlowNet / DeepVO: the paper's "ReLU" cites Maas et al. 2013, the
     leaky rectifier paper. FlowNet weights (``config.pretrained_encoder``) load strictly.
 
@@ -56,7 +57,7 @@ def build_encoder(config: McFusionConfig, pretrained: bool = True) -> tuple[nn.M
     from vobench.learning.encoder import FlowNetEncoder, load_flownet_weights
 
     conv = FlowNetEncoder(in_channels=6, width=config.encoder_width,
-                          dropout=(config.encoder_dropout,) * 8 + (0.5,))
+                          dropout=(config.encoder_dropout,) * 8 + (config.encoder_last_dropout,))
     if pretrained and config.pretrained_encoder:
         load_flownet_weights(conv, config.pretrained_encoder)
     c, h, w = conv.output_shape(config.image_size)
@@ -303,6 +304,20 @@ class McFusionNet(nn.Module):
         z, state = self.fusion(mixtures, available, state)
         return self.scaler.destandardise(z), state
 
+    def fuse_windowed(self, mixtures: MixtureParams, available: torch.Tensor, steps: int):
+        """Fused pose ``(1, T, D)``, step ``t`` from the fusion LSTM run from a zero state over
+        the ``steps`` steps ending at ``t`` (the first ``steps`` steps from the first window): the
+        clips it was trained on, instead of one state carried over the whole sequence."""
+        t = available.shape[1]
+        if t <= steps:
+            return self.fuse(mixtures, available)[0]
+
+        def windows(x):  # (1, T, ...) -> (T - steps + 1, steps, ...)
+            return x[0].unfold(0, steps, 1).movedim(-1, 1)
+
+        out, _ = self.fuse(mixtures.map(windows), windows(available))
+        return torch.cat([out[:1, :-1], out[None, :, -1]], dim=1)
+
     def forward(self, pairs, available, state=None, targets=None, mode: str = "outputs"):
         """``mode="outputs"``: :class:`McFusionOutput`; ``"arm_losses"``: ``(C,)`` stage-1 NLLs;
         ``"fusion_loss"``: the stage-2 scalar. The losses go through ``forward`` so a
@@ -345,9 +360,10 @@ class McFusionNet(nn.Module):
     def physical_moments(self, mixtures: MixtureParams, available: torch.Tensor):
         """Moment-matched mean ``(..., C, D)`` and covariance ``(..., C, D, D)`` in physical units
         (m, rad), NaN where the camera is missing."""
-        mean, cov = moment_match(mixtures)
-        mean = self.scaler.destandardise(mean.double())
-        cov = self.scaler.cov_to_physical(cov.double())
+        # float64 before matching: the EKF requires covariances symmetric and PSD to 1e-9
+        mean, cov = moment_match(mixtures.map(torch.Tensor.double))
+        mean = self.scaler.destandardise(mean)
+        cov = self.scaler.cov_to_physical(cov)
         nan = torch.tensor(float("nan"), dtype=torch.float64)
         mean = torch.where(available[..., None], mean, nan)
         cov = torch.where(available[..., None, None], cov, nan)
@@ -355,12 +371,13 @@ class McFusionNet(nn.Module):
 
     def vo_estimates(self, mixtures: MixtureParams, available: torch.Tensor) -> torch.Tensor:
         """Each camera's VO estimate ``(..., C, D)`` in physical units (``config.vo_estimate``), NaN if missing."""
+        mixtures = mixtures.map(torch.Tensor.double)  # as physical_moments: the mixture mean equals its mean
         if self.config.vo_estimate == "mixture_mean":
             est = (mixtures.alpha.unsqueeze(-1) * mixtures.mu).sum(-2)
         else:
             best = mixtures.log_alpha.argmax(-1, keepdim=True)
             est = torch.gather(mixtures.mu, -2, best[..., None].expand(*best.shape, mixtures.mu.shape[-1])).squeeze(-2)
-        est = self.scaler.destandardise(est.double())
+        est = self.scaler.destandardise(est)
         return torch.where(available[..., None], est, torch.tensor(float("nan"), dtype=torch.float64))
 
 
@@ -392,7 +409,8 @@ class McFusionStream:
     """Causal frame-by-frame inference (batch 1): what a vehicle runs, and what the benchmark times.
 
     Keeps each camera's last ``lstm_window`` encoder features (reset at a missing pair, matching
-    the offline :meth:`McFusionNet.arm_mixtures`) and the fusion LSTM state. Build it after the
+    the offline :meth:`McFusionNet.arm_mixtures`) and the fusion LSTM state, or, with
+    ``fusion_inference = "window"``, the last ``window - 1`` steps' mixtures the fusion reruns over. Build it after the
     weights are loaded and with the net in ``eval()``: the per-camera BiLSTM (one layer) and MDN
     weights are stacked once, so each step runs all cameras' recurrences as batched matrix
     products, and each frame's LSTM input projection is computed once (not once per window it
@@ -433,7 +451,8 @@ class McFusionStream:
         self.length = torch.zeros(c, dtype=torch.long)    # valid frames in each camera's window
         self.proj = None                                  # (W, C, 8H) input projections, newest last
         self.buffers = [[] for _ in range(c)]             # fallback path: raw features
-        self.state = None
+        self.state = None                                 # fusion LSTM state ("sequence" fusion)
+        self.history = []                                 # last steps' (mixtures, available) ("window")
 
     def _features(self, pairs, avail):
         net = self.net
@@ -502,5 +521,14 @@ class McFusionStream:
         mix = mix.map(lambda x: x[None, None])
         avail_bt = avail[None, None]
         mix = zero_missing(mix, avail_bt)
+        if net.config.fusion_inference == "window":
+            # the fusion LSTM from a zero state over the last window - 1 steps (causal, so equal to
+            # McFusionNet.fuse_windowed on the whole sequence)
+            self.history.append((mix, avail_bt))
+            del self.history[:-(net.config.window - 1)]
+            clip = MixtureParams(*(torch.cat([getattr(m, k) for m, _ in self.history], dim=1)
+                                   for k in ("log_alpha", "mu", "sigma")))
+            fused, _ = net.fuse(clip, torch.cat([a for _, a in self.history], dim=1))
+            return McFusionOutput(mix, avail_bt, fused[:, -1:], None)
         fused, self.state = net.fuse(mix, avail_bt, self.state)
         return McFusionOutput(mix, avail_bt, fused, self.state)

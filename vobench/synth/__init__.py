@@ -25,11 +25,13 @@ from vobench.errors import ConfigError
 
 __all__ = ["DEFAULTS", "generate", "render_scene", "build_scene"]
 
-#: Default dataset: 24 scenes (8 per condition: 5 train, 1 val, 2 test each) of 121 frames per
+#: Default dataset: 72 scenes (24 per condition: 14 train, 4 val, 6 test each) of 121 frames per
 #: camera (10.0 s at 12 Hz, 21 keyframes), 96x288 px (the nuScenes 16:9 field of view resized as
-#: the learned methods see it). Measured: ~40 ms per camera image on one core (705 CPU-s for the
-#: 17.4 k images), i.e. ~6 min with ``workers=2`` on 2 free cores (10.5 min on a loaded machine).
-DEFAULTS = {"scenes": 24, "frames": 121, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
+#: the learned methods see it). Measured: ~40 ms per camera image on one core; the 52,272 images
+#: took about 22 min with ``workers=2`` on 2 cores shared with other jobs. (The first default, 24
+#: scenes with 5 training scenes per condition, was too little for the learned methods: they fitted
+#: their training scenes and predicted about the mean motion on unseen ones.)
+DEFAULTS = {"scenes": 72, "frames": 121, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
 
 
 def build_scene(seed: int, index: int, conditions, frames: int, size):
