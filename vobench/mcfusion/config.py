@@ -79,7 +79,7 @@ class McFusionConfig(TrainConfig):
     window: int = 9
     stride: int = 4
     lr: float = 3e-4
-    epochs: int = 12
+    epochs: int = 6
     grad_clip: float = 5.0
     cameras: tuple = NUSCENES_CAMERAS
     reference_camera: str = "CAM_FRONT"

@@ -27,8 +27,8 @@ __all__ = ["DEFAULTS", "generate", "render_scene", "build_scene"]
 
 #: Default dataset: 72 scenes (24 per condition: 14 train, 4 val, 6 test each) of 121 frames per
 #: camera (10.0 s at 12 Hz, 21 keyframes), 96x288 px (the nuScenes 16:9 field of view resized as
-#: the learned methods see it). Measured: ~40 ms per camera image on one core; the 52,272 images
-#: took about 22 min with ``workers=2`` on 2 cores shared with other jobs. (The first default, 24
+#: the learned methods see it). Measured: ~40 ms per camera image on one core; the 51,476 images
+#: (2 % of sweeps dropped) took 27 min with ``workers=2`` on 2 cores shared with other jobs. (The first default, 24
 #: scenes with 5 training scenes per condition, was too little for the learned methods: they fitted
 #: their training scenes and predicted about the mean motion on unseen ones.)
 DEFAULTS = {"scenes": 72, "frames": 121, "size": (96, 288), "conditions": ("day", "rain", "night"), "seed": 0}
