@@ -119,3 +119,12 @@ def test_nan_loss_stops_naming_the_step_and_keeps_the_checkpoint(tiny_sequences,
     blob = load_checkpoint(tmp_path / "run" / "last.pt", "deepvo")
     assert blob["global_step"] == 3 and blob["step_in_epoch"] == 3
     assert all(torch.isfinite(v).all() for v in blob["model"].values() if v.is_floating_point())
+
+
+def test_freed_memory_is_handed_back_on_glibc():
+    import sys
+
+    from vobench.learning.trainer import release_freed_memory
+
+    # glibc keeps freed heap pages; MC-Fusion's stage 2 grew to 17-24 GB without the trim
+    assert release_freed_memory() is sys.platform.startswith("linux")

@@ -34,7 +34,7 @@ from vobench.learning.config import config_differences, config_from_json, config
 from vobench.learning.method import method_module
 from vobench.learning.metrics import consecutive_rpe
 
-__all__ = ["TrainingError", "TrainResult", "resolve_config", "make_optimizer", "seed_everything",
+__all__ = ["TrainingError", "TrainResult", "resolve_config", "make_optimizer", "seed_everything", "release_freed_memory",
            "validate", "train"]
 
 
@@ -70,6 +70,38 @@ def resolve_config(method: str, spec=None, overrides: dict | None = None):
     module = method_module(method)
     cls = type(module.PRESETS["default"])
     return load_config(cls, module.PRESETS, spec, overrides)
+
+
+def _malloc_trim():
+    """glibc's ``malloc_trim`` (None where there is no glibc: macOS, Windows, musl)."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+    except (OSError, AttributeError):
+        return None
+
+
+_TRIM = _malloc_trim()
+
+
+def release_freed_memory() -> bool:
+    """Hand the heap memory freed by the last step back to the OS (glibc ``malloc_trim(0)``).
+
+    Why: glibc keeps freed heap pages, and MC-Fusion's stage 2 (frozen arms encoded under
+    ``no_grad``, ~300 MB of transient activations per step at the default size) then grew the
+    process by ~280 MB per step, to 17-24 GB resident on the default data; trimming after each
+    step kept it at ~1 GB with no slow-down (``python benchmarks/training_memory.py``). Returns
+    whether a trim ran.
+    """
+    if _TRIM is None:
+        return False
+    _TRIM(0)
+    return True
 
 
 def seed_everything(seed: int) -> None:
@@ -297,6 +329,7 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
                 if config.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
                 optimizer.step()
+                release_freed_memory()
                 step += 1
                 global_step += 1
                 pairs = int(item["labels"].shape[0] * item["labels"].shape[1]) * ctx.world_size
