@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from vobench.errors import CheckpointError
+from vobench.learning.checkpoint import FORMAT as CHECKPOINT_FORMAT
 
 __all__ = ["LAYERS", "FlowNetEncoder", "load_flownet_weights", "conv_output_size"]
 
@@ -112,9 +113,7 @@ def load_flownet_weights(encoder: FlowNetEncoder, path) -> int:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
         raise CheckpointError(f"{path}: cannot read FlowNet weights ({exc})") from None
-    from vobench.learning.checkpoint import FORMAT
-
-    if isinstance(blob, dict) and blob.get("format") == FORMAT and isinstance(blob.get("model"), dict):
+    if isinstance(blob, dict) and blob.get("format") == CHECKPOINT_FORMAT and isinstance(blob.get("model"), dict):
         # a vobench checkpoint (e.g. DeepVO trained on the same split): its encoder's tensors
         state = {k[len("encoder."):]: v for k, v in blob["model"].items() if k.startswith("encoder.")}
         if not state:

@@ -25,6 +25,7 @@ at the stream's native resolution and area-averaged to a quarter of the network 
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import time
@@ -87,17 +88,23 @@ class FlowPretrainConfig:
             raise ConfigError("FlowPretrainConfig: frame_skips and stride must be >= 1, batch_size >= 1, epochs >= 0")
 
 
-_DIS_PRESETS = ("ultrafast", "fast", "medium")
+#: DIS presets by name -> OpenCV constant name
+_DIS_PRESETS = {"ultrafast": "DISOPTICAL_FLOW_PRESET_ULTRAFAST", "fast": "DISOPTICAL_FLOW_PRESET_FAST",
+                "medium": "DISOPTICAL_FLOW_PRESET_MEDIUM"}
+
+
+@functools.lru_cache(maxsize=None)
+def _dis(preset: str):
+    import cv2
+
+    return cv2.DISOpticalFlow_create(getattr(cv2, _DIS_PRESETS[preset]))
 
 
 def dis_flow(first: np.ndarray, second: np.ndarray, preset: str = "medium") -> np.ndarray:
     """Dense flow ``(H, W, 2)`` float32 (x, y pixels) from grey uint8 ``first`` to ``second``
-    (OpenCV DIS): ``first[y, x]`` moves to ``second[y + f_y, x + f_x]``."""
-    import cv2
-
-    code = {"ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST, "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
-            "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM}[preset]
-    return cv2.DISOpticalFlow_create(code).calc(first, second, None)
+    (OpenCV DIS): ``first[y, x]`` moves to ``second[y + f_y, x + f_x]``. One DIS object per
+    preset is reused (each call is independent: no flow is carried between calls)."""
+    return _dis(preset).calc(first, second, None)
 
 
 def _grid(size) -> tuple:

@@ -17,7 +17,9 @@ see :mod:`vobench.learning.distributed`); only rank 0 logs and writes files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -72,21 +74,18 @@ def resolve_config(method: str, spec=None, overrides: dict | None = None):
     return load_config(cls, module.PRESETS, spec, overrides)
 
 
+@functools.lru_cache(maxsize=1)
 def _malloc_trim():
-    """glibc's ``malloc_trim`` (None where there is no glibc: macOS, Windows, musl)."""
+    """glibc's ``malloc_trim`` from the C library already loaded in this process (None where
+    there is none: macOS, Windows, musl)."""
     import ctypes
-    import ctypes.util
-    import sys
 
     if not sys.platform.startswith("linux"):
         return None
     try:
-        return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        return ctypes.CDLL(None).malloc_trim
     except (OSError, AttributeError):
         return None
-
-
-_TRIM = _malloc_trim()
 
 
 def release_freed_memory() -> bool:
@@ -98,9 +97,10 @@ def release_freed_memory() -> bool:
     step kept it at ~1 GB with no slow-down (``python benchmarks/training_memory.py``). Returns
     whether a trim ran.
     """
-    if _TRIM is None:
+    trim = _malloc_trim()
+    if trim is None:
         return False
-    _TRIM(0)
+    trim(0)
     return True
 
 
