@@ -7,7 +7,7 @@ Pipeline (one camera of a :class:`vobench.data.Sequence`, any resolution):
    equal share of ``max_features``; cells short of corners are re-detected with a lower FAST
    threshold (ORB-SLAM's per-cell fallback). New corners are never placed within
    ``min_feature_distance_px`` of an existing track.
-2. **Tracking**: pyramidal Lucas-Kanade (KLT, 21x21, 3 levels) frame to frame with a
+2. **Tracking**: pyramidal Lucas-Kanade (KLT, 11x11, 3 levels) frame to frame with a
    forward-backward check, re-detection at keyframes when the tracks thin out. KLT was chosen
    over descriptor matching because (a) it localises corners to sub-pixel accuracy, which the
    small baselines of 10-12 Hz driving video need, (b) tracks carry identities across frames,
@@ -78,6 +78,13 @@ class OrbConfig:
     """Settings of the ORB/KLT monocular VO. Pixel thresholds are given for an image
     ``reference_width`` pixels wide and scaled by ``max(W / reference_width, min_pixel_scale)``.
 
+    The tracking defaults (``klt_window`` 11, ``max_features`` 3000, ``fb_threshold_px`` 2) were
+    chosen on the real KITTI 06 excerpt and the 42 synthetic training scenes. The window matters
+    most: under forward motion a patch scales and straddles depth edges, and a large window drifts
+    with it. KITTI 06 at full resolution (``python benchmarks/kitti06_rpe_floor.py [--orb JSON]``):
+    translation RPE 0.0084 m, APE after Sim(3) 0.015 m; with the former 21x21 window, 1500
+    features and a 1 px check 0.0148 m and 0.067 m; at 613x185 0.015 vs 0.040 m RPE.
+
     Attributes:
         size: processing size ``(H, W)``; None = the camera's native resolution.
         max_features: target number of tracked features.
@@ -94,10 +101,10 @@ class OrbConfig:
         min_pixel_scale: floor of the pixel-threshold scale (KLT precision does not shrink below
             a fraction of a pixel at low resolution).
         ransac_method: ``"RANSAC"`` or an OpenCV USAC variant (``"USAC_MAGSAC"``, ...). Default
-            MAGSAC++: on the real KITTI 06 excerpt it gives 0.0148 m translation RPE against
-            plain RANSAC's 0.0359 m (APE after Sim(3) 0.067 vs 0.072 m); on the synthetic
-            validation scenes it is better by day (0.46 vs 0.53 m) and at night (0.40 vs
-            0.51 m) and worse in rain (0.76 vs 0.61 m).
+            MAGSAC++: with the default tracking, on the real KITTI 06 excerpt translation RPE
+            0.0084 m against 0.0396 m for plain RANSAC and 0.0086 m for USAC_ACCURATE (APE after
+            Sim(3) 0.015 / 0.140 / 0.018 m); on the 42 synthetic training scenes 0.387 m (1 NR)
+            against 0.482 m (3 NR) and 0.411 m (3 NR).
         ransac_prob: RANSAC confidence.
         ransac_threshold_px: RANSAC epipolar distance threshold.
         max_reprojection_px: max reprojection error of a triangulated point (both views).
@@ -119,16 +126,16 @@ class OrbConfig:
     """
 
     size: tuple[int, int] | None = None
-    max_features: int = 1500
+    max_features: int = 3000
     grid_rows: int = 6
     grid_cols: int = 12
     fast_threshold: int = 20
     min_fast_threshold: int = 7
     min_feature_distance_px: float = 8.0
     redetect_fraction: float = 0.7
-    klt_window: int = 21
+    klt_window: int = 11
     klt_levels: int = 3
-    fb_threshold_px: float = 1.0
+    fb_threshold_px: float = 2.0
     reference_width: float = 1280.0
     min_pixel_scale: float = 0.5
     ransac_method: str = "USAC_MAGSAC"
@@ -792,8 +799,9 @@ def run_sequence(sequence, config: OrbConfig | None = None, camera: str | None =
     Returns:
         :class:`MethodResult` with ``estimate`` = world <- vehicle poses (world = vehicle at the
         first tracked frame, unknown scale) at the camera's timestamps of the tracked frames, or
-        status ``NR`` with a reason (fewer than 2 frames, never initialised, or fewer than
-        ``min_tracked_fraction`` of the frames tracked).
+        status ``NR`` with a reason (fewer than 2 frames, never initialised -- also when every
+        frame it saw was static, since a trajectory without translation has no scale to align --,
+        or fewer than ``min_tracked_fraction`` of the frames tracked).
 
     Raises:
         DataError: missing/invalid intrinsics, or an image that cannot be read (names the file).
@@ -830,6 +838,11 @@ def run_sequence(sequence, config: OrbConfig | None = None, camera: str | None =
     if len(idx) == 0:
         return MethodResult(None, "NR", f"never initialised on {stream.channel} ({vo.last_failure or 'no parallax'})",
                             n_frames, 0, info)
+    if not vo.initialised:
+        # only held poses of a static start: no translation, so no scale and no Sim(3) alignment
+        return MethodResult(None, "NR", f"never initialised on {stream.channel}: the {len(idx)} frames it saw "
+                            f"as static hold the origin pose and nothing moved them "
+                            f"({vo.last_failure or 'no parallax in any frame'})", n_frames, 0, info)
     if len(idx) < config.min_tracked_fraction * n_frames:
         return MethodResult(None, "NR",
                             f"tracked {len(idx)} of {n_frames} frames ({100 * len(idx) / n_frames:.0f} %) < "

@@ -254,17 +254,19 @@ def test_camera_to_vehicle_uses_extrinsic_rotation():
 
 
 # ---------------------------------------------------------------------- bad / degenerate input
-def test_static_sequence_holds_pose(tmp_path):
+def test_static_sequence_holds_pose_and_is_nr(tmp_path):
     img = textured_image()
     seq = image_sequence(write_images(tmp_path, [img] * 8))
-    res = run_sequence(seq, OrbConfig())
     # the same image repeated: no parallax, so no essential matrix is ever tried and every
-    # frame holds the origin pose (no garbage motion), although the VO never initialised
-    assert res.status == "complete" and res.frames_tracked == 8
-    assert res.info["init_attempts"] == 0 and res.info["initialised"] is False
-    assert res.info["frames_static_or_held"] == 7
-    np.testing.assert_array_equal(res.estimate.poses, np.repeat(np.eye(4)[None], 8, axis=0))
-    np.testing.assert_array_equal(res.estimate.timestamps, seq.camera().timestamps)
+    # frame holds the origin pose (no garbage motion) ...
+    vo = track_frames([img] * 8, seq.camera().intrinsics, img.shape, OrbConfig())
+    assert vo.n["init_attempts"] == 0 and not vo.initialised and vo.n["static"] == 7
+    np.testing.assert_array_equal(np.stack([vo.poses[k] for k in range(8)]), np.repeat(np.eye(4)[None], 8, axis=0))
+    # ... but a monocular trajectory without translation has no scale, so no Sim(3) alignment
+    # can score it: the sequence is NR with the reason, not "complete" (the evaluator would fail)
+    res = run_sequence(seq, OrbConfig())
+    assert res.status == "NR" and "never initialised" in res.reason and "static" in res.reason
+    assert res.estimate is None and res.frames_tracked == 0 and res.info["frames_static_or_held"] == 7
 
 
 def test_static_frames_after_initialisation_hold_the_pose():
@@ -356,15 +358,20 @@ def test_kitti06_beats_zero_motion_and_constant_velocity(kitti06):
     cv_rpe, cv_ape = score(cv, "rpe"), score(cv, "ape")
     rot = dict(metric="rpe", relation="angle_deg", delta=1, unit="frames", align="sim3")
     orb_rot, cv_rot = evaluate(gt, est, **rot).stats["rmse"], evaluate(gt, cv, **rot).stats["rmse"]
-    assert orb_rpe < 0.02 * zero_rpe
+    long = dict(metric="rpe", relation="trans_part", delta=20, unit="frames", align="sim3")
+    orb_long, cv_long = evaluate(gt, est, **long).stats["rmse"], evaluate(gt, cv, **long).stats["rmse"]
+    assert orb_rpe < 0.02 * zero_rpe  # measured 0.0084 vs 1.197 m
     assert orb_ape < 0.05 * zero_ape
     # KITTI 06's first 51 frames are a straight road at constant speed (steps 1.19-1.21 m,
-    # ~0.05 deg/frame): repeating an accurate first step is nearly exact frame to frame, so its
-    # translation RPE (measured 0.009 m) is below the VO's (0.015 m) and is not asserted; the
-    # accumulated error (APE 0.067 vs 0.197 m) and the per-frame rotation error (0.059 vs
-    # 0.168 deg) show what the VO measures
-    assert orb_ape < 0.5 * cv_ape
-    assert orb_rot < cv_rot
+    # ~0.05 deg/frame): repeating an accurate first step is nearly exact frame to frame, and
+    # at delta 1 both sit on the same floor, a constant 0.27 deg offset between the image-derived
+    # and the ground truth's direction of travel (0.0056 m per step; a metric stereo VO has it
+    # too and scores 0.0104 m; benchmarks/kitti06_rpe_floor.py). Measured 0.0084 vs 0.0088 m:
+    # the VO must not be worse there, and must be far better wherever motion accumulates
+    assert orb_rpe <= 1.05 * cv_rpe
+    assert orb_ape < 0.2 * cv_ape  # measured 0.015 vs 0.191 m
+    assert orb_long < 0.5 * cv_long  # delta 20 frames (24 m): measured 0.193 vs 0.535 m
+    assert orb_rot < 0.5 * cv_rot  # measured 0.059 vs 0.166 deg
     assert res.info["reinitialisations"] == 0
 
 
