@@ -79,11 +79,13 @@ class OrbConfig:
     ``reference_width`` pixels wide and scaled by ``max(W / reference_width, min_pixel_scale)``.
 
     The tracking defaults (``klt_window`` 11, ``max_features`` 3000, ``fb_threshold_px`` 2) were
-    chosen on the real KITTI 06 excerpt and the 42 synthetic training scenes. The window matters
+    chosen on the real KITTI 06 excerpt and the 42 synthetic training scenes
+    (``python benchmarks/orb_synthetic.py [--orb JSON]``: 0.387 m RPE, 1 NR, against 0.467 m for
+    the former 21x21 window, 1500 features and 1 px check). The window matters
     most: under forward motion a patch scales and straddles depth edges, and a large window drifts
     with it. KITTI 06 at full resolution (``python benchmarks/kitti06_rpe_floor.py [--orb JSON]``):
-    translation RPE 0.0084 m, APE after Sim(3) 0.015 m; with the former 21x21 window, 1500
-    features and a 1 px check 0.0148 m and 0.067 m; at 613x185 0.015 vs 0.040 m RPE.
+    translation RPE 0.0084 m, APE after Sim(3) 0.015 m; with the former settings 0.0148 m and
+    0.067 m; at 613x185 0.015 vs 0.040 m RPE.
 
     Attributes:
         size: processing size ``(H, W)``; None = the camera's native resolution.
