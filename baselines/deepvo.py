@@ -36,15 +36,15 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
+from vobench.configs import config_differences, config_from_json
 from vobench.errors import CheckpointError, ConfigError, DataError
 from vobench.learning.checkpoint import load_model_cached
-from vobench.learning.config import TrainConfig, config_differences, config_from_json
+from vobench.learning.config import TrainConfig
 from vobench.learning.encoder import DEFAULT_DROPOUT, FlowNetEncoder, load_flownet_weights
 from vobench.learning.labels import ROTATION, TRANSLATION, trajectory_from_labels
 from vobench.learning.windows import WindowDataset, image_statistics, normalise_images

@@ -14,7 +14,6 @@ nothing. Parts:
 from __future__ import annotations
 
 import argparse
-import os
 import tracemalloc
 import sys
 import tempfile
@@ -28,8 +27,9 @@ from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench.data import open_dataset  # noqa: E402
 from vobench.data.base import IMAGE_CACHE  # noqa: E402
+from vobench.paths import shared_data_dir  # noqa: E402
 
-SHARED = Path(os.environ.get("VOBENCH_SHARED_DATA", HERE.parent / ".." / "shared" / "data"))
+SHARED = shared_data_dir()
 
 
 def bench_open(n_scenes: int) -> None:

@@ -24,12 +24,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 
-SHARED = Path(os.environ.get("VOBENCH_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from vobench.paths import shared_data_dir
+
+SHARED = shared_data_dir()
 DELTAS = (1, 2, 5, 10, 20)
 
 

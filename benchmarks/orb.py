@@ -19,13 +19,13 @@ cost per frame is printed separately. ``cv2.setNumThreads(1)``: single core. Usa
 from __future__ import annotations
 
 import argparse
-import os
 import time
-from pathlib import Path
 
 import numpy as np
 
-SHARED = Path(os.environ.get("VOBENCH_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+from vobench.paths import shared_data_dir
+
+SHARED = shared_data_dir()
 
 
 def kitti_frames(n):

@@ -20,9 +20,9 @@ import time
 
 import torch
 
+from vobench.configs import config_from_json
 from vobench.data import open_dataset
 from vobench.learning.checkpoint import load_checkpoint
-from vobench.learning.config import config_from_json
 from vobench.learning.trainer import release_freed_memory
 from vobench.mcfusion import method as mcfusion_method
 from vobench.mcfusion.config import McFusionConfig

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from types import SimpleNamespace
 from pathlib import Path
 
@@ -10,10 +9,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from vobench.paths import shared_data_dir
 from vobench.trajectory import Trajectory
 
 #: ../shared/data beside the repository (or $VOBENCH_SHARED_DATA); may be absent outside this workplace.
-SHARED_DATA = Path(os.environ.get("VOBENCH_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+SHARED_DATA = shared_data_dir()
 
 
 def random_walk(n: int, seed: int = 0, step: float = 1.0, turn: float = 0.05, dt: float = 0.1,

@@ -25,9 +25,10 @@ __all__ = [
 ]
 
 
-def config_to_dict(config) -> dict:
-    """Plain JSON-ready dict of a config dataclass (tuples become lists)."""
-    return json.loads(json.dumps(dataclasses.asdict(config)))
+def config_to_dict(config, default=None) -> dict:
+    """Plain JSON-ready dict of a config dataclass (tuples become lists); ``default`` converts
+    values JSON does not know (as in :func:`json.dumps`)."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=default))
 
 
 def config_to_json(config) -> str:

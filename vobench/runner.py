@@ -19,7 +19,6 @@ unless ``rerun=True``; ``failed`` ones, and results of another config or checkpo
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import inspect
 import json
@@ -36,7 +35,7 @@ import numpy as np
 
 from vobench import formats
 from vobench.errors import ConfigError, DataError, VobenchError
-from vobench.configs import config_from_dict, load_config
+from vobench.configs import config_from_dict, config_to_dict, load_config
 from vobench.methods import MethodResult, MethodSpec, get_method
 from vobench.provenance import file_sha256, run_record
 from vobench.trajectory import Trajectory, align, associate
@@ -146,10 +145,6 @@ def read_status(seq_dir) -> dict | None:
         return json.loads(path.read_text())
     except (FileNotFoundError, json.JSONDecodeError):
         return None
-
-
-def _config_dict(cfg) -> dict:
-    return json.loads(json.dumps(dataclasses.asdict(cfg), default=_json_default))
 
 
 def _write_json(path, obj) -> None:
@@ -309,8 +304,8 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
     method_dir = Path(out_dir) / method
     method_dir.mkdir(parents=True, exist_ok=True)
     seed = getattr(cfg, "seed", None)
-    config_dict = None if cfg is None else _config_dict(cfg)
-    provenance = {"config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True, default=str).encode()).hexdigest(),
+    config_dict = None if cfg is None else config_to_dict(cfg, default=_json_default)
+    provenance = {"config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True).encode()).hexdigest(),
                   "checkpoint_sha256": file_sha256(checkpoint)}
     _write_json(method_dir / "run.json", run_record(
         method=method, config=config_dict, seed=seed, data=str(Path(data).resolve()),

@@ -18,7 +18,7 @@ make_sequence = _fixtures.make_sequence
 
 from baselines import deepvo  # noqa: E402
 from vobench.errors import CheckpointError, ConfigError  # noqa: E402
-from vobench.learning.config import config_from_json, config_to_json, load_config  # noqa: E402
+from vobench.configs import config_from_json, config_to_json, load_config  # noqa: E402
 from vobench.learning.encoder import FlowNetEncoder  # noqa: E402
 from vobench.learning.labels import relative_pose_labels  # noqa: E402
 from vobench.learning.trainer import train  # noqa: E402

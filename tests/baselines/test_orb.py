@@ -8,7 +8,6 @@ against the documented NR / error behaviour.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -24,9 +23,10 @@ from baselines.orb import (
 from vobench import geometry
 from vobench.data.base import CameraStream, Sequence
 from vobench.errors import ConfigError, DataError
+from vobench.paths import shared_data_dir
 from vobench.trajectory import Trajectory, align
 
-SHARED_DATA = Path(os.environ.get("VOBENCH_SHARED_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
+SHARED_DATA = shared_data_dir()
 KITTI_ROOT = SHARED_DATA / "kitti"
 
 K_SYNTH = np.array([[400.0, 0.0, 320.0], [0.0, 400.0, 240.0], [0.0, 0.0, 1.0]])

@@ -148,7 +148,7 @@ def test_inference_matches_streaming(trained, multicam_sequences):
 
 
 def test_config_json_roundtrip_through_trainer_helpers():
-    from vobench.learning.config import config_from_json, config_to_json
+    from vobench.configs import config_from_json, config_to_json
 
     cfg = dataclasses.replace(tiny_config(), target_mean=(0.5,) * 6, target_std=(0.1,) * 6)
     back = config_from_json(McFusionConfig, config_to_json(cfg))

@@ -1,40 +1,22 @@
-"""Configuration of learned methods: one dataclass per method, named presets, JSON round-trip.
+"""Configuration of learned methods: the fields the shared trainer reads, one dataclass per method.
 
 Every learned method (DeepVO, MC-Fusion) has a config dataclass deriving from
 :class:`TrainConfig`, which holds the fields the shared trainer reads (optimiser, schedule,
 windows, batch, seed). Presets are instances of the same class (``paper``, CPU ``default``);
 every size is a field, so changing a network is a config change, not a code edit. A config is
 selected by a preset name or a JSON file (``{"base": "default", "lstm_hidden": 512, ...}``: the
-optional ``base`` preset is filled in first). Configs are stored as JSON strings in checkpoints.
+optional ``base`` preset is filled in first) with the helpers of :mod:`vobench.configs`, which
+every method shares. Configs are stored as JSON strings in checkpoints.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import typing
 from dataclasses import dataclass
-from pathlib import Path
 
-from vobench.configs import (  # noqa: F401 - re-exported: the learned methods' config helpers
-    config_differences,
-    config_from_dict,
-    config_from_json,
-    config_to_dict,
-    config_to_json,
-    load_config,
-)
 from vobench.errors import ConfigError
 
-__all__ = [
-    "TrainConfig",
-    "config_to_dict",
-    "config_to_json",
-    "config_from_dict",
-    "config_from_json",
-    "load_config",
-    "config_differences",
-]
+__all__ = ["TrainConfig"]
 
 OPTIMIZERS = ("adam", "adagrad", "sgd")
 

@@ -215,7 +215,7 @@ def pretrain_encoder(train_sequences, val_sequences, out_dir, config: FlowPretra
     record_path, weights_path = out_dir / "encoder.json", out_dir / "encoder.pt"
     if resume and record_path.is_file() and weights_path.is_file():
         done = json.loads(record_path.read_text())
-        if done.get("config") == json.loads(json.dumps(config_to_dict(config))):
+        if done.get("config") == config_to_dict(config):
             return done
     train_sequences, val_sequences = list(train_sequences), list(val_sequences)
     if not train_sequences:

@@ -28,11 +28,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from vobench.configs import config_differences, config_from_json, config_to_dict, config_to_json, load_config
 from vobench.errors import CheckpointError, ConfigError, VobenchError
 from vobench.formats import atomic_write_text
 from vobench.learning import distributed as ddp_util
 from vobench.learning.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
-from vobench.learning.config import config_differences, config_from_json, config_to_dict, config_to_json, load_config
 from vobench.learning.method import method_module
 from vobench.learning.metrics import consecutive_rpe
 

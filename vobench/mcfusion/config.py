@@ -5,7 +5,6 @@ Values the paper states are marked (paper); the rest are choices stated here wit
 
 from __future__ import annotations
 
-import dataclasses
 import typing
 from dataclasses import dataclass
 

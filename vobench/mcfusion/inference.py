@@ -36,11 +36,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vobench.configs import config_differences, config_from_json
 from vobench.data.base import synchronise
 from vobench.errors import CheckpointError, DataError
 from vobench.formats import atomic_write_bytes
 from vobench.learning.checkpoint import load_model_cached
-from vobench.learning.config import config_differences, config_from_json
 from vobench.learning.labels import relative_pose_labels, trajectory_from_labels
 from vobench.learning.windows import normalise_images
 from vobench.mcfusion.calibration import calibration_report

@@ -68,6 +68,12 @@ class MixtureParams:
         """Apply ``fn`` to every tensor (e.g. indexing, ``detach``)."""
         return MixtureParams(fn(self.log_alpha), fn(self.mu), fn(self.sigma))
 
+    @staticmethod
+    def join(mixtures, op, **kwargs) -> "MixtureParams":
+        """Combine mixtures field by field: ``op`` (``torch.stack`` / ``torch.cat``) over each tensor."""
+        mixtures = list(mixtures)
+        return MixtureParams(*(op([getattr(m, name) for m in mixtures], **kwargs) for name in ("log_alpha", "mu", "sigma")))
+
 
 class MDNHead(nn.Module):
     """Linear map from a feature ``r`` to mixture parameters.

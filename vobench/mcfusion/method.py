@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vobench.configs import config_differences, config_from_json
 from vobench.errors import CheckpointError, ConfigError
 from vobench.learning.checkpoint import load_checkpoint
-from vobench.learning.config import config_differences, config_from_json
 from vobench.learning.labels import relative_pose_labels
 from vobench.learning.windows import SyncWindowDataset, image_statistics
 from vobench.mcfusion.config import McFusionConfig

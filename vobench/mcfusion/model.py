@@ -258,7 +258,7 @@ class McFusionNet(nn.Module):
         """Standardised mixtures ``(B, T, C, M, D)`` from features ``(B, T, C, F)`` (zeros where missing)."""
         self._check_cameras(available, feats)
         outs = [arm.head(arm.represent(feats[:, :, c], available[:, :, c])) for c, arm in enumerate(self.arms)]
-        mix = MixtureParams(*(torch.stack([getattr(o, k) for o in outs], dim=2) for k in ("log_alpha", "mu", "sigma")))
+        mix = MixtureParams.join(outs, torch.stack, dim=2)
         return zero_missing(mix, available)
 
     def arm_mixtures(self, pairs: torch.Tensor, available: torch.Tensor) -> MixtureParams:
@@ -517,7 +517,7 @@ class McFusionStream:
         else:
             r = self._represent_loop(feats, avail)
             mixes = [arm.head(r[c]) for c, arm in enumerate(net.arms)]
-            mix = MixtureParams(*(torch.stack([getattr(m, k) for m in mixes]) for k in ("log_alpha", "mu", "sigma")))
+            mix = MixtureParams.join(mixes, torch.stack)
         mix = mix.map(lambda x: x[None, None])
         avail_bt = avail[None, None]
         mix = zero_missing(mix, avail_bt)
@@ -526,8 +526,7 @@ class McFusionStream:
             # McFusionNet.fuse_windowed on the whole sequence)
             self.history.append((mix, avail_bt))
             del self.history[:-(net.config.window - 1)]
-            clip = MixtureParams(*(torch.cat([getattr(m, k) for m, _ in self.history], dim=1)
-                                   for k in ("log_alpha", "mu", "sigma")))
+            clip = MixtureParams.join((m for m, _ in self.history), torch.cat, dim=1)
             fused, _ = net.fuse(clip, torch.cat([a for _, a in self.history], dim=1))
             return McFusionOutput(mix, avail_bt, fused[:, -1:], None)
         fused, self.state = net.fuse(mix, avail_bt, self.state)

@@ -14,12 +14,9 @@ Modules: :mod:`.route` (vehicle motion), :mod:`.world` (procedural city), :mod:`
 
 from __future__ import annotations
 
-import json
 import multiprocessing as mp
 import shutil
 from pathlib import Path
-
-import numpy as np
 
 from vobench.errors import ConfigError
 

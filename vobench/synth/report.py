@@ -11,7 +11,6 @@ not available for them.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import cv2
@@ -26,9 +25,9 @@ _ORB_FEATURES = 100_000
 
 def default_real_dir() -> Path:
     """The shared real nuScenes sample (``VOBENCH_SHARED_DATA`` or ``<repo>/../shared/data``)."""
-    base = os.environ.get("VOBENCH_SHARED_DATA")
-    base = Path(base) if base else Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-    return base / "nuscenes" / "scene-0061-first-sample"
+    from vobench.paths import shared_data_dir
+
+    return shared_data_dir() / "nuscenes" / "scene-0061-first-sample"
 
 
 def image_statistics(gray: np.ndarray) -> dict:
