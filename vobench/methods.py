@@ -35,8 +35,10 @@ class MethodResult:
         frames_total: frames of the sequence the method was given.
         frames_tracked: frames with an estimate.
         info: method-specific numbers (re-initialisations, inliers, ...), JSON-serialisable.
-        camera_estimates: multi-camera methods only: each camera's own estimate (world <- vehicle),
-            channel -> Trajectory, scored next to the fused one (the paper's Table I).
+        camera_estimates: multi-camera methods only: each camera's own estimate (world <- vehicle)
+            at that camera's own frame times, channel -> Trajectory; the runner scores it against
+            that camera's own ground truth (its ego poses at its timestamps) next to the fused one
+            (the paper's Table I).
     """
 
     estimate: Trajectory | None

@@ -6,7 +6,8 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/estimate.tum      the method's estimate, world <- vehicle (TUM, x,y,z,w),
                                               at the frames it tracked, with the sequence's timestamps
     OUT/<method>/<sequence>/groundtruth.tum   the ground truth it is scored against (same frames)
-    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates (multi-camera methods only)
+    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times (multi-camera methods only)
+    OUT/<method>/<sequence>/groundtruth_<CAM>.tum  that camera's own ground truth (its ego poses at its timestamps)
     OUT/<method>/<sequence>/metrics.json      RPE / APE / KITTI statistics and per-pair errors
     OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
                                               (written last: its presence marks the sequence finished)
@@ -210,8 +211,14 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
                 metrics, gt_matched, aligned = score_estimate(result.estimate, groundtruth, spec.alignment)
                 cams = {}
                 for channel, traj in (result.camera_estimates or {}).items():
-                    cam_metrics, _, _ = score_estimate(traj, groundtruth, spec.alignment)
-                    cams[channel] = {k: cam_metrics[k] for k in ("rpe", "rpe_rot", "ape", "n_matched")}
+                    # each camera on its own frames against its own ground truth (its ego poses at
+                    # its own timestamps), never resampled onto the reference camera's clock
+                    cam_truth = sequence.camera(channel).ego_poses
+                    if cam_truth is None or len(cam_truth) == 0:
+                        continue
+                    cam_metrics, cam_gt, _ = score_estimate(traj, cam_truth, spec.alignment)
+                    formats.write_tum(seq_dir / f"groundtruth_{channel}.tum", cam_gt)
+                    cams[channel] = {k: cam_metrics[k] for k in ("rpe", "rpe_rot", "ape", "n_matched", "n_groundtruth")}
                 if cams:
                     metrics["cameras"] = cams
                 formats.write_tum(seq_dir / "groundtruth.tum", gt_matched)
