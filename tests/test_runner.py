@@ -21,6 +21,7 @@ from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 from vobench import tables  # noqa: E402
 from vobench.cli import main  # noqa: E402
 from vobench.methods import REGISTRY, MethodSpec  # noqa: E402
+from vobench.errors import ConfigError  # noqa: E402
 from vobench.runner import read_status, run_method  # noqa: E402
 
 # A throw-away method module used by these tests: noisy ground truth, NR for the static scene,
@@ -178,7 +179,11 @@ def test_results_of_another_config_are_redone(dataset, noisy_method, tmp_path):
     before = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
     again = run_method(noisy_method, dataset, out, split=None, progress=False)
     assert again.skipped == 3
-    changed = run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2})
+    # results of another config are never skipped as finished: refused, then redone under rerun
+    with pytest.raises(ConfigError, match="another key .*config"):
+        run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2})
+    assert json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"] == before
+    changed = run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2}, rerun=True)
     assert changed.skipped == 0
     after = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
     assert after > before

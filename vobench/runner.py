@@ -68,11 +68,22 @@ class RunSummary:
     counts: dict = field(default_factory=dict)
     skipped: int = 0
     seconds: float = 0.0
+    #: (sequence, reason) of every failed attempt
+    failures: list = field(default_factory=list)
+    #: (sequence, reason) of failed attempts whose earlier finished result was kept
+    kept: list = field(default_factory=list)
 
     def line(self) -> str:
         parts = ", ".join(f"{v} {k}" for k, v in sorted(self.counts.items()))
+        kept = f"; {len(self.kept)} failed rerun(s), earlier result kept" if self.kept else ""
         return (f"{self.method}: {len(self.sequences)} sequences ({parts or 'none run'}; {self.skipped} already "
-                f"finished, skipped) in {self.seconds:.1f} s -> {self.out_dir}")
+                f"finished, skipped{kept}) in {self.seconds:.1f} s -> {self.out_dir}")
+
+    def failure_lines(self) -> list:
+        """One line per failed sequence: its reason, and whether an earlier result was kept."""
+        kept = {n for n, _ in self.kept}
+        return [f"{name}: failed: {reason}" + ("; the earlier finished result was kept" if name in kept else "")
+                for name, reason in self.failures]
 
 
 def resolve_config(spec: MethodSpec, config=None):
@@ -185,6 +196,13 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
     }
     start = time.perf_counter()
     try:
+        # the checks of `vobench data check` on this sequence's frames, before any number is computed
+        from vobench.data.check import validate_sequence
+
+        problems = validate_sequence(sequence)
+        if problems:
+            raise DataError(problems[0] + (f" (and {len(problems) - 1} more problem(s) in this sequence's frames)"
+                                           if len(problems) > 1 else ""))
         _, run_fn = spec.load()
         kwargs = {"camera": camera}
         if spec.needs_checkpoint:
@@ -242,35 +260,240 @@ def _write_failed(seq_dir, record: dict, reason: str, log: str | None = None) ->
     return status
 
 
-def _worker_main(job_path) -> int:
-    """Entry point of one sequence's worker process: ``python -m vobench.runner JOB``.
+# ---------------------------------------------------------------------------------- keys
+#: the fields of a result's key, as named in messages
+KEY_FIELDS = {
+    "method": "method",
+    "data": "data folder",
+    "data_sha256": "data content (table/manifest hashes)",
+    "camera": "camera",
+    "config_sha256": "config",
+    "checkpoint_sha256": "checkpoint",
+}
 
-    The job file holds the parent's ``sys.path`` (so plug-in methods import) and then the pickled
-    ``(spec, config, sequence, seq_dir, camera, checkpoint, provenance)``.
+
+def data_identity(dataset, data) -> dict:
+    """The data part of a result's key: the resolved folder and one SHA-256 over the dataset's
+    tables / manifests (:meth:`vobench.data.base.Dataset.identity_files`)."""
+    root = Path(data).resolve()
+    h = hashlib.sha256()
+    for f in dataset.identity_files():
+        f = Path(f)
+        try:
+            rel = f.resolve().relative_to(root).as_posix()
+        except ValueError:
+            rel = f.name
+        h.update(f"{rel}\0{file_sha256(f)}\n".encode())
+    return {"path": str(root), "kind": dataset.kind, "version": getattr(dataset, "version", ""),
+            "files": len(dataset.identity_files()), "sha256": h.hexdigest()}
+
+
+def key_difference(old: dict | None, new: dict) -> str | None:
+    """None when ``old`` (a stored result's key) equals ``new``; else what differs, in words."""
+    if not old:
+        return "no key recorded (made by an older vobench)"
+    diffs = []
+    for k, label in KEY_FIELDS.items():
+        a, b = old.get(k), new.get(k)
+        if a != b:
+            if k.endswith("sha256"):
+                short = lambda v: "none" if v is None else str(v)[:12]  # noqa: E731
+                diffs.append(f"{label} {short(a)} (this run: {short(b)})")
+            else:
+                diffs.append(f"{label} {a if a is not None else 'default'} (this run: {b if b is not None else 'default'})")
+    return "; ".join(diffs) or None
+
+
+# ---------------------------------------------------------------------------------- folder lock
+LOCK_NAME = ".lock"
+STAGING = ".staging"
+
+
+class OutputLock:
+    """One writer per results folder: ``flock`` on ``<folder>/.lock``, which holds the owner's pid.
+
+    The kernel drops the lock when its owner dies, so a lock file left by a dead (even SIGKILLed)
+    process is stale and is taken over; a live owner makes :meth:`acquire` raise ConfigError.
     """
-    with open(job_path, "rb") as fh:
-        sys.path[:0] = [p for p in pickle.load(fh) if p not in sys.path]
-        spec, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(fh)
+
+    def __init__(self, folder):
+        self.folder = Path(folder)
+        self.path = self.folder / LOCK_NAME
+        self.fd = None
+
+    def acquire(self) -> "OutputLock":
+        import fcntl
+
+        self.folder.mkdir(parents=True, exist_ok=True)
+        for _ in range(100):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                try:
+                    owner = json.loads(os.read(fd, 4096) or b"{}").get("pid", "?")
+                except (ValueError, AttributeError):
+                    owner = "?"
+                os.close(fd)
+                raise ConfigError(f"{self.folder}: another vobench run (pid {owner}) is writing these results "
+                                  f"(lock {self.path}); wait for it to finish or use another --out") from None
+            try:
+                current = os.stat(self.path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                current = False
+            if not current:  # the previous owner removed it between our open and our lock: retry
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps({"pid": os.getpid(), "started": time.time()}).encode())
+            self.fd = fd
+            return self
+        raise ConfigError(f"{self.path}: could not take the results folder's lock")
+
+    def release(self) -> None:
+        if self.fd is None:
+            return
+        try:
+            self.path.unlink()
+        except FileNotFoundError:
+            pass
+        os.close(self.fd)
+        self.fd = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+
+
+def _rmtree(path) -> None:
+    import shutil
+
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def recover_folder(method_dir) -> None:
+    """Finish or undo what a killed run left in ``method_dir`` (call with its lock held).
+
+    A swap interrupted between its two renames left the earlier result as
+    ``.staging/<sequence>.old`` and nothing at ``<sequence>``: it is put back. Every other staging
+    entry (an unfinished attempt) and any ``.job.pkl`` of older versions is removed.
+    """
+    method_dir = Path(method_dir)
+    staging = method_dir / STAGING
+    if staging.is_dir():
+        for entry in sorted(staging.iterdir()):
+            if entry.name.endswith(".old") and not (method_dir / entry.name[:-4]).exists():
+                os.rename(entry, method_dir / entry.name[:-4])
+            else:
+                _rmtree(entry) if entry.is_dir() else entry.unlink(missing_ok=True)
+        try:
+            staging.rmdir()
+        except OSError:
+            pass
+    for stale in method_dir.glob("*/.job.pkl"):
+        stale.unlink(missing_ok=True)
+
+
+def _swap_in(new_dir: Path, final: Path) -> None:
+    """Replace ``final`` by the finished ``new_dir`` (two renames; :func:`recover_folder` completes
+    or undoes a swap cut between them)."""
+    old = final.parent / STAGING / f"{final.name}.old"
+    if old.exists():
+        _rmtree(old)
+    if final.exists():
+        os.rename(final, old)
+    os.rename(new_dir, final)
+    _rmtree(old)
+
+
+# ---------------------------------------------------------------------------------- workers
+def _die_with_parent(parent_pid: int) -> None:
+    """Make this worker die with the runner that started it: the kernel's parent-death signal
+    (Linux prctl PR_SET_PDEATHSIG) and, everywhere, a thread that watches the parent's pid."""
+    import signal
+    import threading
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(3)
+
+    def watch():
+        while True:
+            time.sleep(0.25)
+            if os.getppid() != parent_pid:
+                os._exit(3)
+
+    threading.Thread(target=watch, daemon=True, name="vobench-parent-watch").start()
+
+
+def _worker_main(argv) -> int:
+    """Entry point of one sequence's worker process: ``python -m vobench.runner --worker PARENT_PID``.
+
+    The job comes on stdin (no job file on disk): the parent's ``sys.path`` (so plug-in methods
+    import), then the pickled ``(spec, config, sequence, seq_dir, camera, checkpoint, provenance)``.
+    """
+    if len(argv) != 2 or argv[0] != "--worker":
+        print("usage: python -m vobench.runner --worker PARENT_PID (started by vobench run)", file=sys.stderr)
+        return 2
+    _die_with_parent(int(argv[1]))
+    stdin = sys.stdin.buffer
+    sys.path[:0] = [p for p in pickle.load(stdin) if p not in sys.path]
+    spec, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(stdin)
     process_sequence(spec, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance)
     return 0
 
 
-def _launch(job: tuple, seq_dir: Path, threads: int) -> subprocess.Popen:
+def _launch(job: tuple, threads: int) -> subprocess.Popen:
     # A fresh interpreter per sequence (not fork: a parent that already ran torch, e.g. the
     # benchmark after training, would hand a forked child an OpenMP pool that deadlocks; not
     # multiprocessing's spawn: it re-runs the caller's __main__ script in every child).
-    seq_dir.mkdir(parents=True, exist_ok=True)
-    job_path = seq_dir / ".job.pkl"
-    with open(job_path, "wb") as fh:
-        pickle.dump(list(sys.path), fh)
-        pickle.dump(job, fh)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    return subprocess.Popen([sys.executable, "-m", "vobench.runner", str(job_path)], env=env)
+    proc = subprocess.Popen([sys.executable, "-m", "vobench.runner", "--worker", str(os.getpid())],
+                            env=env, stdin=subprocess.PIPE)
+    try:
+        pickle.dump(list(sys.path), proc.stdin)
+        pickle.dump(job, proc.stdin)
+        proc.stdin.close()
+    except (BrokenPipeError, OSError):  # the worker died at once: reported as a died worker
+        pass
+    return proc
+
+
+# ---------------------------------------------------------------------------------- run
+def _check_up_front(spec: MethodSpec, dataset, camera, checkpoint, workers) -> None:
+    """Problems that would fail every sequence: one error before any worker starts."""
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
+    cams = tuple(dataset.camera_names())
+    if camera is not None and cams and camera not in cams:
+        raise ConfigError(f"camera {camera!r} is not a camera of {dataset.root} (cameras: {', '.join(cams)})")
+    if spec.needs_checkpoint:
+        if checkpoint is None:
+            raise ConfigError(f"method {spec.name} needs --checkpoint (train one with `vobench train --method "
+                              f"{spec.depends_on or spec.name}`)")
+        if not Path(checkpoint).is_file():
+            raise ConfigError(f"{checkpoint}: checkpoint file not found")
+        from vobench.learning.checkpoint import load_checkpoint
+
+        blob = load_checkpoint(checkpoint)
+        wanted = {spec.name, spec.depends_on} - {None}
+        if blob.get("method") not in wanted:
+            raise ConfigError(f"{checkpoint}: checkpoint of method {blob.get('method')!r}; {spec.name} needs one of "
+                              f"{' or '.join(sorted(wanted))}")
 
 
 def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
                camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
-               progress: bool = True) -> RunSummary:
+               progress: bool = True, replace_other_keys: bool = False) -> RunSummary:
     """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
 
     Args:
@@ -282,8 +505,22 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         checkpoint: checkpoint file, required by learned methods.
         camera: camera to use (single-camera methods); default the sequence's default camera.
         workers: sequences processed concurrently (each in its own process).
-        rerun: also redo sequences that already finished.
+        rerun: also redo sequences that already finished, and replace results of another key.
         only: restrict to these sequence names.
+        replace_other_keys: redo (instead of refusing) results of this run's sequences that were
+            made with another key, still skipping the current ones (for a pipeline that owns its
+            results folder, e.g. the benchmark after retraining).
+
+    Guarantees (see the module docstring): a finished result is skipped only when its key (data
+    identity, method, camera, config, checkpoint) is this run's; a result of another key makes
+    the run refuse (ConfigError naming the difference) unless ``rerun``; one run per folder at a
+    time (:class:`OutputLock`); a new result replaces the old one only once it is finished, and a
+    failed attempt never replaces a finished result (it is kept, and listed in ``run.json``'s
+    ``kept`` and the summary).
+
+    Raises:
+        ConfigError / DataError / CheckpointError: before any worker starts, for problems that
+            hold for every sequence (config, checkpoint, camera, workers, split, key conflicts).
     """
     from tqdm.auto import tqdm
 
@@ -291,12 +528,10 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
 
     spec = get_method(method)
     cfg = resolve_config(spec, config)
-    if spec.needs_checkpoint:
-        if checkpoint is None:
-            raise ConfigError(f"method {method} needs --checkpoint (train one with `vobench train --method {method}`)")
-        if not Path(checkpoint).is_file():
-            raise ConfigError(f"{checkpoint}: checkpoint file not found")
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
     dataset = open_dataset(data)
+    _check_up_front(spec, dataset, camera, checkpoint, workers)
     names = list(dataset.sequence_names(split))
     if only:
         unknown = sorted(set(only) - set(dataset.sequence_names(None)))
@@ -309,69 +544,151 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
     if not names:
         raise DataError(f"{data}: no sequences in split {split!r}")
     method_dir = Path(out_dir) / method
-    method_dir.mkdir(parents=True, exist_ok=True)
+    lock = OutputLock(method_dir).acquire()
+    try:
+        return _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers,
+                           rerun, progress, tqdm, replace_other_keys)
+    finally:
+        lock.release()
+
+
+def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
+                progress, tqdm, replace_other_keys=False) -> RunSummary:
+    method = spec.name
+    recover_folder(method_dir)
     seed = getattr(cfg, "seed", None)
     config_dict = None if cfg is None else config_to_dict(cfg, default=_json_default)
-    provenance = {"config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True).encode()).hexdigest(),
-                  "checkpoint_sha256": file_sha256(checkpoint)}
-    _write_json(method_dir / "run.json", run_record(
-        method=method, config=config_dict, seed=seed, data=str(Path(data).resolve()),
-        dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
-        checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=file_sha256(checkpoint),
-        sequences=names,
-    ))
-    summary = RunSummary(method, method_dir, names)
-    todo = []
+    identity = data_identity(dataset, data)
+    key = {"method": method, "data": identity["path"], "data_sha256": identity["sha256"], "camera": camera,
+           "config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True).encode()).hexdigest(),
+           "checkpoint_sha256": file_sha256(checkpoint)}
+    provenance = {"config_sha256": key["config_sha256"], "checkpoint_sha256": key["checkpoint_sha256"], "key": key}
+
+    # what the folder holds: results of this key are current; others are refused or redone
+    todo, skipped, in_run = [], [], set(names)
+    conflicts, outside = [], []
+    existing = sorted(p.parent.name for p in method_dir.glob("*/status.json"))
+    statuses = {n: read_status(method_dir / n) for n in existing}
+    for name in existing:
+        st = statuses[name]
+        diff = key_difference((st or {}).get("key"), key) if st is not None else "unreadable status.json"
+        if diff is None:
+            continue
+        if name not in in_run:
+            outside.append((name, diff))
+        elif st is not None and "key" in st and st.get("status") in FINISHED and not (rerun or replace_other_keys):
+            conflicts.append((name, diff))
+    if conflicts:
+        name, diff = conflicts[0]
+        raise ConfigError(f"{method_dir}: {len(conflicts)} finished result(s) of another key ({name}: {diff}); "
+                          f"use --rerun to redo them, or another --out")
+    if outside:
+        name, diff = outside[0]
+        raise ConfigError(f"{method_dir}: {len(outside)} result(s) of another key outside this run "
+                          f"({', '.join(n for n, _ in outside[:5])}{', ...' if len(outside) > 5 else ''}; {name}: "
+                          f"{diff}); include them (--split/--only) to redo them, or use another --out")
     for name in names:
-        st = read_status(method_dir / name)
-        current = st is not None and all(st.get(k) == v for k, v in provenance.items())
-        if st and st.get("status") in FINISHED and current and not rerun:
-            summary.skipped += 1
-            summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
+        st = statuses.get(name)
+        if st and st.get("status") in FINISHED and key_difference(st.get("key"), key) is None and not rerun:
+            skipped.append((name, st["status"]))
         else:
             todo.append(name)
+    # run.json: this key, and every sequence of this key the folder is expected to hold
+    previous = _read_run_json(method_dir)
+    expected = list(names)
+    if previous is not None and key_difference(previous.get("key"), key) is None:
+        expected = [n for n in previous.get("sequences", []) if n not in in_run] + expected
+    expected += [n for n in existing if n not in expected]  # results of this key outside this run
+    kept: dict = {}
+    if previous is not None and key_difference(previous.get("key"), key) is None:
+        kept = {n: v for n, v in (previous.get("kept") or {}).items() if n not in set(todo)}
+
+    def write_run_json():
+        _write_json(method_dir / "run.json", run_record(
+            method=method, config=config_dict, seed=seed, data=identity["path"],
+            dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
+            checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=key["checkpoint_sha256"],
+            sequences=expected, key=key, data_identity=identity, kept=kept,
+        ))
+
+    write_run_json()
+    summary = RunSummary(method, method_dir, names)
+    for name, status in skipped:
+        summary.skipped += 1
+        summary.counts[status] = summary.counts.get(status, 0) + 1
     start = time.perf_counter()
     running: dict = {}
-    threads = max(1, (os.cpu_count() or 1) // max(1, int(workers)))
+    threads = max(1, (os.cpu_count() or 1) // workers)
     bar = tqdm(total=len(todo), desc=f"vobench run {method}", unit="seq", disable=not progress)
     pending = list(todo)
+    staging = method_dir / STAGING
 
     def finished(name, st):
+        """Swap the attempt in (or keep the earlier finished result when the attempt failed)."""
+        attempt, final = staging / name, method_dir / name
+        earlier = read_status(final)
+        if st["status"] == "failed" and earlier is not None and earlier.get("status") in FINISHED:
+            _rmtree(attempt)
+            kept[name] = {"reason": st.get("reason"), "kept_status": earlier.get("status"),
+                          "kept_key_current": key_difference(earlier.get("key"), key) is None}
+            summary.kept.append((name, st.get("reason")))
+            write_run_json()
+        else:
+            _swap_in(attempt, final)
+            if kept.pop(name, None) is not None:
+                write_run_json()
+        if st["status"] == "failed":
+            summary.failures.append((name, st.get("reason")))
         summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
         bar.update(1)
         bar.set_postfix_str(f"{name}: {st['status']}")
 
     try:
         while pending or running:
-            while pending and len(running) < max(1, int(workers)):
+            while pending and len(running) < workers:
                 name = pending.pop(0)
-                seq_dir = method_dir / name
-                record = {"method": method, "sequence": name, "condition": "unknown", **provenance}
+                attempt = staging / name
+                _rmtree(attempt)
+                attempt.mkdir(parents=True)
+                try:
+                    condition = dataset.condition_of(name)
+                except Exception:  # noqa: BLE001 - the load below reports what is wrong
+                    condition = "unknown"
+                record = {"method": method, "sequence": name, "condition": condition, "camera": camera,
+                          "alignment": spec.alignment, **provenance}
                 try:
                     sequence = dataset.sequence(name)
                 except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run
-                    finished(name, _write_failed(seq_dir, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+                    finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
                     continue
-                job = (spec, cfg, sequence, str(seq_dir), camera, checkpoint, provenance)
-                running[name] = (_launch(job, seq_dir, threads), {**record, "condition": sequence.condition})
+                job = (spec, cfg, sequence, str(attempt), camera, checkpoint, provenance)
+                running[name] = (_launch(job, threads), {**record, "condition": sequence.condition})
             time.sleep(0.02)
             for name, (proc, record) in list(running.items()):
                 if proc.poll() is None:
                     continue
                 del running[name]
-                (method_dir / name / ".job.pkl").unlink(missing_ok=True)
-                st = read_status(method_dir / name)
+                st = read_status(staging / name)
                 if st is None:  # the worker died without writing its status (crash, OOM kill)
-                    st = _write_failed(method_dir / name, record, f"worker process died (exit code {proc.returncode})")
+                    st = _write_failed(staging / name, record, f"worker process died (exit code {proc.returncode})")
                 finished(name, st)
     finally:
         for proc, _ in running.values():
             proc.kill()
             proc.wait()
         bar.close()
+        recover_folder(method_dir)
     summary.seconds = time.perf_counter() - start
     return summary
 
 
+def _read_run_json(method_dir) -> dict | None:
+    try:
+        run = json.loads((Path(method_dir) / "run.json").read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    return run if isinstance(run, dict) else None
+
+
 if __name__ == "__main__":  # pragma: no cover - the worker entry point, exercised by every run
-    sys.exit(_worker_main(sys.argv[1]))
+    sys.exit(_worker_main(sys.argv[1:]))

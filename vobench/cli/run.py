@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 from vobench.methods import REGISTRY
 from vobench.paths import default_data_dir, default_results_dir
 
@@ -16,7 +18,9 @@ def add_parser(p):
     p.add_argument("--camera", default=None, help="camera to use for single-camera methods (default: CAM_FRONT / image_0)")
     p.add_argument("--out", default=None, help=f"results root (default: {default_results_dir()}); writes OUT/<method>/<sequence>/")
     p.add_argument("--workers", type=int, default=1, help="sequences processed in parallel, each in its own process")
-    p.add_argument("--rerun", action="store_true", help="redo sequences that already finished (complete or NR)")
+    p.add_argument("--rerun", action="store_true",
+                   help="redo sequences that already finished (complete or NR), and replace results made with another "
+                        "data/camera/config/checkpoint (refused otherwise); a failed redo keeps the earlier result")
     p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="run only these sequences")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -30,4 +34,6 @@ def run(args) -> int:
         camera=args.camera, workers=args.workers, rerun=args.rerun, only=args.only, progress=not args.no_progress,
     )
     print(summary.line())
+    for line in summary.failure_lines():
+        print(f"vobench run: {line}", file=sys.stderr)
     return 0 if summary.counts.get("failed", 0) == 0 else 1

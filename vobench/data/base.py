@@ -105,15 +105,18 @@ class ImageCache:
 IMAGE_CACHE = ImageCache()
 
 
-def load_image(path, size=None, gray: bool = False, cache: bool = False) -> np.ndarray:
+def load_image(path, size=None, gray: bool = False, cache: bool = False, expect_hw=None) -> np.ndarray:
     """Decode an image file; optionally resize to ``size = (H, W)`` (INTER_AREA) and convert to grey.
 
     Returns:
         ``(H, W, 3)`` uint8 **RGB**, or ``(H, W)`` uint8 when ``gray``. The array is read-only
         when it comes from the cache.
 
+    ``expect_hw``: the native ``(H, W)`` the file must have (a stream's table size).
+
     Raises:
-        DataError: the file is missing or cannot be decoded (names the file).
+        DataError: the file is missing, truncated (no JPEG/PNG end marker: libjpeg would fill
+            the rest grey), cannot be decoded, or is not ``expect_hw`` (names the file).
     """
     import cv2
 
@@ -129,6 +132,12 @@ def load_image(path, size=None, gray: bool = False, cache: bool = False) -> np.n
     img = cv2.imread(str(p), flag)
     if img is None:
         raise DataError(f"{p}: cannot decode image (corrupt or not an image)")
+    truncated = _truncation(p)
+    if truncated:  # libjpeg decoded it with a grey filler ("Premature end of JPEG file")
+        raise DataError(f"{p}: {truncated}")
+    if expect_hw is not None and tuple(img.shape[:2]) != tuple(int(v) for v in expect_hw):
+        raise DataError(f"{p}: image is {img.shape[0]}x{img.shape[1]}, expected {int(expect_hw[0])}x"
+                        f"{int(expect_hw[1])} (HxW: the table's size / the stream's other frames)")
     if not gray:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     if size is not None and tuple(img.shape[:2]) != key[1]:
@@ -137,6 +146,19 @@ def load_image(path, size=None, gray: bool = False, cache: bool = False) -> np.n
         img.flags.writeable = False
         IMAGE_CACHE.put(key, img)
     return img
+
+
+def _truncation(p: Path) -> str | None:
+    """'truncated JPEG ...' / 'truncated PNG ...' when the file lacks its format's end marker."""
+    with open(p, "rb") as fh:
+        head = fh.read(8)
+        fh.seek(max(p.stat().st_size - 12, 0))
+        tail = fh.read()
+    if head[:3] == b"\xff\xd8\xff" and not tail.rstrip(b"\0").endswith(b"\xff\xd9"):
+        return "truncated JPEG (no end-of-image marker)"
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and b"IEND" not in tail:
+        return "truncated PNG (no IEND chunk)"
+    return None
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,8 +208,13 @@ class CameraStream:
         return self.intrinsics.copy() if size is None else scale_intrinsics(self.intrinsics, self.image_size, size)
 
     def image(self, k: int, size=None, gray: bool = False, cache: bool = False) -> np.ndarray:
-        """Decode frame ``k`` (lazily); see :func:`load_image`."""
-        return load_image(self.image_paths[k], size=size, gray=gray, cache=cache)
+        """Decode frame ``k`` (lazily); see :func:`load_image`.
+
+        Raises:
+            DataError: the file is missing, truncated or undecodable, or its native size is not
+                the stream's :attr:`image_size` (names the file).
+        """
+        return load_image(self.image_paths[k], size=size, gray=gray, cache=cache, expect_hw=self.image_size)
 
 
 @dataclass(frozen=True, eq=False)
@@ -265,6 +292,20 @@ class Dataset:
     def split_names(self) -> list:
         """The split names :meth:`sequence_names` accepts."""
         raise NotImplementedError
+
+    def condition_of(self, name: str) -> str:
+        """The condition of sequence ``name`` without reading its frames (so a sequence that fails
+        to load is still reported under its condition); ``"unknown"`` when it cannot be told."""
+        return "unknown"
+
+    def camera_names(self) -> tuple:
+        """The camera channels this dataset can have (for up-front checks of a requested camera)."""
+        return ()
+
+    def identity_files(self) -> list:
+        """The files whose content defines the dataset's frames and poses (tables, manifests):
+        hashed into a run's data identity, so results of changed data are never taken as current."""
+        return []
 
     def sequences(self, split: str | None = None, drop_static: bool = False, min_path_length: float = 10.0):
         """Iterate over the :class:`Sequence` objects of ``split``.

@@ -25,7 +25,7 @@ import numpy as np
 from vobench.data.conditions import condition_from_description
 from vobench.errors import DataError, VobenchError
 
-__all__ = ["CheckReport", "check_dataset", "check_image"]
+__all__ = ["CheckReport", "check_dataset", "check_image", "validate_sequence"]
 
 
 @dataclass
@@ -115,6 +115,23 @@ def check_image(path, expected_hw=None, deep: bool = False) -> str | None:
         if img.shape[:2] != (h, w):
             return f"{p}: decodes to {img.shape[0]}x{img.shape[1]}, header says {h}x{w}"
     return None
+
+
+def validate_sequence(sequence, cameras=None, deep: bool = False) -> list:
+    """Every problem :func:`check_image` finds in the frames of ``sequence`` (its ``cameras``,
+    default all): missing, unreadable, truncated files and frames whose size is not the stream's.
+
+    The same checks as ``vobench data check``; ``vobench run`` calls it before a method sees the
+    sequence, so corrupt input makes the sequence ``failed`` (naming the file), never ``complete``.
+    """
+    problems = []
+    for channel in (cameras or list(sequence.cameras)):
+        stream = sequence.camera(channel)
+        for path in stream.image_paths:
+            msg = check_image(path, stream.image_size, deep)
+            if msg:
+                problems.append(msg)
+    return problems
 
 
 def _images(paths, sizes, deep, report, bar):

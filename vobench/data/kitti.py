@@ -141,6 +141,19 @@ class KittiOdometry(Dataset):
             return [n for n in self._names if not self.pose_path(n).is_file()]
         raise ConfigError(f"unknown KITTI split {split!r}; known: {', '.join(self.split_names())}")
 
+    def condition_of(self, name: str) -> str:
+        return "day"
+
+    def camera_names(self) -> tuple:
+        return KITTI_CAMERAS
+
+    def identity_files(self) -> list:
+        files = [self.root / "vobench_splits.json"] if (self.root / "vobench_splits.json").is_file() else []
+        for name in self._names:
+            folder = self.root / "sequences" / name
+            files += [f for f in (folder / "times.txt", folder / "calib.txt", self.pose_path(name)) if f.is_file()]
+        return files
+
     # ------------------------------------------------------------------ sequences
     def sequence(self, name: str) -> Sequence:
         """Sequence ``name`` (e.g. ``"06"``) with ``image_0`` (and ``image_1``) streams; lazy.

@@ -234,6 +234,41 @@ def _vec3(record, key, where):
     return t
 
 
+#: largest translation component accepted (m); beyond it float64 pose arithmetic loses all precision
+MAX_TRANSLATION = 1e9
+#: a stored quaternion's norm may differ from 1 by at most this much (a bad quaternion otherwise)
+QUAT_NORM_TOLERANCE = 1e-2
+
+
+def _number_list(value, n):
+    if not isinstance(value, list) or len(value) != n:
+        return None
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+        return None
+    return np.asarray(value, dtype=np.float64)
+
+
+def _pose_problem(record, where) -> str | None:
+    """What is wrong with a record's ``translation`` (3 finite numbers, metres, |x| <= 1e9) and
+    ``rotation`` (a unit quaternion w, x, y, z), or None."""
+    t = _number_list(record.get("translation"), 3)
+    if t is None:
+        return f"{where}: translation must be a list of 3 numbers (metres), got {record.get('translation')!r}"
+    if not np.all(np.isfinite(t)):
+        return f"{where}: translation {record.get('translation')!r} is not finite"
+    if np.any(np.abs(t) > MAX_TRANSLATION):
+        return f"{where}: translation {record.get('translation')!r} is out of range (|x| <= {MAX_TRANSLATION:g} m)"
+    q = _number_list(record.get("rotation"), 4)
+    if q is None:
+        return f"{where}: rotation must be a list of 4 numbers (quaternion w, x, y, z), got {record.get('rotation')!r}"
+    if not np.all(np.isfinite(q)) or np.any(np.abs(q) > 1e3):
+        return f"{where}: rotation {record.get('rotation')!r} is not a finite unit quaternion"
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > QUAT_NORM_TOLERANCE:
+        return f"{where}: rotation {record.get('rotation')!r} is not a unit quaternion (norm {norm:.6g})"
+    return None
+
+
 # ---------------------------------------------------------------------------------------- reader
 class NuScenes(Dataset):
     """A nuScenes-layout folder (real or synthetic); see the module docstring.
@@ -302,6 +337,8 @@ class NuScenes(Dataset):
         for k, r in enumerate(read_table(vd("sensor"))):
             if "token" not in r or "channel" not in r:
                 raise DataError(f"{vd('sensor')}: record {k} lacks token/channel")
+            if r["token"] in sensors:
+                self.problems.append(f"{vd('sensor')}: record {k}: duplicate token {r['token']}")
             sensors[r["token"]] = (r["channel"], r.get("modality", ""))
         self._sensor_channels = {ch: mod for ch, mod in sensors.values()}
         cams = [ch for ch in CAMERA_CHANNELS if self._sensor_channels.get(ch) == "camera"]
@@ -311,8 +348,14 @@ class NuScenes(Dataset):
 
         self._calib = {}          # cs token -> (channel, record) for cameras
         self._cs_channel = {}     # cs token -> channel (any modality)
+        self._bad_cs = {}         # cs token -> its problem (duplicate token, bad pose)
         for k, r in enumerate(read_table(vd("calibrated_sensor"))):
             tok = r.get("token")
+            if tok in self._cs_channel:
+                msg = f"{vd('calibrated_sensor')}: record {k}: duplicate token {tok}"
+                self.problems.append(msg)
+                self._bad_cs.setdefault(tok, msg)
+                continue
             sensor = sensors.get(r.get("sensor_token"))
             if sensor is None:
                 self.problems.append(f"{vd('calibrated_sensor')}: record {tok}: sensor_token "
@@ -321,6 +364,10 @@ class NuScenes(Dataset):
             self._cs_channel[tok] = sensor[0]
             if sensor[1] == "camera":
                 self._calib[tok] = (sensor[0], r)
+                msg = _pose_problem(r, f"{vd('calibrated_sensor')}: record {k} (token {tok})")
+                if msg is not None:
+                    self.problems.append(msg)
+                    self._bad_cs.setdefault(tok, msg)
 
         # --- scenes and samples (small: 850 / 34k rows in trainval)
         self._scenes = read_table(vd("scene"))
@@ -333,11 +380,20 @@ class NuScenes(Dataset):
                 self.problems.append(f"{vd('scene')}: duplicate scene name {r['name']!r}")
                 continue
             self._scene_index[r["name"]] = k
-        scene_tok = {r["token"]: k for k, r in enumerate(self._scenes)}
+        scene_tok = {}
+        for k, r in enumerate(self._scenes):
+            if r["token"] in scene_tok:
+                self.problems.append(f"{vd('scene')}: record {k}: duplicate token {r['token']} "
+                                     f"(also record {scene_tok[r['token']]})")
+                continue
+            scene_tok[r["token"]] = k
         samples = read_table(vd("sample"))
         s_tok = np.array([r.get("token", "") for r in samples], dtype="S")
         order = np.argsort(s_tok, kind="stable")
         self._sample_tokens = s_tok[order]
+        for i in np.flatnonzero(self._sample_tokens[1:] == self._sample_tokens[:-1]):
+            self.problems.append(f"{vd('sample')}: record {order[i + 1]}: duplicate token "
+                                 f"{_tok(self._sample_tokens[i])} (also record {order[i]})")
         self._sample_time = np.array([int(samples[i].get("timestamp", 0)) for i in order], dtype=np.int64)
         self._sample_scene = np.array([scene_tok.get(samples[i].get("scene_token"), _DANGLING) for i in order],
                                       dtype=np.int64)
@@ -368,15 +424,22 @@ class NuScenes(Dataset):
                              r["filename"], r.get("prev", ""), r.get("next", ""),
                              channel_index[calib[cs][0]]))
             except (KeyError, TypeError, ValueError) as exc:
-                raise DataError(f"{sd_path}: record {k} ({r.get('token')}): missing or bad field "
-                                f"{exc}") from None
+                # a problem of this record: listed, the record left out (its scene then fails where
+                # its chain needs it), the rest of the table still checked
+                why = f"{sd_path}: record {k} ({r.get('token')}): missing or bad field {exc}"
+                self._dropped[r.get("token")] = why
+                self.problems.append(why)
         (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan) = cols.finish()
         order = np.argsort(tok, kind="stable")
         tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan = (
             a[order] for a in (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan))
         dup = np.flatnonzero(tok[1:] == tok[:-1])
+        self._bad_sd = {}  # sample_data token (bytes) -> its problem
         for i in dup:
-            self.problems.append(f"{vd('sample_data')}: duplicate token {_tok(tok[i])}")
+            msg = f"{vd('sample_data')}: duplicate token {_tok(tok[i])} (two records carry it)"
+            if bytes(tok[i]) not in self._bad_sd:
+                self.problems.append(msg)
+            self._bad_sd.setdefault(bytes(tok[i]), msg)
         self._sd_token, self._sd_time, self._sd_key = tok, ts, key
         self._sd_hw = np.stack([h, w], axis=1) if len(h) else np.zeros((0, 2), dtype=np.int32)
         self._sd_file, self._sd_channel, self._sd_cs = fname, chan, cst
@@ -396,20 +459,30 @@ class NuScenes(Dataset):
 
         # --- ego poses of camera rows (streamed, filtered by the tokens camera rows reference)
         needed = set(np.unique(ego).tolist())
-        ecols = _Columns(("S", "i8", "3f8", "4f8"))
+        ecols = _Columns(("S", "i8", "3f8", "4f8", "i8"))
         ego_path = vd("ego_pose")
-        for r in iter_json_array(ego_path):
+        self._bad_tokens = {}  # token (bytes) -> the problem of the record(s) behind it
+        for k, r in enumerate(iter_json_array(ego_path)):
             t = r.get("token")
-            if t is None or t.encode("ascii", "replace") not in needed:
+            if not isinstance(t, str) or t.encode("ascii", "replace") not in needed:
                 continue
-            tr, q = r.get("translation"), r.get("rotation")
-            if not (isinstance(tr, list) and len(tr) == 3 and isinstance(q, list) and len(q) == 4):
-                where = f"{ego_path}: record {t}"
-                _vec3(r, "translation", where), _quat(r, "rotation", where)  # raise the precise error
-            ecols.append((t, int(r.get("timestamp", 0)), tr, q))
-        etok, ets, etr, erot = ecols.finish()
+            msg = _pose_problem(r, f"{ego_path}: record {k} (token {t})")
+            if msg is not None:
+                self.problems.append(msg)
+                self._bad_tokens.setdefault(t.encode("ascii", "replace"), msg)
+                ecols.append((t, 0, [0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], k))
+                continue
+            ecols.append((t, int(r.get("timestamp", 0)), r["translation"], r["rotation"], k))
+        etok, ets, etr, erot, erec = ecols.finish()
         order = np.argsort(etok, kind="stable")
-        self._ego_token, self._ego_time, self._ego_t, self._ego_q = etok[order], ets[order], etr[order], erot[order]
+        etok, ets, etr, erot, erec = etok[order], ets[order], etr[order], erot[order], erec[order]
+        for i in np.flatnonzero(etok[1:] == etok[:-1]):
+            same = np.array_equal(etr[i], etr[i + 1]) and np.array_equal(erot[i], erot[i + 1])
+            msg = (f"{ego_path}: record {erec[i + 1]}: duplicate token {_tok(etok[i])} (also record {erec[i]}"
+                   + (")" if same else ", with another pose)"))
+            self.problems.append(msg)
+            self._bad_tokens.setdefault(bytes(etok[i]), msg)
+        self._ego_token, self._ego_time, self._ego_t, self._ego_q = etok, ets, etr, erot
         self._sd_ego = _lookup(self._ego_token, ego)
         self._sd_ego_tok = ego
         for i in np.flatnonzero(self._sd_ego == _DANGLING):
@@ -547,6 +620,14 @@ class NuScenes(Dataset):
             problems.append(msg)
             return None
 
+        # problems of the records this stream is built from (listed in self.problems at load,
+        # so a check, which passes ``problems``, has them already): the stream cannot be trusted
+        known = self.record_problems(rows)
+        if known:
+            if problems is not None:
+                return None
+            raise DataError(f"{label}: {known[0]}" + (f" (and {len(known) - 1} more problem(s) in its records)"
+                                                      if len(known) > 1 else ""))
         bad = rows[self._sd_ego[rows] < 0]
         if len(bad):
             return fail(f"{self._table('ego_pose')}: {label}: ego_pose_token {_tok(self._sd_ego_tok[bad[0]])} "
@@ -564,10 +645,13 @@ class NuScenes(Dataset):
             return fail(f"{where}: camera_intrinsic must be a 3x3 matrix with fx, fy > 0 ({channel})")
         try:
             t_vc = geometry.poses_from_translation_quat_wxyz(_vec3(cs, "translation", where), _quat(cs, "rotation", where))
-            e = self._sd_ego[rows]
-            poses = geometry.poses_from_translation_quat_wxyz(self._ego_t[e], self._ego_q[e])
         except GeometryError as exc:
             return fail(f"{where}: {exc}")
+        e = self._sd_ego[rows]
+        try:
+            poses = geometry.poses_from_translation_quat_wxyz(self._ego_t[e], self._ego_q[e])
+        except GeometryError as exc:  # records are validated at load; kept as a guard naming the right table
+            return fail(f"{self._table('ego_pose')}: {label}: {exc}")
         stamps_us = self._sd_time[rows]
         steps = np.diff(stamps_us)
         if np.any(steps <= 0):
@@ -583,6 +667,18 @@ class NuScenes(Dataset):
             T_vehicle_camera=t_vc, ego_poses=Trajectory(poses, times, frame="world<-vehicle", name=label),
             is_key_frame=self._sd_key[rows].copy(),
         )
+
+    def record_problems(self, rows) -> list:
+        """The load-time problems (duplicate tokens, non-finite values, bad quaternions) of the
+        sample_data rows ``rows`` and of the ego_pose / calibrated_sensor records they reference."""
+        out = []
+        for r in rows:
+            for table, token in ((self._bad_sd, bytes(self._sd_token[r])), (self._bad_tokens, bytes(self._sd_ego_tok[r])),
+                                 (self._bad_cs, _tok(self._sd_cs[r]))):
+                msg = table.get(token)
+                if msg is not None and msg not in out:
+                    out.append(msg)
+        return out
 
     def _check_channels(self, cameras) -> tuple:
         if cameras is None:
@@ -624,6 +720,15 @@ class NuScenes(Dataset):
         condition, flags = condition_from_description(description)
         return Sequence(name=name, dataset="nuscenes", cameras=streams, default_camera=default,
                         description=description, condition=condition, flags=flags, split=self.split_of(name))
+
+    def condition_of(self, name: str) -> str:
+        return condition_from_description(str(self.scene_record(name).get("description", "")))[0]
+
+    def camera_names(self) -> tuple:
+        return tuple(self.camera_channels)
+
+    def identity_files(self) -> list:
+        return sorted(self.version_dir.glob("*.json"))
 
     def scene_rows(self, name: str) -> dict:
         """Camera -> number of camera sample_data records whose sample belongs to scene ``name``
