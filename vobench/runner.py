@@ -603,12 +603,19 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
     if previous is not None and key_difference(previous.get("key"), key) is None:
         kept = {n: v for n, v in (previous.get("kept") or {}).items() if n not in set(todo)}
 
+    conditions = {}
+    for name in expected:
+        try:
+            conditions[name] = dataset.condition_of(name)
+        except Exception:  # noqa: BLE001 - a sequence outside this dataset: its status tells
+            conditions[name] = statuses.get(name, {}).get("condition", "unknown") if statuses.get(name) else "unknown"
+
     def write_run_json():
         _write_json(method_dir / "run.json", run_record(
             method=method, config=config_dict, seed=seed, data=identity["path"],
             dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
             checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=key["checkpoint_sha256"],
-            sequences=expected, key=key, data_identity=identity, kept=kept,
+            sequences=expected, conditions=conditions, key=key, data_identity=identity, kept=kept,
         ))
 
     write_run_json()

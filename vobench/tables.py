@@ -52,35 +52,85 @@ SCALE_NOTES = {
 _METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion", "zero-motion", "constant-velocity")
 
 
-def load_results(results_dir) -> pd.DataFrame:
+def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
     """One row per (method, sequence, camera) found under ``results_dir``.
 
     Columns: method, sequence, condition, camera ('' = the method's own/fused estimate), status,
     alignment, and for each metric the statistics (``rpe_rmse``, ``rpe_max``, ...), the per-pair
     errors (``rpe_errors``, ``ape_errors``) and KITTI ``kitti_t_rel`` / ``kitti_r_rel`` when available.
+
+    A method folder's ``run.json`` says which sequences it must hold and (``key``, written since
+    results are keyed) what made them. A sequence it expects that is unfinished or missing, or a
+    result of another key, makes this raise DataError naming them, unless ``allow_incomplete``:
+    then each becomes a row with status ``incomplete`` (counted, never averaged, in its cell; its
+    condition from ``run.json``).
     """
     root = Path(results_dir)
     if not root.is_dir():
         raise DataError(f"{root}: results folder not found (run `vobench run` first)")
     rows = []
+    problems = []  # (method folder, sequence, what is wrong)
+    seen = set()
     for status_path in sorted(root.glob("*/*/status.json")):
         seq_dir = status_path.parent
         status = _read_json(status_path, "status")
+        if not isinstance(status, dict):
+            raise DataError(f"{status_path}: corrupt status file (expected a JSON object); rerun that sequence")
+        seen.add((seq_dir.parent.name, seq_dir.name))
         base = {
-            "method": status.get("method", seq_dir.parent.name),
-            "sequence": status.get("sequence", seq_dir.name),
+            "method": str(status.get("method", seq_dir.parent.name)),
+            "sequence": str(status.get("sequence", seq_dir.name)),
             "condition": status.get("condition") or "unknown",
             "status": status.get("status", "failed"),
             "alignment": status.get("alignment", "none"),
         }
+        if base["status"] not in ("complete", "NR", "failed"):
+            raise DataError(f"{status_path}: unknown status {base['status']!r} (expected complete, NR or failed)")
         metrics = {}
         if base["status"] == "complete" and (seq_dir / "metrics.json").is_file():
             metrics = _read_json(seq_dir / "metrics.json", "metrics")
         elif base["status"] == "complete":
             base["status"] = "no ground truth"
-        rows.append({**base, "camera": "", **_flatten(metrics)})
-        for channel, cam_metrics in metrics.get("cameras", {}).items():
-            rows.append({**base, "camera": channel, **_flatten(cam_metrics)})
+        try:
+            if not isinstance(metrics, dict):
+                raise TypeError("expected a JSON object")
+            rows.append({**base, "camera": "", **_flatten(metrics)})
+            cameras = metrics.get("cameras", {})
+            if not isinstance(cameras, dict):
+                raise TypeError("'cameras' is not an object")
+            for channel, cam_metrics in cameras.items():
+                rows.append({**base, "camera": channel, **_flatten(cam_metrics)})
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise DataError(f"{seq_dir / 'metrics.json'}: corrupt metrics file ({exc}); rerun that sequence") from None
+    for run_path in sorted(root.glob("*/run.json")):
+        method_dir = run_path.parent
+        run = _read_json(run_path, "run record")
+        if not isinstance(run, dict) or not isinstance(run.get("sequences", []), list):
+            raise DataError(f"{run_path}: corrupt run record (expected an object with a 'sequences' list)")
+        key = run.get("key")
+        conditions = run.get("conditions") if isinstance(run.get("conditions"), dict) else {}
+        for name in run.get("sequences") or []:
+            if (method_dir.name, str(name)) not in seen:
+                problems.append((method_dir, str(name), "unfinished or missing (no status.json)",
+                                 conditions.get(name, "unknown")))
+                continue
+            if key is None:
+                continue  # results of an older vobench: no key to compare
+            st = _read_json(method_dir / str(name) / "status.json", "status")
+            if st.get("key") != key:
+                diff = [k for k in sorted(set(key) | set(st.get("key") or {})) if (st.get("key") or {}).get(k) != key.get(k)]
+                problems.append((method_dir, str(name), f"made with another {'/'.join(diff) or 'key'} than run.json "
+                                 f"describes (see run.json 'kept')", st.get("condition") or "unknown"))
+    if problems and not allow_incomplete:
+        method_dir, name, why, _ = problems[0]
+        more = f" (and {len(problems) - 1} more: " + ", ".join(f"{m.name}/{n}" for m, n, _, _ in problems[1:6]) + \
+            (", ..." if len(problems) > 6 else "") + ")" if len(problems) > 1 else ""
+        raise DataError(f"{method_dir / name}: expected by {method_dir / 'run.json'} but {why}{more}; finish the run "
+                        f"(rerun `vobench run` with the same arguments) or pass --allow-incomplete")
+    for method_dir, name, why, condition in problems:
+        rows = [r for r in rows if not (r["method"] == method_dir.name and r["sequence"] == name)]
+        rows.append({"method": method_dir.name, "sequence": name, "condition": condition, "status": "incomplete",
+                     "alignment": "none", "camera": "", "incomplete_reason": why})
     columns = ["method", "sequence", "condition", "camera", "status", "alignment"]
     return pd.DataFrame(rows, columns=None if rows else columns)
 
@@ -90,20 +140,34 @@ def _read_json(path: Path, what: str) -> dict:
         return json.loads(path.read_text())
     except json.JSONDecodeError as exc:
         raise DataError(f"{path}: corrupt {what} file ({exc.msg} at line {exc.lineno}); rerun that sequence") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: corrupt {what} file (not UTF-8 text); rerun that sequence") from None
 
 
 def _flatten(metrics: dict) -> dict:
+    if not isinstance(metrics, dict):
+        raise TypeError("a metrics block is not an object")
     out = {}
     for key in ("rpe", "ape"):
         block = metrics.get(key)
         if block:
+            if not isinstance(block, dict):
+                raise TypeError(f"{key!r} is not an object")
             for stat in _STAT_KEYS:
-                out[f"{key}_{stat}"] = block.get(stat)
-            out[f"{key}_errors"] = np.asarray(block.get("errors", []), dtype=np.float64)
+                value = block.get(stat)
+                if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
+                    raise TypeError(f"{key}.{stat} is not a number")
+                out[f"{key}_{stat}"] = value
+            errors = block.get("errors", [])
+            if not isinstance(errors, list):
+                raise TypeError(f"{key}.errors is not a list of numbers")
+            out[f"{key}_errors"] = np.asarray(errors, dtype=np.float64).reshape(-1)
     kitti = metrics.get("kitti") or {}
+    if not isinstance(kitti, dict):
+        raise TypeError("'kitti' is not an object")
     for k in ("t_rel", "r_rel"):
         if k in kitti:
-            out[f"kitti_{k}"] = kitti[k]
+            out[f"kitti_{k}"] = float(kitti[k])
     return out
 
 

@@ -16,13 +16,23 @@ def add_parser(p):
     p.add_argument("--aggregate", default="sequence", choices=["sequence", "pooled"],
                    help="sequence: per-sequence statistics averaged (paper); pooled: over all frame pairs")
     p.add_argument("--format", default="md", choices=["md", "latex", "csv"], help="output format")
+    p.add_argument("--allow-incomplete", action="store_true",
+                   help="print the table although sequences expected by a run.json are unfinished, missing or of "
+                        "another key (refused by default); each counts as NR in its cells and is listed on stderr")
 
 
 def run(args) -> int:
     from vobench import tables
 
     root = args.results or default_results_dir()
-    summary = tables.summarise(root, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate)
+    results = tables.load_results(root, allow_incomplete=args.allow_incomplete)
+    summary = tables.summarise(results, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate)
+    if not results.empty and (results["status"] == "incomplete").any():
+        import sys
+
+        todo = results[(results["status"] == "incomplete") & (results["camera"] == "")]
+        print(f"vobench table: {len(todo)} incomplete sequence(s), counted as NR in their cells: "
+              + ", ".join(f"{m}/{n}" for m, n in zip(todo["method"], todo["sequence"])), file=sys.stderr)
     print(tables.format_table(summary, fmt=args.format, metric=args.metric,
                               alignments=tables.alignments_of(root), aggregate=args.aggregate), end="")
     return 0

@@ -99,10 +99,13 @@ def load_checkpoint(path, method: str | None = None, map_location="cpu") -> dict
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: checkpoint not found")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: cannot read checkpoint (empty file)")
     try:
         blob = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:
-        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {str(exc).splitlines()[0]})") from None
+        first = (str(exc).strip().splitlines() or ["no message"])[0]
+        raise CheckpointError(f"{path}: cannot read checkpoint ({type(exc).__name__}: {first})") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a vobench checkpoint (no format tag {FORMAT!r})")
     if blob.get("version") != VERSION:

@@ -1,0 +1,336 @@
+"""Issue 14: results you can trust after any mistake.
+
+One validation path (what `data check` finds, `run` refuses to score), results keyed by what made
+them, one writer per folder, a failed attempt never destroying a good result, tables refusing
+partial input, errors reported once up front, workers dying with their parent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "data"))
+from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
+
+from vobench.cli import main  # noqa: E402
+from vobench.errors import DataError  # noqa: E402
+from vobench.methods import REGISTRY, MethodSpec  # noqa: E402
+from vobench.runner import LOCK_NAME, STAGING, OutputLock, read_status, run_method  # noqa: E402
+
+MOVING = ["scene-0061", "scene-0103"]  # the fixture's moving scenes (scene-0553 is static)
+
+FLAKY_METHOD = '''
+from dataclasses import dataclass
+from vobench.methods import MethodResult
+from vobench.trajectory import Trajectory
+import numpy as np
+
+@dataclass(frozen=True)
+class FlakyConfig:
+    raise_on: str = ""
+    offset: float = 0.0
+
+def run_sequence(sequence, config, camera=None):
+    if sequence.name == config.raise_on:
+        raise RuntimeError("deliberate failure")
+    gt = sequence.camera(camera).ego_poses
+    poses = gt.poses.copy()
+    poses[:, 0, 3] += config.offset * np.arange(len(gt))
+    return MethodResult(Trajectory(poses, gt.timestamps), "complete", "", len(gt), len(gt))
+'''
+
+
+@pytest.fixture(scope="module")
+def pristine(tmp_path_factory):
+    root = tmp_path_factory.mktemp("mini_ns_pristine")
+    build_mini_nuscenes(root)
+    return root
+
+
+@pytest.fixture
+def ds(pristine, tmp_path):
+    """A private copy of the miniature nuScenes folder the test may break."""
+    root = tmp_path / "data"
+    shutil.copytree(pristine, root)
+    return root
+
+
+@pytest.fixture
+def flaky(tmp_path, monkeypatch):
+    (tmp_path / "vobench_test_flaky.py").write_text(FLAKY_METHOD)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(REGISTRY, "flaky", MethodSpec("flaky", "vobench_test_flaky", "FlakyConfig"))
+    return "flaky"
+
+
+def table_path(root, name):
+    return Path(root) / "v1.0-mini" / f"{name}.json"
+
+
+def edit(root, name, fn):
+    path = table_path(root, name)
+    rows = json.loads(path.read_text())
+    rows = fn(rows) or rows
+    path.write_text(json.dumps(rows))
+
+
+def cli(args, capsys):
+    rc = main(args)
+    out = capsys.readouterr()
+    return rc, out.out, out.err
+
+
+def snapshot(folder) -> dict:
+    """path -> sha256 of every file under ``folder``."""
+    folder = Path(folder)
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def run_cli(ds, out, *extra):
+    return ["run", "--method", "zero-motion", "--data", str(ds), "--split", "all", "--only", *MOVING,
+            "--out", str(out), "--no-progress", *extra]
+
+
+def first_cam_rows(root, scene="scene-0061", channel="CAM_FRONT"):
+    from vobench.data import open_dataset
+
+    return open_dataset(root).sequence(scene).camera(channel)
+
+
+# ------------------------------------------------------------------ 1. one validation path
+def test_duplicate_ego_token_with_another_pose_fails_check_and_run(ds, tmp_path, capsys):
+    stream = first_cam_rows(ds)
+    ego_token = None
+    sd = json.loads(table_path(ds, "sample_data").read_text())
+    for r in sd:
+        if r["filename"].endswith(Path(stream.image_paths[3]).name):
+            ego_token = r["ego_pose_token"]
+
+    def add_duplicate(rows):
+        rec = next(r for r in rows if r["token"] == ego_token)
+        return [{**rec, "translation": [rec["translation"][0] + 30.0, 5.0, 0.0]}, *rows]  # placed first
+
+    edit(ds, "ego_pose", add_duplicate)
+    rc, out, _ = cli(["data", "check", str(ds), "--no-progress"], capsys)
+    assert rc == 2 and "ego_pose.json" in out and f"duplicate token {ego_token}" in out and "another pose" in out
+    out_dir = tmp_path / "r"
+    rc, out, err = cli(run_cli(ds, out_dir), capsys)
+    assert rc == 1 and "1 complete, 1 failed" in out
+    st = read_status(out_dir / "zero-motion" / "scene-0061")
+    assert st["status"] == "failed" and "ego_pose.json" in st["reason"] and ego_token in st["reason"]
+    assert st["condition"] == "day"  # a sequence that failed to load keeps its condition
+    assert "scene-0061: failed" in err and ego_token in err
+    assert not (out_dir / "zero-motion" / "scene-0061" / "metrics.json").exists()
+
+
+def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
+    def spoil(rows):
+        rows[4]["translation"][1] = float("nan")
+        rows[9]["rotation"] = [0.0, 0.0, 0.0, 0.0]
+        rows[12]["translation"] = [1e200, 0.0, 0.0]
+        return rows
+
+    edit(ds, "ego_pose", spoil)
+    edit(ds, "calibrated_sensor", lambda rows: [*rows, dict(rows[0])])  # duplicate calibration token
+    ego = json.loads(table_path(ds, "ego_pose").read_text())
+    rc, out, _ = cli(["data", "check", str(ds), "--json"], capsys)
+    assert rc == 2
+    problems = json.loads(out)["problems"]
+    text = "\n".join(problems)
+    for k, what in ((4, "is not finite"), (9, "not a unit quaternion"), (12, "out of range")):
+        assert f"ego_pose.json: record {k} (token {ego[k]['token']})" in text and what in text
+    assert "calibrated_sensor.json" in text and "duplicate token" in text
+    # a NaN ego pose is a problem of ego_pose.json, never blamed on calibrated_sensor.json
+    assert not any("calibrated_sensor" in p and "finite" in p for p in problems)
+
+
+def test_truncated_jpeg_and_wrong_size_frame_make_the_sequence_failed(ds, tmp_path, capsys):
+    import cv2
+
+    from vobench.data import load_image, open_dataset
+
+    truncated = first_cam_rows(ds).image_paths[5]
+    data = truncated.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    resized = first_cam_rows(ds, "scene-0103", "CAM_BACK").image_paths[2]
+    cv2.imwrite(str(resized), np.zeros((20, 40, 3), np.uint8))
+    rc, out, err = cli(run_cli(ds, tmp_path / "r"), capsys)
+    assert rc == 1 and "2 failed" in out
+    a = read_status(tmp_path / "r" / "zero-motion" / "scene-0061")
+    b = read_status(tmp_path / "r" / "zero-motion" / "scene-0103")
+    assert a["status"] == "failed" and str(truncated) in a["reason"] and "truncated JPEG" in a["reason"]
+    assert b["status"] == "failed" and str(resized) in b["reason"] and "20x40" in b["reason"]
+    # the image loader that methods and training use refuses both too
+    with pytest.raises(DataError, match="truncated JPEG"):
+        load_image(truncated)
+    stream = open_dataset(ds).sequence("scene-0103").camera("CAM_BACK")
+    with pytest.raises(DataError, match="20x40, expected 18x32"):
+        stream.image(2, size=(8, 16))
+
+
+# ------------------------------------------------------------------ 2. keyed results, one writer
+def test_results_of_another_camera_or_data_are_refused_then_redone(ds, pristine, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    before = snapshot(out)
+    rc, _, err = cli(run_cli(ds, out, "--camera", "CAM_BACK"), capsys)
+    assert rc == 2 and err.count("\n") == 1 and "camera default (this run: CAM_BACK)" in err and "--rerun" in err
+    assert snapshot(out) == before
+    rc, _, err = cli(run_cli(pristine, out), capsys)  # same content, another folder
+    assert rc == 2 and "data folder" in err and str(pristine) in err
+    assert snapshot(out) == before
+    edit(ds, "scene", lambda rows: [*rows])  # same records, rewritten: the table bytes (hash) change
+    rc, _, err = cli(run_cli(ds, out), capsys)
+    assert rc == 2 and "data content" in err
+    assert snapshot(out) == before
+    rc, text, _ = cli(run_cli(ds, out, "--camera", "CAM_BACK", "--rerun"), capsys)
+    assert rc == 0 and "2 complete" in text
+    run = json.loads((out / "zero-motion" / "run.json").read_text())
+    for name in MOVING:
+        st = read_status(out / "zero-motion" / name)
+        assert st["camera"] == "CAM_BACK" and st["key"] == run["key"]
+    assert run["camera"] == "CAM_BACK" and run["sequences"] == MOVING
+
+
+def test_one_writer_per_folder_and_stale_lock_taken_over(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    lock = OutputLock(out / "zero-motion").acquire()
+    try:
+        rc, _, err = cli(run_cli(ds, out), capsys)
+        assert rc == 2 and f"pid {os.getpid()}" in err and "another vobench run" in err
+        assert not list((out / "zero-motion").glob("scene-*"))
+    finally:
+        lock.release()
+    # a lock file left by a dead process (no flock held) is stale: taken over, then removed
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (out / "zero-motion" / LOCK_NAME).write_text(json.dumps({"pid": dead.pid}))
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    assert not (out / "zero-motion" / LOCK_NAME).exists()
+
+
+def test_concurrent_runs_with_different_configs_never_mix(ds, tmp_path, flaky):
+    out = tmp_path / "r"
+    script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
+              "from vobench.methods import REGISTRY, MethodSpec\n"
+              "REGISTRY['flaky'] = MethodSpec('flaky', 'vobench_test_flaky', 'FlakyConfig')\n"
+              "from vobench.cli import main\n"
+              f"sys.exit(main(['run', '--method', 'flaky', '--data', {str(ds)!r}, '--split', 'all', '--only', "
+              f"'scene-0061', 'scene-0103', '--out', {str(out)!r}, '--no-progress', '--config', sys.argv[1]]))\n")
+    configs = []
+    for k in range(2):
+        path = tmp_path / f"c{k}.json"
+        path.write_text(json.dumps({"offset": 0.1 * k}))
+        configs.append(path)
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(c)], stderr=subprocess.PIPE, text=True)
+             for c in configs]
+    results = [(p.wait(timeout=120), p.stderr.read()) for p in procs]
+    assert sorted(rc for rc, _ in results) in ([0, 2], [0, 0])
+    for rc, err in results:
+        if rc == 2:  # the loser refused: the folder is another run's, or is being written
+            assert "another vobench run" in err or "another key" in err
+        assert "Traceback" not in err
+    run = json.loads((out / "flaky" / "run.json").read_text())
+    for name in MOVING:
+        assert read_status(out / "flaky" / name)["key"] == run["key"]
+
+
+# ------------------------------------------------------------------ 3. failed attempts keep good results
+def test_failed_rerun_keeps_the_earlier_result(ds, tmp_path, flaky, capsys):
+    out = tmp_path / "r"
+    run_method(flaky, ds, out, split=None, only=MOVING, progress=False)
+    summary = run_method(flaky, ds, out, split=None, only=MOVING, progress=False, rerun=True)
+    assert summary.counts == {"complete": 2} and summary.skipped == 0
+    before = snapshot(out / "flaky" / "scene-0061")
+    # broken data on --rerun: the attempt fails, the complete result stays, and the run says so
+    frame = first_cam_rows(ds).image_paths[4]
+    frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])
+    rc, text, err = cli(["run", "--method", "flaky", "--data", str(ds), "--split", "all", "--only", *MOVING,
+                         "--out", str(out), "--no-progress", "--rerun"], capsys)
+    assert rc == 1 and "earlier result kept" in text
+    assert "scene-0061: failed" in err and "truncated JPEG" in err and "earlier finished result was kept" in err
+    assert snapshot(out / "flaky" / "scene-0061") == before
+    run = json.loads((out / "flaky" / "run.json").read_text())
+    assert "truncated JPEG" in run["kept"]["scene-0061"]["reason"]
+    assert not (out / "flaky" / STAGING).exists()
+    assert main(["table", "--results", str(out)]) == 0  # the kept result is of the current key
+
+
+def test_killed_swap_is_completed_or_undone(ds, tmp_path, flaky):
+    from vobench.runner import recover_folder
+
+    out = tmp_path / "r"
+    run_method(flaky, ds, out, split=None, only=MOVING, progress=False)
+    method_dir = out / "flaky"
+    before = snapshot(method_dir / "scene-0061")
+    (method_dir / STAGING).mkdir()
+    os.rename(method_dir / "scene-0061", method_dir / STAGING / "scene-0061.old")  # cut between the renames
+    (method_dir / STAGING / "scene-0103").mkdir()  # an unfinished attempt
+    recover_folder(method_dir)
+    assert snapshot(method_dir / "scene-0061") == before and not (method_dir / STAGING).exists()
+
+
+# ------------------------------------------------------------------ 4. tables refuse partial input
+def test_table_refuses_missing_and_prints_with_allow_incomplete(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    (out / "zero-motion" / "scene-0103" / "status.json").unlink()
+    rc, text, err = cli(["table", "--results", str(out)], capsys)
+    assert rc == 2 and text == "" and err.count("\n") == 1 and "scene-0103" in err and "--allow-incomplete" in err
+    rc, text, err = cli(["table", "--results", str(out), "--allow-incomplete"], capsys)
+    assert rc == 0 and "zero-motion/scene-0103" in err
+    night = [line for line in text.splitlines() if line.startswith("| zero-motion")][0]
+    assert "(1 NR)" in night  # counted in its cell ("all"), not averaged
+    rc, _, err = cli(["table", "--results", str(out), "--split", "night", "--allow-incomplete"], capsys)
+    assert rc == 0 or "no results" in err
+
+
+def test_table_rejects_wrong_shaped_json_in_one_line(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    metrics = out / "zero-motion" / "scene-0061" / "metrics.json"
+    metrics.write_text(json.dumps({"rpe": {"rmse": "x", "errors": 3}}))
+    rc, _, err = cli(["table", "--results", str(out)], capsys)
+    assert rc == 2 and err.count("\n") == 1 and str(metrics) in err and "Traceback" not in err
+    metrics.write_text("[1, 2]")
+    rc, _, err = cli(["table", "--results", str(out)], capsys)
+    assert rc == 2 and str(metrics) in err
+
+
+# ------------------------------------------------------------------ 5. errors once, up front
+def test_up_front_errors_start_no_worker(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    for extra, message in ((["--camera", "CAM_NOPE"], "CAM_NOPE"), (["--workers", "0"], "--workers")):
+        rc, _, err = cli(run_cli(ds, out, *extra), capsys)
+        assert rc == 2 and err.count("\n") == 1 and message in err
+        assert not out.exists() or not list(out.rglob("status.json"))
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(b"PK\x03\x04" + b"\0" * 40)
+    for ckpt in (empty, truncated, tmp_path / "missing.pt"):
+        rc, _, err = cli(["run", "--method", "deepvo", "--data", str(ds), "--split", "all", "--out", str(out),
+                          "--checkpoint", str(ckpt), "--no-progress"], capsys)
+        assert rc == 2 and err.count("\n") == 1 and str(ckpt) in err and "Traceback" not in err
+        assert not (out / "deepvo").exists() or not list((out / "deepvo").rglob("status.json"))
+
+
+def test_empty_checkpoint_is_a_checkpoint_error(tmp_path):
+    from vobench.errors import CheckpointError
+    from vobench.learning.checkpoint import load_checkpoint
+
+    empty = tmp_path / "e.pt"
+    empty.write_bytes(b"")
+    with pytest.raises(CheckpointError, match="e.pt: cannot read checkpoint"):
+        load_checkpoint(empty)
