@@ -334,3 +334,98 @@ def test_empty_checkpoint_is_a_checkpoint_error(tmp_path):
     empty.write_bytes(b"")
     with pytest.raises(CheckpointError, match="e.pt: cannot read checkpoint"):
         load_checkpoint(empty)
+
+
+# ------------------------------------------------------------------ 6. SIGKILL at random points
+def _children(pid: int) -> list:
+    """Live processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")  # a zombie is dead (nobody reaped it yet)
+
+
+def _result_files(method_dir) -> dict:
+    """Everything a table or a user reads, minus run times: file -> content."""
+    out = {}
+    for p in sorted(Path(method_dir).rglob("*")):
+        if not p.is_file() or p.name == "run.json":
+            continue
+        rel = str(p.relative_to(method_dir))
+        if p.name == "status.json":
+            st = json.loads(p.read_text())
+            st.pop("runtime_s", None)
+            out[rel] = st
+        else:
+            out[rel] = p.read_bytes()
+    return out
+
+
+@pytest.mark.slow  # ~35 s on 2 busy cores: 10 killed runs and their resumes, each spawning its workers
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the workers")
+def test_sigkill_parent_or_worker_at_random_points(pristine, tmp_path):
+    import random
+
+    clean = tmp_path / "clean"
+    run_method("zero-motion", pristine, clean, split=None, only=MOVING, progress=False, workers=2)
+    reference = _result_files(clean / "zero-motion")
+    assert set(reference) >= {f"{n}/status.json" for n in MOVING}
+    script = ("import sys\nfrom vobench.runner import run_method\n"
+              "run_method('zero-motion', sys.argv[1], sys.argv[2], split=None, only=sys.argv[3:], progress=False, "
+              "workers=2)\n")
+    rng = random.Random(14)
+    trials = 10
+    for trial in range(trials):
+        out = tmp_path / f"t{trial}"
+        proc = subprocess.Popen([sys.executable, "-c", script, str(pristine), str(out), *MOVING])
+        target_worker = trial % 2 == 1
+        delay = rng.uniform(0.3, 1.8)
+        deadline = time.time() + delay
+        workers_seen = set()
+        while time.time() < deadline and proc.poll() is None:
+            workers_seen.update(_children(proc.pid))
+            time.sleep(0.01)
+        workers_seen.update(_children(proc.pid))
+        if target_worker and workers_seen:
+            victim = sorted(workers_seen)[0]
+            try:
+                os.kill(victim, 9)
+            except ProcessLookupError:
+                pass
+            proc.wait(timeout=60)  # the parent records the dead worker and finishes
+        else:
+            proc.kill()
+            proc.wait()
+        # no orphan: every worker of the killed parent dies with it (within a second)
+        limit = time.time() + 3
+        while time.time() < limit and any(_alive(p) for p in workers_seen):
+            time.sleep(0.02)
+        assert not [p for p in workers_seen if _alive(p)], f"trial {trial}: orphan worker(s) left running"
+        method_dir = out / "zero-motion"
+        # whatever is in place is a finished result (never a half-written folder), and no job file
+        assert not list(out.rglob("*.job.pkl")) and not list(out.rglob("*.tmp"))
+        for seq_dir in method_dir.glob("scene-*") if method_dir.exists() else []:
+            assert (seq_dir / "status.json").is_file(), f"trial {trial}: {seq_dir} without status"
+        print(f"trial {trial}: worker={target_worker} delay={delay:.2f} workers={len(workers_seen)} "
+              f"done={len(list(method_dir.glob('*/status.json')))} staging={(method_dir / STAGING).exists()}")
+        # the resumed run ends exactly where an uninterrupted one does, leaving nothing behind
+        run_method("zero-motion", pristine, out, split=None, only=MOVING, progress=False, workers=2)
+        assert _result_files(method_dir) == reference, f"trial {trial}"
+        assert not (method_dir / STAGING).exists() and not (method_dir / LOCK_NAME).exists()
+        assert main(["table", "--results", str(out)]) == 0
