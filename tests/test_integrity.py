@@ -429,3 +429,28 @@ def test_sigkill_parent_or_worker_at_random_points(pristine, tmp_path):
         assert _result_files(method_dir) == reference, f"trial {trial}"
         assert not (method_dir / STAGING).exists() and not (method_dir / LOCK_NAME).exists()
         assert main(["table", "--results", str(out)]) == 0
+
+
+# ------------------------------------------------------------------ bounded inputs
+def test_eval_rejects_negative_n_to_align_and_overflowing_values(tmp_path, capsys):
+    ref = tmp_path / "ref.tum"
+    lines = [f"{k * 0.1:.1f} {k * 1.0} 0 0 0 0 0 1" for k in range(10)]
+    ref.write_text("\n".join(lines) + "\n")
+    rc, _, err = cli(["eval", str(ref), str(ref), "--align", "se3", "--n-to-align", "-3"], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "--n-to-align" in err and "-3" in err
+    for k, bad in ((4, "0.4 1e200 0 0 0 0 0 1"), (6, "0.6 6 0 0 0 0 1e200 1")):
+        est = tmp_path / f"est{k}.tum"
+        est.write_text("\n".join(lines[:k] + [bad] + lines[k + 1:]) + "\n")
+        rc, out, err = cli(["eval", str(ref), str(est)], capsys)
+        assert rc == 2 and out == "" and err.count("\n") == 1 and f"{est}:{k + 1}:" in err and "out of range" in err
+    kitti = tmp_path / "poses.txt"
+    kitti.write_text("1 0 0 0 0 1 0 0 0 0 1 0\n1 0 0 1e200 0 1 0 0 0 0 1 0\n")
+    rc, _, err = cli(["eval", str(kitti), str(kitti), "--ref-format", "kitti", "--est-format", "kitti"], capsys)
+    assert rc == 2 and f"{kitti}:2:" in err
+
+
+def test_table_by_camera_on_single_camera_results(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    rc, text, err = cli(["table", "--results", str(out), "--by", "camera"], capsys)
+    assert rc == 2 and text == "" and err.count("\n") == 1 and "zero-motion" in err and "per-camera" in err

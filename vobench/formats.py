@@ -151,6 +151,23 @@ def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, wha
     return data
 
 
+#: largest magnitude accepted for a position (m), a rotation-matrix entry or a quaternion component:
+#: beyond it squares and products overflow or swamp float64 arithmetic (1e200 would give inf RMSE)
+MAX_ABS_VALUE = 1e12
+
+
+def _check_range(path, numbers, data, columns, what: str) -> None:
+    """FileFormatError naming the first line whose ``columns`` exceed :data:`MAX_ABS_VALUE`."""
+    if not len(data):
+        return
+    big = np.abs(data[:, columns]) > MAX_ABS_VALUE
+    if big.any():
+        row, col = (int(v[0]) for v in np.nonzero(big))
+        raise FileFormatError(path, numbers[row], f"value {data[row, columns[col]]:g} in field {columns[col] + 1} is out of "
+                                                  f"range (|{what}| <= {MAX_ABS_VALUE:g}: larger values overflow "
+                                                  f"float64 arithmetic)")
+
+
 def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
     try:
         return Trajectory(poses, stamps, name=name)
@@ -172,6 +189,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
     """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**)."""
     lines, numbers = _read_lines(path)
     data = _parse_table(path, lines, numbers, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
+    _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected a rotation qx qy qz qw")
@@ -183,6 +201,7 @@ def read_kitti(path, name: str | None = None) -> Trajectory:
     """Read a KITTI pose file (12 values per line: row-major 3x4 ``[R | t]``); no timestamps."""
     lines, numbers = _read_lines(path)
     data = _parse_table(path, lines, numbers, " ", 12, True, "12 values of a row-major 3x4 pose")
+    _check_range(path, numbers, data, list(range(12)), "pose entry")
     poses = np.zeros((len(data), 4, 4))
     poses[:, :3, :] = data.reshape(-1, 3, 4)
     poses[:, 3, 3] = 1.0
@@ -193,6 +212,7 @@ def read_euroc(path, name: str | None = None) -> Trajectory:
     """Read a EuRoC ground-truth csv (``t[ns], px, py, pz, qw, qx, qy, qz, ...``)."""
     lines, numbers = _read_lines(path)
     data = _parse_table(path, lines, numbers, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
+    _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")

@@ -83,6 +83,10 @@ def run(args: argparse.Namespace) -> int:
     from vobench.evaluate import evaluate
     from vobench.formats import read_trajectory
 
+    if args.n_to_align != -1 and args.n_to_align < 1:
+        from vobench.errors import ConfigError
+
+        raise ConfigError(f"--n-to-align must be -1 (all poses) or a number of poses >= 1, got {args.n_to_align}")
     ref = read_trajectory(args.ref, args.ref_format)
     est = read_trajectory(args.est, args.est_format)
     res = evaluate(ref, est, metric=args.metric, relation=args.relation, delta=args.delta, unit=args.unit,

@@ -27,6 +27,12 @@ def run(args) -> int:
     root = args.results or default_results_dir()
     results = tables.load_results(root, allow_incomplete=args.allow_incomplete)
     summary = tables.summarise(results, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate)
+    if args.by == "camera" and summary.empty:
+        from vobench.errors import DataError
+
+        found = ", ".join(sorted(results["method"].unique())) if not results.empty else "none"
+        raise DataError(f"{root}: no per-camera results for --by camera (methods here: {found}); only multi-camera "
+                        f"methods (mcfusion) store each camera's estimate")
     if not results.empty and (results["status"] == "incomplete").any():
         import sys
 
