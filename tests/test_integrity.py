@@ -184,6 +184,9 @@ def test_results_of_another_camera_or_data_are_refused_then_redone(ds, pristine,
     out = tmp_path / "r"
     assert cli(run_cli(ds, out), capsys)[0] == 0
     before = snapshot(out)
+    rc, text, _ = cli(run_cli(ds, out, "--camera", "CAM_FRONT"), capsys)  # the default, named: same key
+    assert rc == 0 and "2 already finished, skipped" in text
+    before = snapshot(out)
     rc, _, err = cli(run_cli(ds, out, "--camera", "CAM_BACK"), capsys)
     assert rc == 2 and err.count("\n") == 1 and "camera default (this run: CAM_BACK)" in err and "--rerun" in err
     assert snapshot(out) == before

@@ -559,7 +559,10 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
     seed = getattr(cfg, "seed", None)
     config_dict = None if cfg is None else config_to_dict(cfg, default=_json_default)
     identity = data_identity(dataset, data)
-    key = {"method": method, "data": identity["path"], "data_sha256": identity["sha256"], "camera": camera,
+    cams = tuple(dataset.camera_names())
+    # the default camera named explicitly is the default: the same results, the same key
+    key_camera = None if camera is None or (cams and camera == cams[0]) else camera
+    key = {"method": method, "data": identity["path"], "data_sha256": identity["sha256"], "camera": key_camera,
            "config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True).encode()).hexdigest(),
            "checkpoint_sha256": file_sha256(checkpoint)}
     provenance = {"config_sha256": key["config_sha256"], "checkpoint_sha256": key["checkpoint_sha256"], "key": key}

@@ -212,7 +212,7 @@ def _check_kitti(path, deep, progress) -> CheckReport:
     from tqdm import tqdm
 
     from vobench.data.base import read_image_size
-    from vobench.data.kitti import KittiOdometry, _list_images, read_calib
+    from vobench.data.kitti import KittiOdometry, _list_images, read_calib, read_times
     from vobench.formats import read_kitti
 
     report = CheckReport("kitti", "odometry", str(path))
@@ -253,13 +253,11 @@ def _check_kitti(path, deep, progress) -> CheckReport:
             report.problems.append(f"{times}: timestamps file not found")
         else:
             try:
-                t = np.loadtxt(times, ndmin=1)
+                t = read_times(times, n)
                 if len(t) < n:
                     report.problems.append(f"{times}: {len(t)} timestamps for {n} images")
-                elif np.any(np.diff(t[:n]) <= 0):
-                    report.problems.append(f"{times}: timestamps not strictly increasing")
-            except ValueError as exc:
-                report.problems.append(f"{times}: expected one number per line ({exc})")
+            except DataError as exc:
+                report.problems.append(str(exc))
         poses = ds.pose_path(name)
         if poses.is_file():
             try:

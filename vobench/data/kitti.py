@@ -58,6 +58,29 @@ def is_kitti_root(path) -> bool:
     return any((d / "image_0").is_dir() or (d / "calib.txt").is_file() for d in seqs.iterdir() if d.is_dir())
 
 
+def read_times(path, n: int | None = None) -> np.ndarray:
+    """A KITTI ``times.txt``: one finite, strictly increasing number of seconds per line (the
+    first ``n`` lines are checked when ``n`` is given; ``vobench data check`` and the reader share it).
+
+    Raises:
+        DataError: not numbers, non-finite, or not increasing (names the file and the line).
+    """
+    path = Path(path)
+    try:
+        times = np.loadtxt(path, dtype=np.float64, ndmin=1)
+    except ValueError as exc:
+        raise DataError(f"{path}: expected one number (seconds) per line ({exc})") from None
+    used = times if n is None else times[:n]
+    bad = np.flatnonzero(~np.isfinite(used) | (np.abs(used) > 1e12))
+    if len(bad):
+        raise DataError(f"{path}:{bad[0] + 1}: timestamp {used[bad[0]]!r} is not a finite number of seconds")
+    steps = np.flatnonzero(np.diff(used) <= 0)
+    if len(steps):
+        raise DataError(f"{path}:{steps[0] + 2}: timestamps not strictly increasing ({used[steps[0]]!r} then "
+                        f"{used[steps[0] + 1]!r})")
+    return times
+
+
 def read_calib(path) -> dict:
     """Parse a KITTI ``calib.txt`` into ``{"P0": (3, 4), ..., "Tr": (3, 4)}`` float64 arrays.
 
@@ -155,7 +178,7 @@ class KittiOdometry(Dataset):
         return files
 
     # ------------------------------------------------------------------ sequences
-    def sequence(self, name: str) -> Sequence:
+    def sequence(self, name: str) -> Sequence:  # noqa: C901 - one check per file
         """Sequence ``name`` (e.g. ``"06"``) with ``image_0`` (and ``image_1``) streams; lazy.
 
         Raises:
@@ -170,10 +193,7 @@ class KittiOdometry(Dataset):
         times_path = folder / "times.txt"
         if not times_path.is_file():
             raise DataError(f"{times_path}: timestamps file not found")
-        try:
-            times = np.loadtxt(times_path, dtype=np.float64, ndmin=1)
-        except ValueError as exc:
-            raise DataError(f"{times_path}: expected one number (seconds) per line ({exc})") from None
+        times = read_times(times_path)
 
         cam0 = folder / "image_0"
         if not cam0.is_dir():
