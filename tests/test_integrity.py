@@ -457,3 +457,34 @@ def test_table_by_camera_on_single_camera_results(ds, tmp_path, capsys):
     assert cli(run_cli(ds, out), capsys)[0] == 0
     rc, text, err = cli(["table", "--results", str(out), "--by", "camera"], capsys)
     assert rc == 2 and text == "" and err.count("\n") == 1 and "zero-motion" in err and "per-camera" in err
+
+
+def test_results_outside_the_run_legacy_moved_aside_other_key_refused(ds, tmp_path, capsys):
+    out = tmp_path / "r"
+    assert cli(run_cli(ds, out), capsys)[0] == 0
+    method_dir = out / "zero-motion"
+    # keyed results of another camera outside this run: refused, then moved aside under --rerun
+    one = ["run", "--method", "zero-motion", "--data", str(ds), "--split", "all", "--out", str(out), "--no-progress",
+           "--only", "scene-0061", "--camera", "CAM_BACK"]
+    before = snapshot(out)
+    rc, _, err = cli(one, capsys)
+    assert rc == 2 and "scene-0061" in err and snapshot(out) == before
+    rc, text, _ = cli([*one, "--rerun"], capsys)
+    assert rc == 0 and "moved to" in text
+    assert (method_dir / ".superseded" / "scene-0103" / "status.json").is_file()
+    assert json.loads((method_dir / "run.json").read_text())["sequences"] == ["scene-0061"]
+    assert main(["table", "--results", str(out)]) == 0
+    # results of an older vobench (no key recorded) are redone inside the run, moved aside outside it
+    for st_path in method_dir.glob("*/status.json"):
+        st = json.loads(st_path.read_text())
+        st.pop("key")
+        st_path.write_text(json.dumps(st))
+    shutil.copytree(method_dir / ".superseded" / "scene-0103", method_dir / "scene-0103")
+    st = json.loads((method_dir / "scene-0103" / "status.json").read_text())
+    st.pop("key")
+    (method_dir / "scene-0103" / "status.json").write_text(json.dumps(st))
+    rc, text, _ = cli(["run", "--method", "zero-motion", "--data", str(ds), "--split", "all", "--out", str(out),
+                       "--no-progress", "--only", "scene-0061"], capsys)
+    assert rc == 0 and "1 complete; 0 already finished" in text
+    assert (method_dir / ".superseded" / "scene-0103.1" / "status.json").is_file()
+    assert not (method_dir / "scene-0103").exists()

@@ -72,10 +72,15 @@ class RunSummary:
     failures: list = field(default_factory=list)
     #: (sequence, reason) of failed attempts whose earlier finished result was kept
     kept: list = field(default_factory=list)
+    #: folders where results outside this run, of an older vobench or another key, were moved
+    superseded: list = field(default_factory=list)
 
     def line(self) -> str:
         parts = ", ".join(f"{v} {k}" for k, v in sorted(self.counts.items()))
         kept = f"; {len(self.kept)} failed rerun(s), earlier result kept" if self.kept else ""
+        if self.superseded:
+            kept += (f"; {len(self.superseded)} result(s) of an older run outside this one moved to "
+                     f"{Path(self.superseded[0]).parent}")
         return (f"{self.method}: {len(self.sequences)} sequences ({parts or 'none run'}; {self.skipped} already "
                 f"finished, skipped{kept}) in {self.seconds:.1f} s -> {self.out_dir}")
 
@@ -585,11 +590,20 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
         name, diff = conflicts[0]
         raise ConfigError(f"{method_dir}: {len(conflicts)} finished result(s) of another key ({name}: {diff}); "
                           f"use --rerun to redo them, or another --out")
-    if outside:
-        name, diff = outside[0]
-        raise ConfigError(f"{method_dir}: {len(outside)} result(s) of another key outside this run "
-                          f"({', '.join(n for n, _ in outside[:5])}{', ...' if len(outside) > 5 else ''}; {name}: "
-                          f"{diff}); include them (--split/--only) to redo them, or use another --out")
+    # outside this run: results of an older vobench (no key: nothing can tell whether they are
+    # current) and, under --rerun, results of another key are moved aside to .superseded/ (kept,
+    # never read by the tables); other results of another key make the run refuse
+    refuse = [(n, d) for n, d in outside if (statuses.get(n) or {}).get("key") and not (rerun or replace_other_keys)]
+    if refuse:
+        name, diff = refuse[0]
+        raise ConfigError(f"{method_dir}: {len(refuse)} result(s) of another key outside this run "
+                          f"({', '.join(n for n, _ in refuse[:5])}{', ...' if len(refuse) > 5 else ''}; {name}: "
+                          f"{diff}); include them (--split/--only) to redo them, --rerun to move them aside, or "
+                          f"use another --out")
+    superseded = []
+    for name, _ in outside:
+        superseded.append(_set_aside(method_dir, name))
+    existing = [n for n in existing if n not in {n for n, _ in outside}]
     for name in names:
         st = statuses.get(name)
         if st and st.get("status") in FINISHED and key_difference(st.get("key"), key) is None and not rerun:
@@ -622,7 +636,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
         ))
 
     write_run_json()
-    summary = RunSummary(method, method_dir, names)
+    summary = RunSummary(method, method_dir, names, superseded=superseded)
     for name, status in skipped:
         summary.skipped += 1
         summary.counts[status] = summary.counts.get(status, 0) + 1
