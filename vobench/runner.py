@@ -706,6 +706,21 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
     return summary
 
 
+SUPERSEDED = ".superseded"
+
+
+def _set_aside(method_dir: Path, name: str) -> Path:
+    """Move result ``name`` to ``.superseded/<name>[.k]`` (kept for the user, never read by tables)."""
+    target = method_dir / SUPERSEDED / name
+    k = 1
+    while target.exists():
+        target = method_dir / SUPERSEDED / f"{name}.{k}"
+        k += 1
+    target.parent.mkdir(parents=True, exist_ok=True)
+    os.rename(method_dir / name, target)
+    return target
+
+
 def _read_run_json(method_dir) -> dict | None:
     try:
         run = json.loads((Path(method_dir) / "run.json").read_text())
