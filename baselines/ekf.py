@@ -3,11 +3,13 @@
 The paper feeds each camera's Mixture Density Network output (means and covariances) to the ROS
 ``robot_localization`` EKF (Moore & Stouch 2016). This module rebuilds that filter with filterpy.
 
-Input (:class:`CameraMeasurements`): for every frame step ``t = 1..T`` and camera ``c`` a
-moment-matched Gaussian over the 6-DoF relative vehicle pose ``y_(t-1,t)`` expressed in the
-vehicle frame of ``t-1``: mean ``(t_x, t_y, t_z [m], roll, pitch, yaw [rad])`` with
-``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:mod:`vobench.geometry`) and its ``6 x 6`` covariance.
-NaN/inf rows mark a missing camera.
+Input (:class:`CameraMeasurements`): for every camera ``c`` and each of *its own* frame pairs
+``(k-1, k)`` a moment-matched Gaussian over the 6-DoF relative vehicle pose ``y_(k-1,k)`` between
+that camera's own frame times, expressed in the vehicle frame of ``k-1``: mean ``(t_x, t_y, t_z
+[m], roll, pitch, yaw [rad])`` with ``R = Rz(yaw) Ry(pitch) Rx(roll)`` (:mod:`vobench.geometry`)
+and its ``6 x 6`` covariance; NaN/inf rows mark a missing pair. The filter's output steps are
+the intervals of ``timestamps`` (the reference camera's frames). Without ``camera_timestamps``
+every camera's pairs are those output steps (one shared clock).
 
 State and motion model:
 
@@ -20,6 +22,13 @@ State and motion model:
   without a direct measurement). This is the design in ``reference/methods.md``.
 * ``constant_acceleration``: 9-D state ``(v, w, a)`` with linear acceleration ``a`` [m/s^2] as in
   robot_localization's 15-D state (which has linear acceleration only), ``v <- v + dt a``.
+
+Asynchronous cameras: a body-twist state makes each camera's own time span natural. Measurement
+``(k, c)`` is the average twist over camera ``c``'s own interval, ``z = se3_log(T(y)) / dt_c``
+with ``dt_c`` *its own* frame gap, and it is fused in the output step that contains its
+interval's midpoint (the average twist over an interval equals the twist at its midpoint to
+second order), in midpoint order; nothing is resampled onto the reference clock. A measurement
+whose midpoint falls outside the output span is not used (status ``OUTSIDE``).
 
 Measurements: the relative pose is converted to twist space exactly,
 ``z = se3_log(T(y)) / dt`` (the constant twist that moves the vehicle by ``T(y)`` in ``dt``), so
@@ -191,15 +200,20 @@ class CameraMeasurements:
     """Per-camera Gaussian relative-pose measurements of one sequence (MC-Fusion's MDN output).
 
     Attributes:
-        timestamps: ``(T + 1,)`` frame times in seconds, strictly increasing; step ``t`` covers
-            ``timestamps[t] -> timestamps[t + 1]``.
-        means: ``(T, C, 6)`` relative pose ``y_(t-1,t)`` in the vehicle frame of ``t-1``:
-            translation (m), then roll, pitch, yaw (rad), ``R = Rz Ry Rx``. NaN/inf row: missing.
-        covariances: ``(T, C, 6, 6)`` covariance of ``means`` (same order and units).
+        timestamps: ``(T + 1,)`` output frame times in seconds (the reference camera's), strictly
+            increasing; output step ``t`` covers ``timestamps[t] -> timestamps[t + 1]``.
+        means: ``(P, C, 6)`` relative pose ``y_(k-1,k)`` of measurement slot ``k`` of camera ``c``
+            in the vehicle frame of its start: translation (m), then roll, pitch, yaw (rad),
+            ``R = Rz Ry Rx``. NaN/inf row: missing.
+        covariances: ``(P, C, 6, 6)`` covariance of ``means`` (same order and units).
         channels: ``C`` camera names.
         name: sequence name (for messages).
         split: the split the sequence belongs to (``train``, ``val``, ``test``...); :func:`tune`
             refuses ``test`` streams.
+        camera_timestamps: ``(P + 1, C)`` each camera's own frame times (s, same origin as
+            ``timestamps``; NaN padding): slot ``k`` of camera ``c`` spans
+            ``camera_timestamps[k, c] -> camera_timestamps[k + 1, c]``. None: every camera's slots
+            are the output steps (``P = T``).
 
     Construction validates shapes, timestamps and that each present covariance is symmetric
     positive semi-definite, naming the frame and the camera of the first bad record.
@@ -211,6 +225,7 @@ class CameraMeasurements:
     channels: tuple
     name: str = ""
     split: str | None = None
+    camera_timestamps: np.ndarray | None = None
 
     def __post_init__(self):
         who = f"measurements {self.name!r}"
@@ -227,8 +242,10 @@ class CameraMeasurements:
             raise DataError(f"{who}: {len(channels)} channel names for {n_cams} cameras")
         if len(set(channels)) != n_cams:
             raise DataError(f"{who}: duplicate channel names {channels}")
-        if stamps.shape[0] != n_steps + 1:
+        if self.camera_timestamps is None and stamps.shape[0] != n_steps + 1:
             raise DataError(f"{who}: expected {n_steps + 1} timestamps (T + 1) for {n_steps} steps, got {stamps.shape[0]}")
+        if stamps.shape[0] < 1:
+            raise DataError(f"{who}: no timestamps")
         if not np.all(np.isfinite(stamps)):
             raise DataError(f"{who}: non-finite timestamp at index {int(np.flatnonzero(~np.isfinite(stamps))[0])}")
         steps = np.diff(stamps)
@@ -237,6 +254,22 @@ class CameraMeasurements:
             raise DataError(f"{who}: timestamps must be strictly increasing; index {k} ({stamps[k]!r}) "
                             f"-> {k + 1} ({stamps[k + 1]!r})")
         present = np.isfinite(means).all(axis=2) & np.isfinite(covs).all(axis=(2, 3))
+        cam_t = None
+        if self.camera_timestamps is not None:
+            cam_t = np.asarray(self.camera_timestamps, dtype=np.float64)
+            if cam_t.shape != (n_steps + 1, n_cams):
+                raise DataError(f"{who}: camera_timestamps must have shape {(n_steps + 1, n_cams)} (P + 1, C), "
+                                f"got {cam_t.shape}")
+            span = cam_t[1:] - cam_t[:-1]
+            with np.errstate(invalid="ignore"):
+                bad_span = present & ~(np.isfinite(span) & (span > 0))
+            if bad_span.any():
+                k, c = np.argwhere(bad_span)[0]
+                raise DataError(f"{who}: measurement {k} of camera {channels[c]!r} has no increasing finite time span "
+                                f"({cam_t[k, c]!r} -> {cam_t[k + 1, c]!r})")
+            cam_t = cam_t.copy()
+            cam_t.flags.writeable = False
+        object.__setattr__(self, "camera_timestamps", cam_t)
         if present.any():
             c_ok = covs[present]
             asym = np.abs(c_ok - np.swapaxes(c_ok, 1, 2)).max(axis=(1, 2))
@@ -255,6 +288,12 @@ class CameraMeasurements:
 
     @property
     def n_steps(self) -> int:
+        """Output steps ``T`` (the reference camera's frame intervals)."""
+        return int(self.timestamps.shape[0]) - 1
+
+    @property
+    def n_slots(self) -> int:
+        """Measurement slots ``P`` per camera (``T`` on one shared clock)."""
         return int(self.means.shape[0])
 
     @property
@@ -263,8 +302,16 @@ class CameraMeasurements:
 
     @property
     def dt(self) -> np.ndarray:
-        """``(T,)`` step durations (s)."""
+        """``(T,)`` output step durations (s)."""
         return np.diff(self.timestamps)
+
+    def spans(self) -> np.ndarray:
+        """``(P, C, 2)`` start and end time (s) of every measurement slot."""
+        if self.camera_timestamps is None:
+            t = np.broadcast_to(self.timestamps[:, None], (self.n_slots + 1, self.n_cameras))
+        else:
+            t = self.camera_timestamps
+        return np.stack([t[:-1], t[1:]], axis=-1)
 
     @property
     def present(self) -> np.ndarray:
@@ -278,8 +325,9 @@ class CameraMeasurements:
         if missing:
             raise ConfigError(f"measurements {self.name!r}: no camera {missing[0]!r}; cameras are {', '.join(self.channels)}")
         idx = [self.channels.index(c) for c in channels]
+        cam_t = None if self.camera_timestamps is None else self.camera_timestamps[:, idx]
         return CameraMeasurements(self.timestamps, self.means[:, idx], self.covariances[:, idx],
-                                  tuple(channels), self.name, self.split)
+                                  tuple(channels), self.name, self.split, camera_timestamps=cam_t)
 
 
 # ====================================================================== conversions
@@ -454,9 +502,10 @@ class FusedResult:
         twist_covariances: ``(T, 6, 6)`` its covariance.
         accelerations / acceleration_covariances: ``(T, 3)`` / ``(T, 3, 3)`` (constant_acceleration
             only, else None).
-        status: ``(T, C)`` int8: 0 missing, 1 accepted, 2 rejected by the gate.
-        mahalanobis_sq: ``(T, C)`` squared Mahalanobis distance of each camera's innovation,
-            computed before its update (NaN where missing).
+        status: ``(P, C)`` int8 per measurement slot: 0 missing, 1 accepted, 2 rejected by the
+            gate, 3 outside the output span (not used).
+        mahalanobis_sq: ``(P, C)`` squared Mahalanobis distance of each measurement's innovation,
+            computed before its update (NaN where not tested).
         channels: camera names; config: the :class:`EkfConfig` used.
     """
 
@@ -471,17 +520,18 @@ class FusedResult:
     accelerations: np.ndarray | None = None
     acceleration_covariances: np.ndarray | None = None
 
-    MISSING, ACCEPTED, REJECTED = 0, 1, 2
+    MISSING, ACCEPTED, REJECTED, OUTSIDE = 0, 1, 2, 3
 
     @property
     def dt(self) -> np.ndarray:
         return np.diff(self.timestamps)
 
     def counts(self) -> dict:
-        """``{channel: {"accepted": n, "rejected": n, "missing": n}}``."""
+        """``{channel: {"accepted": n, "rejected": n, "missing": n, "outside": n}}``."""
         return {ch: {"accepted": int(np.sum(self.status[:, c] == self.ACCEPTED)),
                      "rejected": int(np.sum(self.status[:, c] == self.REJECTED)),
-                     "missing": int(np.sum(self.status[:, c] == self.MISSING))}
+                     "missing": int(np.sum(self.status[:, c] == self.MISSING)),
+                     "outside": int(np.sum(self.status[:, c] == self.OUTSIDE))}
                 for c, ch in enumerate(self.channels)}
 
     @property
@@ -532,9 +582,11 @@ def _make_filter(config: EkfConfig):
 def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> FusedResult:
     """Fuse all cameras' relative-pose Gaussians of one sequence with the EKF.
 
-    Per step: filterpy ``predict`` with ``F(dt)``, ``Q = dt scale diag(q)``; then each present
-    camera in channel order is gated on ``y^T S^-1 y`` (``S = H P H^T + R``) and, if it passes,
-    fused by filterpy ``update(z, R)`` (Joseph form), after which ``P`` is re-symmetrised.
+    Per output step: filterpy ``predict`` with ``F(dt)``, ``Q = dt scale diag(q)``; then each
+    measurement whose own interval's midpoint lies in the step, in midpoint order (ties: channel
+    order), is gated on ``y^T S^-1 y`` (``S = H P H^T + R``) and, if it passes, fused by filterpy
+    ``update(z, R)`` (Joseph form), after which ``P`` is re-symmetrised. On one shared clock this is
+    every present camera of the step in channel order.
     Everything that does not depend on the filter state (twist measurements, their covariances,
     ``F`` and ``Q`` for every step) is computed vectorised before the loop.
 
@@ -543,16 +595,19 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
     """
     config = config or EkfConfig()
     m = measurements
-    n_steps, n_cams = m.n_steps, m.n_cameras
+    n_steps, n_slots, n_cams = m.n_steps, m.n_slots, m.n_cameras
     n = config.dim_x
     dt = m.dt
     present = m.present
+    spans = m.spans()                                                           # (P, C, 2)
 
-    # ---- measurement conversion, vectorised over all (t, c) that are present
-    z = np.zeros((n_steps, n_cams, 6))
-    r = np.zeros((n_steps, n_cams, 6, 6))
+    # ---- measurement conversion, vectorised over all (k, c) that are present
+    z = np.zeros((n_slots, n_cams, 6))
+    r = np.zeros((n_slots, n_cams, 6, 6))
+    status = np.zeros((n_slots, n_cams), dtype=np.int8)
+    events_by_step: list = [[] for _ in range(n_steps)]
     if present.any():
-        dt_tc = np.broadcast_to(dt[:, None], (n_steps, n_cams))[present]
+        dt_tc = (spans[..., 1] - spans[..., 0])[present]
         y = m.means[present]
         cov_y = m.covariances[present] * config.measurement_covariance_scale
         jac = relative_pose_to_twist_jacobian(y, dt_tc)
@@ -560,6 +615,15 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
         rz = jac @ cov_y @ np.swapaxes(jac, -1, -2)
         rz = 0.5 * (rz + np.swapaxes(rz, -1, -2)) + config.min_variance * np.eye(6)
         r[present] = rz
+        # each measurement in the output step holding its interval's midpoint, in midpoint order
+        ks, cs = np.nonzero(present)
+        mid = spans[ks, cs].mean(axis=-1)
+        step = np.searchsorted(m.timestamps, mid, side="right") - 1
+        inside = (step >= 0) & (step < n_steps)
+        status[ks[~inside], cs[~inside]] = FusedResult.OUTSIDE
+        order = np.lexsort((cs, mid))
+        for i in order[inside[order]].tolist():
+            events_by_step[step[i]].append((int(ks[i]), int(cs[i])))
 
     # ---- process model for every step
     q = np.asarray(config.process_noise, dtype=np.float64)
@@ -576,10 +640,8 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
     twist_cov = np.empty((n_steps, 6, 6))
     accel = np.empty((n_steps, 3)) if n == 9 else None
     accel_cov = np.empty((n_steps, 3, 3)) if n == 9 else None
-    status = np.zeros((n_steps, n_cams), dtype=np.int8)
-    d2_all = np.full((n_steps, n_cams), np.nan)
+    d2_all = np.full((n_slots, n_cams), np.nan)
     gate = config.gate_threshold
-    present_list = [np.flatnonzero(row).tolist() for row in present]  # python ints: cheap indexing
 
     kf = _make_filter(config)
     # work arrays of the in-place update, allocated once per sequence
@@ -603,19 +665,19 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
         x, p = kf.x, kf.P
         np.add(p, p.T, out=p_new)  # F P F^T + Q is symmetric only up to rounding
         np.multiply(p_new, 0.5, out=p)
-        for c in present_list[t]:
-            zc, rc = z[t, c], r[t, c]
+        for k, c in events_by_step[t]:
+            zc, rc = z[k, c], r[k, c]
             # gate BEFORE the update: filterpy only offers mahalanobis after it
             np.subtract(zc, x[:6], out=innovation)
             np.add(p[:6, :6], rc, out=s)
             s_inv[:] = inv(s)
             np.matmul(s_inv, innovation, out=si_y)
             d2 = float(innovation @ si_y)
-            d2_all[t, c] = d2
+            d2_all[k, c] = d2
             if d2 > gate:
-                status[t, c] = FusedResult.REJECTED
+                status[k, c] = FusedResult.REJECTED
                 continue
-            status[t, c] = FusedResult.ACCEPTED
+            status[k, c] = FusedResult.ACCEPTED
             if fast:
                 # filterpy's KalmanFilter.update maths (Joseph form) with H = [I | 0], in place:
                 # K = P H^T S^-1, x += K y, P = (I - K H) P (I - K H)^T + K R K^T
@@ -786,7 +848,7 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
             rot.append(float(np.degrees(np.sqrt(np.mean(er**2)))))
             mean_nees.append(float(np.mean(res.nees(tw))))
             rejected += int(res.rejected.sum())
-            total += int(np.sum(res.status != FusedResult.MISSING))
+            total += int(np.sum((res.status == FusedResult.ACCEPTED) | (res.status == FusedResult.REJECTED)))
         table.append({"state_model": cfg.state_model, "process_noise_scale": cfg.process_noise_scale,
                       "initial_covariance_scale": cfg.initial_covariance_scale,
                       "measurement_covariance_scale": cfg.measurement_covariance_scale,
@@ -840,6 +902,8 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
     name = f"ekf:{getattr(sequence, 'name', measurements.name)}"
     return MethodResult(result.trajectory(name=name), "complete",
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
+                        reference_camera=getattr(sequence, "default_camera", None) if measurements.camera_timestamps is None
+                        else _mcfusion_reference_camera(checkpoint),
                         info={"counts": result.counts(), "config": config.to_dict(),
                               "channels": list(measurements.channels)})
 
@@ -848,13 +912,23 @@ def mcfusion_measurements(sequence, checkpoint) -> CameraMeasurements:
     """Each camera's moment-matched MDN Gaussian from an MC-Fusion checkpoint, as EKF input.
 
     Runs the checkpoint's per-camera arms over ``sequence`` (the fusion module's output is not
-    used); steps are the reference camera's frame pairs, missing cameras are NaN rows.
+    used); each camera's measurements are over its own frame pairs (``camera_timestamps``), the
+    output steps the reference camera's frame pairs; missing pairs are NaN rows.
     """
     from vobench.mcfusion.inference import load_model, predict
 
     net, mcf_config, _ = load_model(checkpoint)
     prediction = predict(net, mcf_config, sequence, device=next(net.parameters()).device)
     return prediction.to_ekf_measurements(split=getattr(sequence, "split", None))
+
+
+def _mcfusion_reference_camera(checkpoint) -> str | None:
+    """The camera whose frame times MC-Fusion's (and so the EKF's) output steps are."""
+    if checkpoint is None:
+        return None
+    from vobench.mcfusion.inference import load_model
+
+    return load_model(checkpoint)[1].reference_camera
 
 
 def tune_on_sequences(sequences, checkpoint, out_dir, spec: TuneSpec | None = None, progress: bool = True):
@@ -878,7 +952,7 @@ def tune_on_sequences(sequences, checkpoint, out_dir, spec: TuneSpec | None = No
         if getattr(seq, "split", None) == "test":
             raise ConfigError(f"ekf tuning: sequence {seq.name} is in the test split; tune on train/val only")
         meas = mcfusion_measurements(seq, checkpoint)
-        ref = seq.camera(None).ego_poses
+        ref = seq.camera(_mcfusion_reference_camera(checkpoint)).ego_poses
         if ref is None or len(ref) != meas.n_steps + 1:
             continue
         streams.append(meas)

@@ -2,8 +2,9 @@
 
 One "frame" is one causal streaming step (:class:`vobench.mcfusion.model.McFusionStream`): the
 six cameras' new image pairs through their encoders, each camera's BiLSTM over its last 5
-features, the six MDN heads and one fusion step (the per-frame work of a vehicle running the
-model live). Random inputs, eval mode, ``torch.no_grad``. Also reports the encoder share and the
+features, the six MDN heads (``step``), the re-expression of the six mixtures over the reference
+interval (:meth:`McFusionNet.align_to_reference`, here of cameras firing together) and one fusion
+step (``fuse_step``): the per-frame work of a vehicle running the model live. Random inputs, eval mode, ``torch.no_grad``. Also reports the encoder share and the
 parameter count. The paper reports 20 ms per frame on a Titan X GPU.
 
 Usage::
@@ -41,12 +42,15 @@ def time_config(name: str, steps: int, warmup: int = 5, fold_batchnorm: bool = T
     pairs = torch.randn(c, 6, h, w)
     avail = torch.ones(c, dtype=torch.bool)
     stream = McFusionStream(net, fold_batchnorm=fold_batchnorm, batched=batched)
+    one_step = torch.tensor([[0.0, 0.1]], dtype=torch.float64)
+    cam_t, ref_t = one_step[:, None].expand(1, c, 2), one_step
     total, enc, cpu = [], [], []
     with torch.no_grad():
         for k in range(warmup + steps):
             cpu_tick = time.process_time()
             tick = time.perf_counter()
-            stream.step(pairs, avail)
+            mix = stream.step(pairs, avail)
+            stream.fuse_step(*net.align_to_reference(mix, avail[None, None], cam_t, ref_t))
             mid = time.perf_counter()
             cpu_mid = time.process_time()
             if config.share_encoder:
@@ -84,15 +88,21 @@ def synthetic_run(data, out, epochs: int, epochs_fusion: int, stride: int = 4, w
                                     overrides={"epochs": epochs, "epochs_fusion": epochs_fusion, "stride": stride}, progress=False)
     print(f"trained in {time.perf_counter() - tick:.0f} s: stage 1 best val {first.best_metric:.4f} m at epoch "
           f"{first.best_epoch}, stage 2 best val {second.best_metric:.4f} m at epoch {second.best_epoch}")
+    from vobench.trajectory import associate
+
     rows = {}
     for seq in seqs["test"]:
         res = run_sequence(seq, checkpoint=second.best_checkpoint)
         ref = seq.camera("CAM_FRONT").ego_poses
         cond = rows.setdefault(seq.condition, {})
-        entries = {"FUSION": res.estimate, **res.camera_estimates,
-                   "zero-motion": Trajectory(np.broadcast_to(np.eye(4), ref.poses.shape))}
-        for name, traj in entries.items():
-            m = consecutive_rpe(ref, traj)
+        entries = {"FUSION": (res.estimate, ref), "zero-motion": (
+            Trajectory(np.broadcast_to(np.eye(4), ref.poses.shape)), ref)}
+        # each camera against its own ground truth, on its own frames
+        entries.update({cam: (traj, seq.cameras[cam].ego_poses) for cam, traj in res.camera_estimates.items()})
+        for name, (traj, truth) in entries.items():
+            if traj.timestamps is not None and truth.timestamps is not None:
+                truth, traj = associate(truth, traj, max_diff=1e-4)
+            m = consecutive_rpe(truth, traj)
             acc = cond.setdefault(name, [0.0, 0.0, 0])
             acc[0] += m["rpe_trans_rmse"] ** 2 * m["pairs"]
             acc[1] += m["rpe_rot_rmse"] ** 2 * m["pairs"]

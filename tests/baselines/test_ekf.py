@@ -330,3 +330,69 @@ def test_rpe_per_frame_equals_direct_composition():
     np.testing.assert_allclose(rot, geometry.rotation_angle(err[:, :3, :3]), rtol=0, atol=1e-9)
     with pytest.raises(MetricError, match="same number of poses"):
         ekf.rpe_per_frame(est[:-1], rel)
+
+
+# ---------------------------------------------------------------- cameras on their own clocks
+GRID_S = np.array([0, 100, 200, 250, 350, 450, 500, 600, 700, 750, 850, 950, 1000]) * 1e-3  # nuScenes 100/100/50 ms
+
+
+def _own_clock_stream(twist, offsets, drop=None, sigma=1e-4):
+    """Measurements of a constant body ``twist`` by cameras firing ``offsets`` s after the grid
+    (the reference = the first), each over its own frame gaps; ``drop`` = {camera: frame index}."""
+    ref = GRID_S + offsets[0]
+    cams = []
+    for c, off in enumerate(offsets):
+        t = GRID_S + off
+        if drop and c in drop:
+            t = np.delete(t, drop[c])
+        cams.append(t)
+    p = max(len(t) for t in cams) - 1
+    cam_t = np.full((p + 1, len(offsets)), np.nan)
+    means = np.full((p, len(offsets), 6), np.nan)
+    covs = np.full((p, len(offsets), 6, 6), np.nan)
+    for c, t in enumerate(cams):
+        cam_t[:len(t), c] = t
+        rel = geometry.se3_exp(np.outer(np.diff(t), twist))
+        tr, rpy = geometry.poses_to_translation_euler_rpy(rel)
+        means[:len(t) - 1, c] = np.concatenate([tr, rpy], axis=1)
+        covs[:len(t) - 1, c] = np.eye(6) * sigma**2
+    channels = tuple(f"CAM_{c}" for c in range(len(offsets)))
+    return ekf.CameraMeasurements(ref, means, covs, channels, camera_timestamps=cam_t), ref
+
+
+def test_asynchronous_cameras_are_fused_with_their_own_time_spans():
+    """A constant twist seen by cameras firing 11, 35 and 46 ms after the grid (own gaps of 50 and
+    100 ms that straddle the reference's): the fused motion over every reference interval is exact,
+    which it is only if each measurement is divided by its own camera's frame gap."""
+    twist = np.array([8.0, 0.2, 0.0, 0.01, 0.0, 0.3])
+    m, ref = _own_clock_stream(twist, [0.011, 0.035, 0.046], drop={1: [5]})
+    cfg = ekf.EkfConfig(initial_twist=tuple(twist), process_noise_scale=1.0, min_variance=0.0)
+    res = ekf.fuse(m, cfg)
+    assert res.relative_poses.shape == (len(ref) - 1, 4, 4)
+    np.testing.assert_allclose(res.relative_poses, geometry.se3_exp(np.outer(np.diff(ref), twist)), atol=1e-6)
+    counts = res.counts()
+    assert counts["CAM_0"]["accepted"] == len(ref) - 1
+    # CAM_1 lost frame 5: 11 pairs, one of them 150 ms long, all used; the last midpoint of CAM_2 falls
+    # after the last reference frame and is not used
+    assert counts["CAM_1"]["accepted"] + counts["CAM_1"]["outside"] == 11
+    assert counts["CAM_2"]["outside"] >= 1 and counts["CAM_2"]["rejected"] == 0
+    # without the reference camera, the other clocks alone give the reference intervals' motion
+    others = ekf.fuse(m.select(["CAM_1", "CAM_2"]), cfg)
+    np.testing.assert_allclose(others.relative_poses, res.relative_poses, atol=1e-6)
+    # the same measurements taken as spanning the reference steps (the front-clock mistake) are wrong
+    lossy = m.select(["CAM_1"])
+    wrong = ekf.CameraMeasurements(ref, lossy.means[:len(ref) - 1], lossy.covariances[:len(ref) - 1], lossy.channels)
+    err = np.abs(ekf.fuse(wrong, cfg.replace(gate_probability=None)).relative_poses - res.relative_poses).max()
+    assert err > 1e-2
+
+
+def test_measurement_time_spans_are_validated():
+    m, ref = _own_clock_stream(np.array([8.0, 0, 0, 0, 0, 0.1]), [0.011, 0.035])
+    bad = m.camera_timestamps.copy()
+    bad[3, 1] = bad[2, 1]
+    with pytest.raises(DataError, match="time span"):
+        ekf.CameraMeasurements(ref, m.means, m.covariances, m.channels, camera_timestamps=bad)
+    with pytest.raises(DataError, match=r"\(P \+ 1, C\)"):
+        ekf.CameraMeasurements(ref, m.means, m.covariances, m.channels, camera_timestamps=bad[:-1])
+    one = m.select(["CAM_1"])
+    assert one.camera_timestamps.shape == (m.n_slots + 1, 1) and one.n_steps == m.n_steps

@@ -8,8 +8,8 @@ from vobench.errors import DataError
 from vobench.learning.labels import stream_labels
 from vobench import geometry
 from vobench.learning.labels import labels_to_relative_poses
-from vobench.learning.windows import (SyncWindowDataset, WindowDataset, image_statistics, normalise_images, window_index,
-                                     window_starts)
+from vobench.learning.windows import (MultiCameraWindowDataset, WindowDataset, image_statistics, normalise_images,
+                                     window_index, window_starts)
 
 
 def test_window_starts():
@@ -48,12 +48,18 @@ def test_short_streams_are_skipped_when_others_suffice(sequence_factory):
     assert len(ds) == 4 and ds.skipped == [("short", "CAM_FRONT", 3)]
 
 
-def test_sync_windows_of_several_cameras(sequence_factory):
+def test_multicamera_windows_of_one_clock(sequence_factory):
+    """Cameras on one clock: each camera's own frames are the reference window's frames (the
+    nuScenes firing pattern is tested in tests/mcfusion/test_clocks_pipeline.py)."""
     seq = sequence_factory(frames=10, cameras=("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"))
-    ds = SyncWindowDataset([seq], ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"), window=4, stride=2, size=(24, 72))
+    ds = MultiCameraWindowDataset([seq], ("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"), window=4, stride=2,
+                                  size=(24, 72))
     item = ds[0]
-    assert item["images"].shape == (3, 4, 3, 24, 72) and bool(item["present"].all())
+    # window + 2 frames per camera at most; here exactly the 4 reference frames
+    assert item["images"].shape == (3, 6, 3, 24, 72) and item["present"][:, :4].all() and not item["present"][:, 4:].any()
     np.testing.assert_allclose(item["labels"].numpy(), stream_labels(seq.camera("CAM_FRONT"))[:3], rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(item["camera_labels"][1, :3].numpy(), stream_labels(seq.camera("CAM_BACK"))[:3],
+                               rtol=1e-6, atol=1e-7)
     back = seq.camera("CAM_BACK").image(1, size=(24, 72))
     np.testing.assert_allclose(item["images"][1, 1].permute(1, 2, 0).numpy(), back / 255.0 - 0.5, atol=1e-6)
 
@@ -91,16 +97,3 @@ def test_skipped_and_reversed_windows_carry_the_motion_of_the_served_frames(sequ
     fwd, bwd = ds[0]["labels"].numpy().astype(np.float64), ds[j]["labels"].numpy().astype(np.float64)
     np.testing.assert_allclose(labels_to_relative_poses(bwd)[::-1],
                                geometry.inverse(labels_to_relative_poses(fwd)), atol=2e-6)
-
-
-def test_sync_windows_skip_on_the_reference_camera(sequence_factory):
-    cams = ("CAM_FRONT", "CAM_BACK")
-    seq = sequence_factory(frames=10, cameras=cams)
-    ds = SyncWindowDataset([seq], cams, window=3, stride=10, size=(24, 72), skips=(3,), reverse=True)
-    assert len(ds) == 2
-    item = ds[1]  # backwards: reference frames 6, 3, 0
-    back = seq.camera("CAM_BACK").image(3, size=(24, 72))
-    np.testing.assert_allclose(item["images"][1, 1].permute(1, 2, 0).numpy(), back / 255.0 - 0.5, atol=1e-6)
-    poses = seq.camera("CAM_FRONT").ego_poses.poses[[6, 3, 0]]
-    np.testing.assert_allclose(labels_to_relative_poses(item["labels"].numpy().astype(np.float64)),
-                               geometry.consecutive_relative_poses(poses), atol=2e-6)

@@ -50,10 +50,14 @@ def _smooth_poses(t):
 
 
 def make_multicam_sequence(root, name, frames=16, size=(32, 96), cameras=("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"),
-                           drop=None, seed=0, t0=0.0):
+                           drop=None, seed=0, t0=0.0, nuscenes_timing=False):
     """A nuScenes-like :class:`Sequence`: each camera a crop of one random ground texture at the
     vehicle's pose (so frames encode the motion), its own clock offset, and ``drop`` =
-    {channel: frame indices removed} for unequal frame counts."""
+    {channel: frame indices removed} for unequal frame counts.
+
+    ``nuscenes_timing``: frames on nuScenes' 50 ms lidar grid with gaps 100/100/50 ms and each
+    camera firing its real delay after the grid time (3-46 ms, :data:`FIRE_OFFSETS_US`); else a
+    uniform 12 Hz clock offset by 11 ms per camera."""
     import cv2
 
     from vobench import geometry
@@ -66,7 +70,13 @@ def make_multicam_sequence(root, name, frames=16, size=(32, 96), cameras=("CAM_F
     streams = {}
     for c, channel in enumerate(cameras):
         keep = np.setdiff1d(np.arange(frames), np.asarray((drop or {}).get(channel, []), dtype=int))
-        t = t0 + keep / 12.0 + 0.011 * c
+        if nuscenes_timing:
+            from vobench.synth.render import FIRE_OFFSETS_US
+            from vobench.synth.scene import frame_grid_us
+
+            t = t0 + (frame_grid_us(frames)[keep] + FIRE_OFFSETS_US[channel]) * 1e-6
+        else:
+            t = t0 + keep / 12.0 + 0.011 * c
         poses = _smooth_poses(t)
         folder = Path(root) / name / channel
         folder.mkdir(parents=True, exist_ok=True)
@@ -91,3 +101,18 @@ def multicam_sequences(tmp_path_factory):
     root = tmp_path_factory.mktemp("mcfusion_seqs")
     return [make_multicam_sequence(root, f"seq{i}", seed=i, t0=2.0 * i,
                                    drop={"CAM_BACK": [5, 6, 7, 12]} if i == 2 else None) for i in range(3)]
+
+
+#: the cameras of the nuScenes-timing fixture: CAM_BACK_LEFT fires 43 ms after CAM_FRONT_LEFT
+NUSCENES_TIMING_CAMERAS = ("CAM_FRONT", "CAM_BACK_LEFT", "CAM_FRONT_LEFT", "CAM_BACK")
+
+
+@pytest.fixture(scope="session")
+def nuscenes_timing_sequences(tmp_path_factory):
+    """Three 20-frame, four-camera sequences on nuScenes' firing pattern (per-camera delays, 100/100/50 ms
+    gaps); the last one's CAM_BACK lacks frame 8 (a dropped sweep) and CAM_BACK_LEFT frames 12-14."""
+    root = tmp_path_factory.mktemp("mcfusion_nuscenes_timing")
+    return [make_multicam_sequence(root, f"ns{i}", frames=20, seed=10 + i, t0=3.0 * i, cameras=NUSCENES_TIMING_CAMERAS,
+                                   nuscenes_timing=True,
+                                   drop={"CAM_BACK": [8], "CAM_BACK_LEFT": [12, 13, 14]} if i == 2 else None)
+            for i in range(3)]

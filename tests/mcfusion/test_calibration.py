@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+
+from vobench.errors import MetricError
 from scipy.stats import multivariate_normal
 
 from vobench.mcfusion.calibration import (P_1SIGMA, P_2SIGMA, calibration_report, camera_calibration,
@@ -47,11 +49,15 @@ def test_calibrated_gaussian_gives_nominal_coverage():
 def test_report_skips_missing_cameras():
     rng = np.random.default_rng(3)
     t = 50
-    mean = rng.normal(size=(t, 2, 6))
-    cov = np.broadcast_to(np.eye(6), (t, 2, 6, 6)).copy()
-    mean[:10, 1] = np.nan
-    cov[:10, 1] = np.nan
-    rep = calibration_report(mean, cov, rng.normal(size=(t, 6)), ["A", "B"])
-    assert rep["A"]["n"] == t and rep["B"]["n"] == t - 10
-    mean[:, 1] = np.nan
-    assert calibration_report(mean, cov, np.zeros((t, 6)), ["A", "B"])["B"]["n"] == 0
+    mean = rng.normal(size=(2, t, 6))  # (C, P, 6): each camera on its own clock
+    cov = np.broadcast_to(np.eye(6), (2, t, 6, 6)).copy()
+    mean[1, :10] = np.nan
+    cov[1, :10] = np.nan
+    target = rng.normal(size=(2, t, 6))
+    target[0, -5:] = np.nan  # camera A's last pairs have no ground truth
+    rep = calibration_report(mean, cov, target, ["A", "B"])
+    assert rep["A"]["n"] == t - 5 and rep["B"]["n"] == t - 10
+    mean[1] = np.nan
+    assert calibration_report(mean, cov, np.zeros((2, t, 6)), ["A", "B"])["B"]["n"] == 0
+    with pytest.raises(MetricError, match="cameras"):
+        calibration_report(mean, cov, np.zeros((t, 6)), ["A", "B"])

@@ -18,6 +18,13 @@ from vobench.mcfusion.model import McFusionNet, McFusionStream, fusion_loss, win
 H, W = 16, 24
 
 
+def one_clock(b, t, c, dt=0.1):
+    """Own times ``(B, C, T + 1)`` and reference times ``(B, T + 1)`` of cameras that fire together
+    (the reference alignment is then the identity)."""
+    ref = torch.arange(t + 1, dtype=torch.float64).expand(b, t + 1) * dt
+    return ref[:, None].expand(b, c, t + 1).clone(), ref.clone()
+
+
 def small_config(**kw):
     base = dict(cameras=("CAM_FRONT", "CAM_BACK", "CAM_FRONT_LEFT"), reference_camera="CAM_FRONT", image_size=(H, W),
                 lstm_hidden=8, fusion_hidden=16, fusion_rnn_hidden=12, camera_dropout=0.0)
@@ -74,16 +81,22 @@ def test_streaming_equals_offline_with_missing_cameras(tiny_encoder_factory, sha
     avail[0, 3:5, 1] = False
     avail[0, 8, 2] = False
     avail[0, 6, :] = False  # every camera missing at one step
+    cam_t, ref_t = one_clock(1, t, c)
     with torch.no_grad():
-        offline = net(pairs, avail)
-        fused = offline.fused if fusion == "sequence" else net.fuse_windowed(offline.mixtures, avail, cfg.window - 1)
+        arms = net.arm_mixtures(pairs, avail)
+        offline = net(pairs, avail, camera_times=cam_t, reference_times=ref_t)
+        fused = offline.fused if fusion == "sequence" else net.fuse_windowed(offline.mixtures, offline.available,
+                                                                             offline.share, cfg.window - 1)
     assert t > cfg.window  # several windows
+    torch.testing.assert_close(offline.available, avail)  # one clock: a camera covers exactly its own pairs
     for fold, tol in ((False, 1e-5), (True, 1e-4)):  # BatchNorm folding: same function up to rounding
         stream = McFusionStream(net, fold_batchnorm=fold)
         for k in range(t):
-            out = stream.step(pairs[0, k], avail[0, k])
+            mix = stream.step(pairs[0, k], avail[0, k])
+            torch.testing.assert_close(mix.mu[0, 0], arms.mu[0, k], rtol=tol, atol=tol)
+            out = stream.fuse_step(offline.mixtures.map(lambda x: x[:, k:k + 1]), offline.available[:, k:k + 1],
+                                   offline.share[:, k:k + 1])
             torch.testing.assert_close(out.fused[0, 0], fused[0, k], rtol=tol, atol=tol)
-            torch.testing.assert_close(out.mixtures.mu[0, 0], offline.mixtures.mu[0, k], rtol=tol, atol=tol)
 
 
 def test_missing_camera_inputs_are_ignored_and_outputs_nan(tiny_encoder_factory):
@@ -93,12 +106,13 @@ def test_missing_camera_inputs_are_ignored_and_outputs_nan(tiny_encoder_factory)
     pairs = torch.randn(2, t, 3, 6, H, W)
     avail = torch.ones(2, t, 3, dtype=torch.bool)
     avail[:, 2:, 1] = False
+    cam_t, ref_t = one_clock(2, t, 3)
     with torch.no_grad():
-        out = net(pairs, avail)
+        out = net(pairs, avail, camera_times=cam_t, reference_times=ref_t)
         # garbage (even NaN) images of the missing camera change nothing
         pairs2 = pairs.clone()
         pairs2[:, 2:, 1] = float("nan")
-        out2 = net(pairs2, avail)
+        out2 = net(pairs2, avail, camera_times=cam_t, reference_times=ref_t)
     torch.testing.assert_close(out.fused, out2.fused)
     assert torch.isfinite(out.fused).all()
     assert torch.all(out.mixtures.mu[:, 2:, 1] == 0) and torch.all(out.mixtures.sigma[:, 2:, 1] == 0)
@@ -106,18 +120,19 @@ def test_missing_camera_inputs_are_ignored_and_outputs_nan(tiny_encoder_factory)
     junk = MixtureParams(*(x.clone() for x in (out.mixtures.log_alpha, out.mixtures.mu, out.mixtures.sigma)))
     junk.mu[:, 2:, 1] = float("nan")
     with torch.no_grad():
-        fused3, _ = net.fuse(junk, avail)
+        fused3, _ = net.fuse(junk, avail, out.share)
     torch.testing.assert_close(fused3, out.fused)
-    mean, cov = net.physical_moments(out.mixtures, avail)
+    mean, cov = net.physical_moments(net.arm_mixtures(pairs, avail), avail)
     assert mean.shape == (2, t, 3, 6) and cov.shape == (2, t, 3, 6, 6)
     assert torch.isnan(mean[:, 2:, 1]).all() and torch.isnan(cov[:, 2:, 1]).all()
     assert torch.isfinite(mean[:, :, 0]).all() and torch.isfinite(cov[:, :, 0]).all()
-    vo = net.vo_estimates(out.mixtures, avail)
+    vo = net.vo_estimates(net.arm_mixtures(pairs, avail), avail)
     torch.testing.assert_close(vo[avail], mean[avail])  # mixture mean = moment-matched mean
-    # the availability flag itself reaches the fusion input
-    inp = net.fusion.inputs(out.mixtures, avail)
+    # the availability flag and the interpolation share reach the fusion input
+    inp = net.fusion.inputs(out.mixtures, out.available, out.share)
     per_cam = inp.reshape(2, t, 3, -1)
-    assert torch.all(per_cam[:, 2:, 1, -1] == 0) and torch.all(per_cam[:, :, 0, -1] == 1)
+    assert torch.all(per_cam[:, 2:, 1, -2] == 0) and torch.all(per_cam[:, :, 0, -2] == 1)
+    assert torch.all(per_cam[:, 2:, 1, -1] == 0) and torch.allclose(per_cam[:, :, 0, -1], torch.ones(2, t))
 
 
 def test_physical_moments_undo_standardisation(tiny_encoder_factory):
@@ -186,9 +201,11 @@ def test_tiny_two_stage_training_reduces_both_losses(tiny_encoder_factory):
     net.train()
     opt = torch.optim.Adam(net.arm_parameters(), lr=1e-2)
     losses = []
+    cam_targets = targets[:, :, None].expand(-1, -1, 3, -1)  # one clock: every camera's own motion
+    cam_t, ref_t = one_clock(*avail.shape)
     for _ in range(40):
         opt.zero_grad()
-        loss = net.arm_loss(pairs, avail, targets)
+        loss = net.arm_loss(pairs, avail, cam_targets)
         loss.backward()
         opt.step()
         losses.append(loss.item())
@@ -202,7 +219,7 @@ def test_tiny_two_stage_training_reduces_both_losses(tiny_encoder_factory):
     flosses = []
     for _ in range(40):
         opt2.zero_grad()
-        loss = net.fusion_loss(pairs, avail, targets, generator=gen)
+        loss = net.fusion_loss(pairs, avail, targets, cam_t, ref_t, generator=gen)
         loss.backward()
         opt2.step()
         flosses.append(loss.item())
@@ -221,7 +238,9 @@ def test_gradients_finite_at_extreme_inputs(tiny_encoder_factory):
     avail = torch.ones(2, 5, 3, dtype=torch.bool)
     avail[0, :, 2] = False
     targets = torch.full((2, 5, 6), 50.0)
-    loss = net.arm_loss(pairs, avail, targets) + net.fusion_loss(pairs, avail, targets)
+    cam_t, ref_t = one_clock(2, 5, 3)
+    loss = net.arm_loss(pairs, avail, targets[:, :, None].expand(-1, -1, 3, -1)) + net.fusion_loss(
+        pairs, avail, targets, cam_t, ref_t)
     net.zero_grad()
     loss.backward()
     assert torch.isfinite(loss)
@@ -247,6 +266,10 @@ def test_config_presets_and_validation():
         McFusionConfig(covariance="full")
     with pytest.raises(ConfigError):
         McFusionConfig(reference_camera="CAM_NOPE")
+    with pytest.raises(ConfigError, match="finetune_arms"):
+        McFusionConfig(finetune_arms=True)
+    with pytest.raises(ConfigError, match="frame_skips"):
+        McFusionConfig(frame_skips=(1, 2))
     assert dataclasses.replace(McFusionConfig(), cameras=["CAM_FRONT"]).cameras == ("CAM_FRONT",)
 
 
@@ -257,14 +280,16 @@ def test_windowed_fusion_restarts_from_a_zero_state_for_each_window(tiny_encoder
     k = cfg.window - 1
     t = k + 4
     pairs, avail = torch.randn(1, t, 3, 6, H, W), torch.ones(1, t, 3, dtype=torch.bool)
+    cam_t, ref_t = one_clock(1, t, 3)
     with torch.no_grad():
-        mix = net(pairs, avail).mixtures
-        windowed = net.fuse_windowed(mix, avail, k)
+        out = net(pairs, avail, camera_times=cam_t, reference_times=ref_t)
+        mix, share = out.mixtures, out.share
+        windowed = net.fuse_windowed(mix, avail, share, k)
         for step in range(t):
             lo = max(0, step - k + 1)
             clip = mix.map(lambda x: x[:, lo:step + 1])
-            expected, _ = net.fuse(clip, avail[:, lo:step + 1])
+            expected, _ = net.fuse(clip, avail[:, lo:step + 1], share[:, lo:step + 1])
             torch.testing.assert_close(windowed[0, step], expected[0, -1])
-        carried, _ = net.fuse(mix, avail)
+        carried, _ = net.fuse(mix, avail, share)
     assert not torch.allclose(windowed[0, k:], carried[0, k:])  # the carried state differs after one window
     torch.testing.assert_close(windowed[0, :k], carried[0, :k])

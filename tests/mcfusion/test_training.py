@@ -10,7 +10,7 @@ import torch
 from vobench.errors import CheckpointError, ConfigError
 from vobench.learning.labels import relative_pose_labels
 from vobench.mcfusion import McFusionConfig, McFusionPrediction, build_method, run_sequence, train_two_stage
-from vobench.mcfusion.inference import load_model, step_availability
+from vobench.mcfusion.inference import load_model, sequence_clocks
 from vobench.mcfusion.method import batch_to_pairs, prepare_config
 from vobench.methods import get_method
 
@@ -40,19 +40,23 @@ def test_registry_entry():
     assert config_class is McFusionConfig and run is run_sequence
 
 
-def test_step_availability_marks_dropped_frames(multicam_sequences):
+def test_own_clocks_mark_gaps(multicam_sequences):
     seq = multicam_sequences[2]
-    times, frames, avail = step_availability(seq, tiny_config())
-    assert avail.shape == (15, 3) and avail[:, 0].all() and avail[:, 2].all()
-    back = avail[:, 1]
-    # reference frames 5, 6, 7 and 12 have no CAM_BACK frame: the pairs touching them are missing
-    assert set(np.flatnonzero(~back)) == {4, 5, 6, 7, 11, 12}
-    assert (frames[1] == -1).sum() == 4
+    ref_times, clocks, origin = sequence_clocks(seq, tiny_config())
+    np.testing.assert_allclose(ref_times + origin, seq.camera("CAM_FRONT").timestamps)
+    assert clocks.available.shape == (3, 15) and clocks.available[0].all() and clocks.available[2].all()
+    # CAM_BACK lacks frames 5-7 and 12: 12 own frames; 4 -> 8 (333 ms) is no pair, 11 -> 13 (167 ms) is
+    back = clocks.available[1]
+    assert back[:11].tolist() == [True] * 4 + [False] + [True] * 6 and not back[11:].any()
+    np.testing.assert_array_equal(clocks.frames[1, :12], np.arange(12))
+    assert (clocks.frames[1, 12:] == -1).all() and np.isnan(clocks.times[1, 12:]).all()
 
 
 def test_prepare_config_measures_statistics(multicam_sequences):
     cfg = prepare_config(tiny_config(), multicam_sequences[:2])
-    labels = np.concatenate([relative_pose_labels(s.camera("CAM_FRONT").ego_poses.poses) for s in multicam_sequences[:2]])
+    # the label standardisation pools every camera's own-pair motion
+    labels = np.concatenate([relative_pose_labels(s.cameras[c].ego_poses.poses) for s in multicam_sequences[:2]
+                             for c in CAMS])
     np.testing.assert_allclose(cfg.target_std, labels.std(0))
     assert cfg.image_mean is not None and len(cfg.image_std) == 3
     net = build_method(cfg).model
@@ -68,12 +72,26 @@ def test_batch_to_pairs_layout(multicam_sequences):
     cfg = prepare_config(tiny_config(), multicam_sequences[2:])
     method = build_method(cfg)
     ds = method.train_dataset(multicam_sequences[2:])
-    item = ds[1]  # start frame 2: covers reference frames 2..7, CAM_BACK missing at 5..7
+    item = ds[1]  # reference frames 2..7; CAM_BACK's own frames 2, 3, 4, then 8 (frames 5-7 dropped)
     batch = {k: (v[None] if isinstance(v, torch.Tensor) else torch.tensor([v])) for k, v in item.items()}
     pairs, avail, labels = batch_to_pairs(batch)
-    assert pairs.shape == (1, 5, 3, 6, 32, 96) and avail.shape == (1, 5, 3) and labels.shape == (1, 5, 6)
+    # P = window + 1 = 7 own pairs at most per camera
+    assert pairs.shape == (1, 7, 3, 6, 32, 96) and avail.shape == (1, 7, 3) and labels.shape == (1, 7, 3, 6)
     torch.testing.assert_close(pairs[0, 0, 0, 3:], item["images"][0, 1])  # second frame of pair 0 = frame 1
-    assert avail[0, :, 1].tolist() == [True, True, False, False, False]
+    # CAM_FRONT (the reference): its frames 2..7 exactly; CAM_BACK (+11 ms): from its frame 1 (before tau_0)
+    assert avail[0, :, 0].tolist() == [True] * 5 + [False] * 2
+    assert avail[0, :, 1].tolist() == [True, True, True, False, False, False, False]
+    back = multicam_sequences[2].cameras["CAM_BACK"]
+    np.testing.assert_allclose(item["camera_times"][1, :5].numpy() + item_origin(multicam_sequences[2], 2),
+                               back.timestamps[[1, 2, 3, 4, 5]])
+    np.testing.assert_allclose(labels[0, :3, 1].numpy(), relative_pose_labels(back.ego_poses.poses[1:5]),
+                               rtol=1e-5, atol=1e-6)
+    assert item["labels"].shape == (5, 6) and item["reference_times"].shape == (6,)
+
+
+def item_origin(seq, start):
+    """Origin of a training item's times: its first reference frame."""
+    return float(seq.camera("CAM_FRONT").timestamps[start])
 
 
 def test_two_stage_training_and_inference(trained, multicam_sequences, tmp_path):
@@ -92,23 +110,32 @@ def test_two_stage_training_and_inference(trained, multicam_sequences, tmp_path)
     assert res.status == "complete" and len(res.estimate) == len(seq.camera("CAM_FRONT"))
     np.testing.assert_allclose(res.estimate.timestamps, seq.camera("CAM_FRONT").timestamps)
     assert set(res.camera_estimates) == set(CAMS)
-    assert res.info["missing_steps"] == {"CAM_FRONT": 0, "CAM_BACK": 6, "CAM_FRONT_LEFT": 0}
+    assert res.info["own_pairs"] == {"CAM_FRONT": 15, "CAM_BACK": 10, "CAM_FRONT_LEFT": 15}
+    # CAM_BACK is missing on the reference steps its gap overlaps (4..8) and at step 0 (its first frame
+    # is after tau_0); CAM_FRONT_LEFT only at step 0
+    assert res.info["missing_reference_steps"] == {"CAM_FRONT": 0, "CAM_BACK": 6, "CAM_FRONT_LEFT": 1}
     cal = res.info["calibration"]["CAM_BACK"]
-    assert cal["n"] == 15 - 6 and len(cal["coverage_1sigma"]) == 6
+    assert cal["n"] == 10 and len(cal["coverage_1sigma"]) == 6
+    # each camera's estimate is on its own frame times, never filled across a gap: CAM_BACK's longest run
+    back = seq.cameras["CAM_BACK"]
+    np.testing.assert_allclose(res.camera_estimates["CAM_BACK"].timestamps, back.timestamps[5:12])
+    np.testing.assert_allclose(res.camera_estimates["CAM_FRONT_LEFT"].timestamps,
+                               seq.cameras["CAM_FRONT_LEFT"].timestamps)
 
     pred = McFusionPrediction.load(tmp_path / "mcfusion_outputs.npz")
-    t, c = 15, 3
-    assert pred.mean.shape == (t, c, 6) and pred.cov.shape == (t, c, 6, 6) and pred.fused.shape == (t, 6)
-    assert pred.mu.shape == (t, c, 5, 6) and pred.log_alpha.shape == (t, c, 5)
-    back = pred.available[:, 1]
-    assert np.isnan(pred.mean[~back, 1]).all() and np.isnan(pred.cov[~back, 1]).all()
+    p, t, c = 15, 15, 3
+    assert pred.mean.shape == (c, p, 6) and pred.cov.shape == (c, p, 6, 6) and pred.fused.shape == (t, 6)
+    assert pred.mu.shape == (c, p, 5, 6) and pred.log_alpha.shape == (c, p, 5)
+    assert pred.reference_available.shape == (t, c) and pred.reference_share.shape == (t, c)
+    np.testing.assert_allclose(pred.camera_timestamps[1, :12], back.timestamps)
     ok = pred.available
+    assert np.isnan(pred.mean[~ok]).all() and np.isnan(pred.cov[~ok]).all()
     assert np.isfinite(pred.mean[ok]).all() and np.isfinite(pred.fused).all()
     assert np.all(np.linalg.eigvalsh(pred.cov[ok]) > 0)
     np.testing.assert_allclose(pred.vo[ok], pred.mean[ok])  # mixture mean is the VO estimate
     np.testing.assert_allclose(np.exp(pred.log_alpha[ok]).sum(-1), 1.0, rtol=1e-6)
-    meas = pred.to_ekf_measurements()  # the EKF's input type accepts them (validates shapes, PSD)
-    assert meas.means.shape == (t, c, 6)
+    meas = pred.to_ekf_measurements()  # the EKF's input type accepts them (validates shapes, PSD, time spans)
+    assert meas.means.shape == (p, c, 6) and meas.n_steps == t and meas.camera_timestamps.shape == (p + 1, c)
 
     # the per-camera estimate path and the stage-1 guard
     res_cam = run_sequence(seq, camera="CAM_FRONT_LEFT", checkpoint=first.best_checkpoint)
@@ -129,20 +156,29 @@ def test_inference_matches_streaming(trained, multicam_sequences):
     _, _, second = trained
     net, cfg, _ = load_model(second.best_checkpoint)
     seq = multicam_sequences[2]
+    from vobench.learning.labels import labels_to_relative_poses
+    from vobench.mcfusion.mdn import MixtureParams
+
     res = run_sequence(seq, checkpoint=second.best_checkpoint)
     fused = res.estimate.relative_poses()
-    times, frames, avail = step_availability(seq, cfg)
+    ref_times, clocks, _ = sequence_clocks(seq, cfg)
+    avail = clocks.available.T  # (P, C)
     stream = McFusionStream(net)
-    for k in range(len(times) - 1):
+    mixes = []
+    for k in range(clocks.n_pairs):  # every camera's next own pair
         pairs = torch.zeros(3, 6, 32, 96)
         for c, ch in enumerate(cfg.cameras):
             if avail[k, c]:
-                imgs = np.stack([seq.cameras[ch].image(int(frames[c, k + j]), size=cfg.image_size) for j in (0, 1)])
+                imgs = np.stack([seq.cameras[ch].image(int(clocks.frames[c, k + j]), size=cfg.image_size)
+                                 for j in (0, 1)])
                 x = normalise_images(imgs, cfg.image_mean, cfg.image_std)
                 pairs[c] = torch.cat([x[0], x[1]])
-        out = stream.step(pairs, torch.from_numpy(avail[k]))
-        from vobench.learning.labels import labels_to_relative_poses
-
+        mixes.append(stream.step(pairs, torch.from_numpy(avail[k])))
+    mix = MixtureParams.join(mixes, torch.cat, dim=1)
+    ref_mix, ref_avail, share = net.align_to_reference(mix, torch.from_numpy(avail)[None], clocks.times[None],
+                                                       ref_times[None])
+    for k in range(len(ref_times) - 1):
+        out = stream.fuse_step(ref_mix.map(lambda x: x[:, k:k + 1]), ref_avail[:, k:k + 1], share[:, k:k + 1])
         rel = labels_to_relative_poses(out.fused[0, 0].double().numpy())
         np.testing.assert_allclose(rel, fused[k], atol=1e-5)
 

@@ -7,8 +7,8 @@ with other motions, so that a network cannot memorise "this scene moves at this 
 read the motion from the images: *frame skips* (every ``s``-th frame: the same views, ``s`` times
 the motion) and *time reversal* (the frames backwards: the inverse motions). Labels are always
 computed from the ego poses of the frames actually served, by full SE(3) composition. :class:`WindowDataset` serves them to a ``torch.utils.data.DataLoader``;
-:class:`SyncWindowDataset` serves windows of several cameras synchronised on a reference camera
-(MC-Fusion's input).
+:class:`MultiCameraWindowDataset` serves windows of several cameras, each on its own clock, spanning
+a reference camera's window (MC-Fusion's input).
 
 Images: decoded RGB uint8, resized with ``cv2.INTER_AREA`` to the network size ``(H, W)``,
 scaled to ``rgb / 255 - 0.5`` and normalised per channel with ``(x - mean) / std``
@@ -21,12 +21,11 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from vobench.data.base import synchronise
 from vobench.errors import DataError
 from vobench.learning.labels import relative_pose_labels
 
-__all__ = ["normalise_images", "image_statistics", "WindowDataset", "SyncWindowDataset", "window_starts", "window_index",
-           "window_frames"]
+__all__ = ["normalise_images", "image_statistics", "WindowDataset", "MultiCameraWindowDataset", "window_starts",
+           "window_index", "window_frames"]
 
 
 def normalise_images(images, mean=None, std=None) -> torch.Tensor:
@@ -170,63 +169,90 @@ class WindowDataset(Dataset):
         }
 
 
-class SyncWindowDataset(Dataset):
-    """Windows of several cameras synchronised on a reference camera (multi-camera methods).
+class MultiCameraWindowDataset(Dataset):
+    """Windows of several cameras, each on its own clock, spanning one reference camera's window
+    (MC-Fusion's training input; :mod:`vobench.clocks`).
 
-    Frames are matched to the reference camera's frames by nearest timestamp
-    (:func:`vobench.data.synchronise`, ``max_diff`` s); a camera frame missing within a window is
-    zero-filled and flagged in ``present``. Labels are the vehicle motion between the reference
-    camera's frames (its ego poses). ``skips`` and ``reverse`` are the augmentations of
-    :func:`window_index`, applied to the reference camera's frames.
+    Each item is the reference camera's ``window`` consecutive frames ``tau_0..tau_(L-1)`` and,
+    for every camera, *its own* frames covering ``[tau_0, tau_(L-1)]`` (from its last frame at or
+    before ``tau_0`` to its first at or after ``tau_(L-1)``, :func:`vobench.clocks.clip_frames`),
+    up to ``window + 2`` frames. Its own pairs are decided by :func:`vobench.clocks.own_pairs` (the
+    rule inference uses) and labelled with the vehicle motion between *its own* frame times (its
+    own ego poses). A camera the sequence lacks has no frame. Frame skips and time reversal are not
+    offered here: the reference alignment needs forward time on every clock.
 
-    Items: ``images`` float32 ``(C, L, 3, H, W)``, ``present`` bool ``(C, L)``, ``labels`` float32
-    ``(L-1, 6)``, ``stream`` int (sequence index), ``start`` int (reference frame index).
+    Items (``P = window + 1`` own pairs at most per camera, padded):
+
+    * ``images`` float32 ``(C, P + 1, 3, H, W)`` (zeros as padding), ``present`` bool ``(C, P + 1)``;
+    * ``pair_available`` bool ``(C, P)``, ``camera_labels`` float32 ``(C, P, 6)`` (own motion; 0 pad);
+    * ``camera_times`` float64 ``(C, P + 1)`` s from ``tau_0`` (NaN pad), ``reference_times``
+      float64 ``(L,)`` s from ``tau_0``;
+    * ``labels`` float32 ``(L - 1, 6)``: the vehicle motion between the reference frames (the fused
+      pose's target), ``stream`` int (sequence index), ``start`` int (reference frame index).
     """
 
     def __init__(self, sequences, cameras, window: int, stride: int = 1, size=(64, 192), reference=None,
-                 mean=None, std=None, max_diff: float = 0.05, cache: bool = True, skips=(1,), reverse: bool = False):
+                 mean=None, std=None, max_pair_dt: float | None = None, cache: bool = True):
+        from vobench.clocks import DEFAULT_MAX_PAIR_DT
+
         self.cameras = tuple(cameras)
         self.window, self.stride, self.size = int(window), int(stride), (int(size[0]), int(size[1]))
         self.mean, self.std, self.cache = mean, std, cache
-        self.skips, self.reverse = _check_skips(skips), bool(reverse)
+        self.max_pair_dt = DEFAULT_MAX_PAIR_DT if max_pair_dt is None else float(max_pair_dt)
+        self.frames_per_camera = self.window + 2
         self.streams, self.skipped, index = [], [], []
         for seq in sequences:
             ref = _labelled_stream(seq, reference)
-            rows = window_index(len(ref), self.window, self.stride, self.skips, self.reverse)
-            if len(rows) == 0:
+            starts = window_starts(len(ref), self.window, self.stride)
+            if len(starts) == 0:
                 self.skipped.append((seq.name, ref.channel, len(ref)))
                 continue
-            _, idx = synchronise(seq, ref.channel, max_diff=max_diff)
             missing = [c for c in self.cameras if c not in seq.cameras]
             if missing:
                 raise DataError(f"sequence {seq.name}: no camera(s) {', '.join(missing)}; has {', '.join(seq.cameras)}")
+            for channel in self.cameras:
+                _labelled_stream(seq, channel)
             sid = len(self.streams)
-            self.streams.append((seq, np.stack([idx[c] for c in self.cameras]), ref.ego_poses.poses))
-            index.append(np.concatenate([np.full((len(rows), 1), sid), rows], axis=1))
+            self.streams.append((seq, ref))
+            index.append(np.stack([np.full(len(starts), sid), starts], axis=1))
         if not index:
             longest = max(self.skipped, key=lambda s: s[2], default=("-", "-", 0))
             raise DataError(f"no training window: every reference stream is shorter than the window of "
                             f"{self.window} frames (longest: {longest[0]} with {longest[2]} frames)")
-        self.index = np.concatenate(index)
+        self.index = np.concatenate(index).astype(np.int64)
 
     def __len__(self) -> int:
         return len(self.index)
 
     def __getitem__(self, i: int) -> dict:
-        sid, start, skip, rev = (int(v) for v in self.index[i])
-        seq, frame_idx, poses = self.streams[sid]
+        from vobench.clocks import camera_clocks
+
+        sid, start = (int(v) for v in self.index[i])
+        seq, ref = self.streams[sid]
+        ks = np.arange(start, start + self.window)
+        ref_t = ref.timestamps[ks]
+        origin = float(ref_t[0])
+        clocks = camera_clocks(seq, self.cameras, self.max_pair_dt, span=(ref_t[0], ref_t[-1]), origin=origin,
+                               pad=self.frames_per_camera)
         h, w = self.size
-        ks = window_frames(start, skip, rev, self.window)
-        picks = frame_idx[:, ks]  # (C, L)
-        frames = np.zeros((len(self.cameras), self.window, h, w, 3), dtype=np.uint8)
+        n = self.frames_per_camera
+        frames = np.zeros((len(self.cameras), n, h, w, 3), dtype=np.uint8)
+        labels = np.zeros((len(self.cameras), n - 1, 6))
         for c, channel in enumerate(self.cameras):
             stream = seq.cameras[channel]
-            for j, k in enumerate(picks[c]):
-                if k >= 0:
-                    frames[c, j] = stream.image(int(k), size=self.size, cache=self.cache)
-        images = normalise_images(frames, self.mean, self.std)
-        present = torch.from_numpy(picks >= 0)
-        images = images * present[..., None, None, None]
+            idx = clocks.frames[c][clocks.frames[c] >= 0]
+            for j, k in enumerate(idx):
+                frames[c, j] = stream.image(int(k), size=self.size, cache=self.cache)
+            if len(idx) >= 2:
+                labels[c, :len(idx) - 1] = relative_pose_labels(stream.ego_poses.poses[idx])
+        present = torch.from_numpy(clocks.frames >= 0)
+        images = normalise_images(frames, self.mean, self.std) * present[..., None, None, None]
+        available = clocks.available
+        labels = np.where(available[..., None], labels, 0.0)
         return {"images": images, "present": present,
-                "labels": torch.from_numpy(relative_pose_labels(poses[ks]).astype(np.float32)),
+                "pair_available": torch.from_numpy(available),
+                "camera_labels": torch.from_numpy(labels.astype(np.float32)),
+                "camera_times": torch.from_numpy(clocks.times),
+                "reference_times": torch.from_numpy(ref_t - origin),
+                "labels": torch.from_numpy(relative_pose_labels(ref.ego_poses.poses[ks]).astype(np.float32)),
                 "stream": sid, "start": start}

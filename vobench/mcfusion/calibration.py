@@ -1,6 +1,7 @@
 """Uncertainty quality of each camera's MDN: NLL of the ground truth and interval coverage.
 
-For every camera, over the steps where it has an output:
+For every camera, over its own frame pairs (its own clock, scored against the vehicle motion
+between its own frame timestamps), where it has an output:
 
 * ``nll_mixture``: mean ``-log p(y)`` under the full mixture (the training objective), physical units.
 * ``nll_gaussian``: mean ``-log N(y | mean, Sigma)`` of the moment-matched Gaussian (what an EKF
@@ -94,15 +95,18 @@ def camera_calibration(mean, cov, target, mixture=None) -> dict:
 
 
 def calibration_report(mean, cov, target, cameras, mixture=None) -> dict:
-    """Per-camera :func:`camera_calibration` for ``(T, C, 6)`` means, ``(T, C, 6, 6)`` covariances,
-    ``(T, 6)`` targets (NaN rows = missing), camera names ``cameras`` (C), optional physical
-    mixture ``(log_alpha (T, C, M), mu (T, C, M, 6), sigma (T, C, M, 6))``."""
+    """Per-camera :func:`camera_calibration`, each camera on its own clock.
+
+    ``(C, P, 6)`` means, ``(C, P, 6, 6)`` covariances and ``(C, P, 6)`` targets (each camera's own
+    pairs against its own true motion; NaN rows = missing), camera names ``cameras`` (C), optional
+    physical mixture ``(log_alpha (C, P, M), mu (C, P, M, 6), sigma (C, P, M, 6))``.
+    """
     mean, cov, target = (np.asarray(a, dtype=np.float64) for a in (mean, cov, target))
-    if mean.ndim != 3 or mean.shape[1] != len(cameras) or target.shape != (mean.shape[0], mean.shape[2]):
+    if mean.ndim != 3 or mean.shape[0] != len(cameras) or target.shape != mean.shape:
         raise MetricError(f"calibration_report: shapes mean {mean.shape}, target {target.shape} do not match "
-                          f"{len(cameras)} cameras")
-    return {name: camera_calibration(mean[:, c], cov[:, c], target,
-                                     None if mixture is None else tuple(np.asarray(a)[:, c] for a in mixture))
+                          f"{len(cameras)} cameras (C, P, 6)")
+    return {name: camera_calibration(mean[c], cov[c], target[c],
+                                     None if mixture is None else tuple(np.asarray(a)[c] for a in mixture))
             for c, name in enumerate(cameras)}
 
 

@@ -27,9 +27,12 @@ class McFusionConfig(TrainConfig):
 
     Attributes:
         cameras: channels fused, in input order (a sequence lacking one gets it as always missing).
-        reference_camera: the camera whose frame times define the time steps; the others are
-            matched to it by nearest timestamp (:func:`vobench.data.base.synchronise`).
-        sync_max_diff: seconds beyond which a camera's nearest frame counts as missing.
+        reference_camera: the camera whose frame intervals are the fused pose's time steps; every
+            camera's arm runs on its own clock and its mixtures are re-expressed over those
+            intervals (:mod:`vobench.clocks`).
+        max_pair_dt: longest gap (s) between a camera's consecutive frames that still forms a
+            pair (:func:`vobench.clocks.own_pairs`): nuScenes frames are 50-100 ms apart, a
+            dropped sweep makes 150-200 ms.
         image_size: network input ``(H, W)``.
         encoder_width: channel multiplier of the 9-layer encoder (1.0 = DeepVO's 64..1024).
         encoder_dropout: dropout after each conv layer except the last (DeepVO: 0.2).
@@ -60,8 +63,9 @@ class McFusionConfig(TrainConfig):
         camera_dropout: probability that a camera is dropped at a time step during fusion training,
             so the module learns to work with missing cameras.
         epochs_fusion: training epochs of stage 2 (fusion; stage 1 uses ``epochs``).
-        finetune_arms: stage 2 also updates the arms (default False: frozen, as the paper's
-            two-stage description implies).
+        finetune_arms: must stay False: stage 2 trains the fusion module on frozen arms (as the
+            paper's two-stage description implies), and the reference alignment of the arms'
+            mixtures is computed without gradient.
         stage: what the shared trainer optimises: ``arms`` (stage 1, sum of the cameras' NLLs) or
             ``fusion`` (stage 2, the weighted MSE of the fused pose).
         arms_checkpoint: stage 2 starts from the arms (and target scaler) of this stage-1
@@ -78,11 +82,12 @@ class McFusionConfig(TrainConfig):
     window: int = 9
     stride: int = 4
     lr: float = 3e-4
+    lr_factor: float = 1.0  # constant rate: patience 8 cannot act in 6 + 10 epochs; the paper preset sets 0.7
     epochs: int = 6
     grad_clip: float = 5.0
     cameras: tuple = NUSCENES_CAMERAS
     reference_camera: str = "CAM_FRONT"
-    sync_max_diff: float = 0.05
+    max_pair_dt: float = 0.3
     encoder_width: float = 0.25
     encoder_dropout: float = 0.0
     encoder_last_dropout: float = 0.2
@@ -130,6 +135,12 @@ class McFusionConfig(TrainConfig):
             (self.vo_estimate in ("mixture_mean", "mode_component"), "vo_estimate must be 'mixture_mean' or 'mode_component'"),
             (self.fusion_sigma_input in ("sigma", "log_sigma"), "fusion_sigma_input must be 'sigma' or 'log_sigma'"),
             (0.0 <= self.camera_dropout < 1.0, "camera_dropout must be in [0, 1)"),
+            (self.max_pair_dt > 0, "max_pair_dt must be > 0"),
+            (not self.finetune_arms, "finetune_arms is not supported: the arms' mixtures are aligned to the "
+                                     "reference clock without gradient; stage 2 trains the fusion on frozen arms"),
+            (self.frame_skips == (1,) and not self.reverse_windows,
+             "frame_skips and reverse_windows are not offered for MC-Fusion (its windows span several "
+             "camera clocks forwards in time)"),
             (self.lambda_rot >= 0, "lambda_rot must be >= 0"),
             (self.stage in ("arms", "fusion"), "stage must be 'arms' or 'fusion'"),
             (self.inference_chunk >= 1, "inference_chunk must be >= 1"),
@@ -158,7 +169,7 @@ class McFusionConfig(TrainConfig):
         """
         return cls(
             name="paper", image_size=(184, 608), encoder_width=1.0, encoder_dropout=0.2, encoder_last_dropout=0.5,
-            lr=1e-3, share_encoder=False,
+            lr=1e-3, lr_factor=0.7, share_encoder=False,
             lstm_hidden=512, lstm_layers=1, covariance="isotropic", fusion_hidden=256, fusion_rnn_hidden=256,
             fusion_sigma_input="sigma", epochs=70, epochs_fusion=70, camera_dropout=0.0, window=7, stride=3,
         )

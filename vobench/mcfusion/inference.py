@@ -1,27 +1,33 @@
 """MC-Fusion inference over one sequence: fused pose, each camera's mixture and moment-matched
 Gaussian, and the :class:`vobench.methods.MethodResult` the runner scores.
 
-Time steps are the frame pairs ``(k-1, k)`` of the reference camera (``config.reference_camera``);
-the other cameras' frames are matched to its frames by nearest timestamp
-(:func:`vobench.data.base.synchronise`, ``-1`` = missing). Camera ``c`` has an output at step
-``k`` when it has a matched frame at both ``k-1`` and ``k`` and they are different frames (a
-slower camera matched twice to the same frame carries no motion); a camera the sequence lacks is
-missing throughout.
+Two clocks (:mod:`vobench.clocks`). Each camera's arm runs over *its own* consecutive frame pairs
+(:func:`vobench.clocks.own_pairs`, the rule training uses), so its outputs are at its own frame
+times. The fused pose is on the reference camera's (``config.reference_camera``) frame intervals:
+every camera's mixtures are re-expressed over each reference interval
+(:meth:`McFusionNet.align_to_reference`) and a camera whose own pairs do not cover an interval is
+missing there; a camera the sequence lacks is missing throughout.
 
-Saved outputs (``.npz``, :meth:`McFusionPrediction.save`), ``T`` steps, ``C`` cameras, ``M``
-components, pose vectors ``(x, y, z, roll, pitch, yaw)`` in m / rad of the vehicle's relative
-motion ``T_vehicle(k-1) <- vehicle(k)`` (``R = Rz Ry Rx``), every array NaN where missing::
+Saved outputs (``.npz``, :meth:`McFusionPrediction.save`), ``C`` cameras, ``M`` components,
+``P`` own pairs (the longest camera's, NaN padding), ``T`` reference steps, pose vectors ``(x,
+y, z, roll, pitch, yaw)`` in m / rad of the vehicle's relative motion ``T_vehicle(k-1) <-
+vehicle(k)`` over the interval they belong to (``R = Rz Ry Rx``), every array NaN where missing::
 
-    cameras (C,) str | timestamps (T+1,) s | available (T, C) bool
-    log_alpha (T, C, M) | mu (T, C, M, 6) | sigma (T, C, M, 6)    mixture, physical units
-    mean (T, C, 6) | cov (T, C, 6, 6)                             moment-matched Gaussian, physical
-    vo (T, C, 6)                                                   each camera's VO estimate
-    fused (T, 6)                                                   the fusion module's pose
-    vo_estimate str (mixture_mean | mode_component) | sequence str
+    cameras (C,) str | sequence str | vo_estimate str (mixture_mean | mode_component)
+    camera_timestamps (C, P+1) s           each camera's own frame times (NaN padding), column k =
+                                           own frame k
+    available (C, P) bool                  own pairs
+    log_alpha (C, P, M) | mu (C, P, M, 6) | sigma (C, P, M, 6)   own-pair mixtures, physical
+    mean (C, P, 6) | cov (C, P, 6, 6)      own-pair moment-matched Gaussians, physical
+    vo (C, P, 6)                           each camera's VO estimate over its own pairs
+    timestamps (T+1,) s                    the reference camera's frame times
+    reference_available (T, C) bool        camera covers the reference step (fusion input)
+    reference_share (T, C)                 its interpolation share (:mod:`vobench.clocks`)
+    fused (T, 6)                           the fusion module's pose
 
 Each camera's VO estimate is, by default, the mixture mean (= the moment-matched mean), which is
 what the paper compares ("the mean of the estimated Gaussians"). The EKF consumes ``mean`` and
-``cov``.
+``cov`` with their own time spans.
 """
 
 from __future__ import annotations
@@ -37,7 +43,6 @@ import numpy as np
 import torch
 
 from vobench.configs import config_differences, config_from_json
-from vobench.data.base import synchronise
 from vobench.errors import CheckpointError, DataError
 from vobench.formats import atomic_write_bytes
 from vobench.learning.checkpoint import load_model_cached
@@ -49,11 +54,12 @@ from vobench.mcfusion.mdn import MixtureParams
 from vobench.mcfusion.model import McFusionNet
 from vobench.methods import MethodResult
 
-__all__ = ["METHOD", "McFusionPrediction", "step_availability", "predict", "load_model", "run_sequence"]
+__all__ = ["METHOD", "McFusionPrediction", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
 
 METHOD = "mcfusion"
 
-_ARRAYS = ("available", "log_alpha", "mu", "sigma", "mean", "cov", "vo", "fused")
+_ARRAYS = ("camera_timestamps", "available", "log_alpha", "mu", "sigma", "mean", "cov", "vo",
+           "reference_available", "reference_share", "fused")
 
 
 @dataclass
@@ -63,6 +69,7 @@ class McFusionPrediction:
     sequence: str
     cameras: tuple
     timestamps: np.ndarray
+    camera_timestamps: np.ndarray
     available: np.ndarray
     log_alpha: np.ndarray
     mu: np.ndarray
@@ -70,6 +77,8 @@ class McFusionPrediction:
     mean: np.ndarray
     cov: np.ndarray
     vo: np.ndarray
+    reference_available: np.ndarray
+    reference_share: np.ndarray
     fused: np.ndarray
     vo_estimate: str = "mixture_mean"
 
@@ -85,17 +94,36 @@ class McFusionPrediction:
         """world <- vehicle trajectory chained from the fused relative poses (identity start)."""
         return trajectory_from_labels(self.fused, self.timestamps, name=self.sequence)
 
+    def camera_run(self, camera: str) -> tuple[int, int] | None:
+        """``(first, last)`` own frame indices of the camera's longest run of consecutive available
+        pairs (the first of equal runs), or None when it has no pair. A gap longer than
+        ``max_pair_dt`` carries no motion estimate, so a camera trajectory never spans one."""
+        avail = np.r_[False, self.available[self.camera_index(camera)], False].astype(np.int8)
+        edges = np.flatnonzero(np.diff(avail))
+        if len(edges) == 0:
+            return None
+        starts, ends = edges[::2], edges[1::2]                 # runs of pairs [start, end)
+        best = int(np.argmax(ends - starts))
+        return int(starts[best]), int(ends[best])
+
     def camera_trajectory(self, camera: str):
-        """One camera's VO trajectory; steps where it is missing count as zero motion."""
-        vo = self.vo[:, self.camera_index(camera)]
-        return trajectory_from_labels(np.where(np.isfinite(vo), vo, 0.0), self.timestamps,
+        """One camera's VO trajectory on its own frame times (world <- vehicle, identity start),
+        chained over the own pairs of :meth:`camera_run` (never filled); None when it has no pair."""
+        run = self.camera_run(camera)
+        if run is None:
+            return None
+        c, (lo, hi) = self.camera_index(camera), run
+        return trajectory_from_labels(self.vo[c, lo:hi], self.camera_timestamps[c, lo:hi + 1],
                                       name=f"{self.sequence} {camera}")
 
     def to_ekf_measurements(self, split: str | None = None):
-        """The moment-matched Gaussians as :class:`baselines.ekf.CameraMeasurements` (same units)."""
+        """The moment-matched Gaussians as :class:`baselines.ekf.CameraMeasurements`, each with
+        its own camera's time span; the EKF outputs on the reference frame times."""
         from baselines.ekf import CameraMeasurements
 
-        return CameraMeasurements(self.timestamps, self.mean, self.cov, tuple(self.cameras), self.sequence, split)
+        return CameraMeasurements(self.timestamps, self.mean.swapaxes(0, 1), self.cov.swapaxes(0, 1),
+                                  tuple(self.cameras), self.sequence, split,
+                                  camera_timestamps=self.camera_timestamps.T)
 
     def save(self, path) -> Path:
         """Write all arrays to ``path`` (``.npz``, atomically)."""
@@ -113,58 +141,66 @@ class McFusionPrediction:
                        **{k: z[k] for k in _ARRAYS})
 
 
-def step_availability(sequence, config: McFusionConfig):
-    """``(reference timestamps (F,), frame indices (C, F) with -1 missing, available (F-1, C))``."""
+def sequence_clocks(sequence, config: McFusionConfig):
+    """``(reference times (T+1,) s, own clocks, origin s)`` of a whole sequence
+    (:func:`vobench.clocks.camera_clocks`; times relative to ``origin``, the first reference frame,
+    which keeps float64 resolution on Unix times)."""
+    from vobench.clocks import camera_clocks
+
     ref = sequence.camera(config.reference_camera)
-    times, idx = synchronise(sequence, ref.channel, max_diff=config.sync_max_diff)
-    frames = np.stack([idx[c] if c in sequence.cameras else np.full(len(times), -1, dtype=np.int64)
-                       for c in config.cameras])
-    prev, cur = frames[:, :-1], frames[:, 1:]
-    available = ((prev >= 0) & (cur >= 0) & (prev != cur)).T
-    return times, frames, available
+    origin = float(ref.timestamps[0]) if len(ref) else 0.0
+    return ref.timestamps - origin, camera_clocks(sequence, config.cameras, config.max_pair_dt, origin=origin), origin
 
 
 @torch.no_grad()
 def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> McFusionPrediction:
     """Run the network (eval mode: the caller's job) over ``sequence``.
 
-    Images are decoded and encoded ``config.inference_chunk`` steps at a time; the BiLSTM windows
-    then run over the whole sequence, and the fusion LSTM either over sliding windows of the
-    training clip's length (``config.fusion_inference = "window"``) or once over the whole
-    sequence (``"sequence"``: the state carries across it).
+    Each camera's own pairs are decoded and encoded ``config.inference_chunk`` own steps at a time;
+    its BiLSTM windows then run over its whole own stream; the mixtures are re-expressed over the
+    reference steps and the fusion LSTM runs either over sliding windows of the training clip's
+    length (``config.fusion_inference = "window"``) or once over the whole sequence
+    (``"sequence"``: the state carries across it).
     """
     device = torch.device(device or next(net.parameters()).device)
-    times, frames, available = step_availability(sequence, config)
-    n_steps = len(times) - 1
-    if n_steps < 1:
-        raise DataError(f"sequence {sequence.name}: {len(times)} reference frame(s); MC-Fusion needs at least 2")
+    ref_times, clocks, origin = sequence_clocks(sequence, config)
+    if len(ref_times) < 2:
+        raise DataError(f"sequence {sequence.name}: {len(ref_times)} reference frame(s); MC-Fusion needs at least 2")
+    n_pairs = clocks.n_pairs
+    available = clocks.available.T.copy()                                         # (P, C)
     h, w = config.image_size
     feats = []
-    for lo in range(0, n_steps, config.inference_chunk):
-        hi = min(n_steps, lo + config.inference_chunk)
-        avail = torch.from_numpy(available[lo:hi])                               # (t, C)
+    for lo in range(0, n_pairs, config.inference_chunk):
+        hi = min(n_pairs, lo + config.inference_chunk)
+        avail = torch.from_numpy(available[lo:hi])                               # (p, C)
         pairs = torch.zeros(hi - lo, len(config.cameras), 6, h, w)
         for c, channel in enumerate(config.cameras):
             steps = np.flatnonzero(available[lo:hi, c])
             if len(steps) == 0:
                 continue
             stream = sequence.cameras[channel]
+            first_frames = clocks.frames[c, lo + steps]
+            second_frames = clocks.frames[c, lo + steps + 1]
             # each needed frame decoded once per chunk
-            needed = np.unique(np.concatenate([frames[c, lo + steps], frames[c, lo + steps + 1]]))
+            needed = np.unique(np.concatenate([first_frames, second_frames]))
             imgs = normalise_images(np.stack([stream.image(int(k), size=config.image_size) for k in needed]),
                                     config.image_mean, config.image_std)
             pos = {int(k): i for i, k in enumerate(needed)}
-            first = torch.tensor([pos[int(k)] for k in frames[c, lo + steps]])
-            second = torch.tensor([pos[int(k)] for k in frames[c, lo + steps + 1]])
+            first = torch.tensor([pos[int(k)] for k in first_frames])
+            second = torch.tensor([pos[int(k)] for k in second_frames])
             pairs[steps, c] = torch.cat([imgs[first], imgs[second]], dim=1)
         feats.append(net.encode_features(pairs[None].to(device), avail[None].to(device))[0].cpu())
-    feats = torch.cat(feats)[None].to(device)                                    # (1, T, C, F)
+    if n_pairs:
+        feats = torch.cat(feats)[None].to(device)                                # (1, P, C, F)
+    else:
+        feats = torch.zeros(1, 0, len(config.cameras), net.arms[0].lstm.input_size, device=device)
     avail_t = torch.from_numpy(available)[None].to(device)
     mix = net.mixtures_from_features(feats, avail_t)
+    ref_mix, ref_avail, share = net.align_to_reference(mix, avail_t, clocks.times[None], ref_times[None])
     if config.fusion_inference == "window":
-        fused = net.fuse_windowed(mix, avail_t, config.window - 1)
+        fused = net.fuse_windowed(ref_mix, ref_avail, share, config.window - 1)
     else:
-        fused, _ = net.fuse(mix, avail_t)
+        fused, _ = net.fuse(ref_mix, ref_avail, share)
     mean, cov = net.physical_moments(mix, avail_t)
     vo = net.vo_estimates(mix, avail_t)
     phys = net.scaler.mixture_to_physical(mix.map(lambda x: x.double()))
@@ -173,13 +209,15 @@ def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> 
     phys = MixtureParams(torch.where(a, phys.log_alpha, nan), torch.where(a[..., None], phys.mu, nan),
                          torch.where(a[..., None], phys.sigma, nan))
 
-    def np64(x):
-        return x[0].double().cpu().numpy()
+    def own(x):  # (1, P, C, ...) -> (C, P, ...) float64
+        return x[0].double().cpu().numpy().swapaxes(0, 1)
 
     return McFusionPrediction(
-        sequence=sequence.name, cameras=tuple(config.cameras), timestamps=np.asarray(times, dtype=np.float64),
-        available=available, log_alpha=np64(phys.log_alpha), mu=np64(phys.mu), sigma=np64(phys.sigma),
-        mean=np64(mean), cov=np64(cov), vo=np64(vo), fused=np64(fused), vo_estimate=config.vo_estimate)
+        sequence=sequence.name, cameras=tuple(config.cameras), timestamps=ref_times + origin,
+        camera_timestamps=clocks.times + origin, available=clocks.available, log_alpha=own(phys.log_alpha), mu=own(phys.mu),
+        sigma=own(phys.sigma), mean=own(mean), cov=own(cov), vo=own(vo),
+        reference_available=ref_avail[0].cpu().numpy(), reference_share=share[0].double().cpu().numpy(),
+        fused=fused[0].double().cpu().numpy(), vo_estimate=config.vo_estimate)
 
 
 def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, dict]:
@@ -203,7 +241,7 @@ def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, di
 
 
 #: fields a run may change without retraining
-RUNTIME_FIELDS = ("vo_estimate", "inference_chunk", "sync_max_diff", "fusion_inference")
+RUNTIME_FIELDS = ("vo_estimate", "inference_chunk", "fusion_inference")
 
 
 def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, checkpoint=None, device=None,
@@ -214,8 +252,9 @@ def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, ch
         sequence: a :class:`vobench.data.Sequence`.
         config: optional config; its architecture fields must match the checkpoint's, and its
             :data:`RUNTIME_FIELDS` override the stored ones.
-        camera: None: the estimate is the fused pose; a camera name: that camera's MDN mean (the
-            paper's Table I rows). Every camera's trajectory is returned in ``camera_estimates``.
+        camera: None: the estimate is the fused pose (reference camera's frame times); a camera
+            name: that camera's MDN mean on its own frame times (the paper's Table I rows). Every
+            camera's own-clock trajectory is returned in ``camera_estimates``.
         checkpoint: a stage-2 checkpoint (a stage-1 one only serves ``camera=...``).
         output_dir: when given, the per-step outputs go to ``<output_dir>/mcfusion_outputs.npz``.
 
@@ -242,19 +281,43 @@ def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, ch
     tick = time.perf_counter()
     pred = predict(net, saved, sequence, device=next(net.parameters()).device)
     seconds = time.perf_counter() - tick
-    per_camera = {c: pred.camera_trajectory(c) for i, c in enumerate(pred.cameras) if pred.available[:, i].any()}
-    estimate = pred.fused_trajectory() if camera is None else pred.camera_trajectory(camera)
+    per_camera = {c: traj for c in pred.cameras if (traj := pred.camera_trajectory(c)) is not None}
+    if camera is None:
+        estimate, reference_camera = pred.fused_trajectory(), saved.reference_camera
+    else:
+        estimate, reference_camera = per_camera.get(camera), camera
+        if estimate is None:
+            return MethodResult(None, "NR", f"camera {camera} has no frame pair in this sequence",
+                                len(sequence.camera(saved.reference_camera)), 0)
     info = {"camera": camera or "fusion", "checkpoint": os.fspath(checkpoint), "config": saved.name,
             "stage": saved.stage, "vo_estimate": saved.vo_estimate,
             "ms_per_frame": 1000.0 * seconds / max(len(pred), 1),
-            "missing_steps": {c: int((~pred.available[:, i]).sum()) for i, c in enumerate(pred.cameras)}}
-    ref = sequence.camera(saved.reference_camera).ego_poses
-    if ref is not None and len(ref) == len(pred) + 1:
-        info["calibration"] = calibration_report(pred.mean, pred.cov, relative_pose_labels(ref.poses), pred.cameras,
+            "own_pairs": {c: int(pred.available[i].sum()) for i, c in enumerate(pred.cameras)},
+            "missing_reference_steps": {c: int((~pred.reference_available[:, i]).sum())
+                                        for i, c in enumerate(pred.cameras)}}
+    targets = own_clock_labels(sequence, pred)
+    if targets is not None:
+        info["calibration"] = calibration_report(pred.mean, pred.cov, targets, pred.cameras,
                                                  (pred.log_alpha, pred.mu, pred.sigma))
     if output_dir is not None:
         path = pred.save(Path(output_dir) / "mcfusion_outputs.npz")
         info["outputs"] = os.fspath(path)
-    frames = len(pred) + 1
-    return MethodResult(estimate, "complete", "", frames, frames, info, camera_estimates=per_camera,
-                        reference_camera=saved.reference_camera)
+    frames = len(estimate)
+    return MethodResult(estimate, "complete", "", len(sequence.camera(reference_camera)), frames, info,
+                        camera_estimates=per_camera, reference_camera=reference_camera)
+
+
+def own_clock_labels(sequence, pred: McFusionPrediction) -> np.ndarray | None:
+    """``(C, P, 6)`` each camera's true own-pair motion (its own ego poses; NaN where the pair is
+    missing or the camera has no ground truth), or None when no camera has ground truth."""
+    out = np.full(pred.mean.shape, np.nan)
+    found = False
+    for c, channel in enumerate(pred.cameras):
+        stream = sequence.cameras.get(channel)
+        if stream is None or stream.ego_poses is None or len(stream) < 2:
+            continue
+        labels = relative_pose_labels(stream.ego_poses.poses)
+        n = min(len(labels), out.shape[1])
+        out[c, :n] = np.where(pred.available[c, :n, None], labels[:n], np.nan)
+        found = True
+    return out if found else None

@@ -2,10 +2,14 @@
 two-stage training built from two trainer runs.
 
 Stage 1 (``config.stage = "arms"``): every camera's arm (encoder + BiLSTM + MDN) is trained by the
-NLL of the vehicle's relative pose; the loss is the sum of the cameras' independent NLLs.
-Stage 2 (``"fusion"``): the fusion module is trained by the paper's weighted MSE with the arms
-frozen (``finetune_arms=True`` trains both), starting from the stage-1 checkpoint
-(``arms_checkpoint``), with random camera dropout. Parameters a stage does not train have
+NLL of the vehicle's relative pose over *its own* frame pairs (its own clock, its own ego poses:
+:class:`vobench.learning.windows.MultiCameraWindowDataset`); the loss is the sum of the cameras'
+independent NLLs. The stage-1 checkpoint is chosen by the mean over cameras of each camera's
+validation RPE on its own frames (:meth:`McFusionMethod.validate`).
+Stage 2 (``"fusion"``): the fusion module is trained by the paper's weighted MSE on the reference
+camera's steps, the frozen arms' mixtures re-expressed over them (:mod:`vobench.clocks`), starting
+from the stage-1 checkpoint (``arms_checkpoint``), with random camera dropout; its checkpoint is
+chosen by the fused pose's validation RPE. Parameters a stage does not train have
 ``requires_grad = False``, so DistributedDataParallel sees only the trained ones.
 """
 
@@ -21,7 +25,7 @@ from vobench.configs import config_differences, config_from_json
 from vobench.errors import CheckpointError, ConfigError
 from vobench.learning.checkpoint import load_checkpoint
 from vobench.learning.labels import relative_pose_labels
-from vobench.learning.windows import SyncWindowDataset, image_statistics
+from vobench.learning.windows import MultiCameraWindowDataset, image_statistics
 from vobench.mcfusion.config import McFusionConfig
 from vobench.mcfusion.inference import METHOD, predict
 from vobench.mcfusion.model import McFusionNet
@@ -32,14 +36,13 @@ PRESETS: dict = McFusionConfig.presets()
 
 
 def batch_to_pairs(batch: dict, device=None):
-    """``(pairs (B, T, C, 6, H, W), available (B, T, C), labels (B, T, 6))`` from a collated
-    :class:`vobench.learning.windows.SyncWindowDataset` batch (``images (B, C, L, 3, H, W)``,
-    ``present (B, C, L)``, ``labels (B, L-1, 6)``)."""
+    """Own-clock ``(pairs (B, P, C, 6, H, W), available (B, P, C), camera_labels (B, P, C, 6))``
+    from a collated :class:`vobench.learning.windows.MultiCameraWindowDataset` batch (``images
+    (B, C, P + 1, 3, H, W)``, ``pair_available (B, C, P)``, ``camera_labels (B, C, P, 6)``)."""
     images = batch["images"].to(device)
-    present = batch["present"].to(device)
     pairs = torch.cat([images[:, :, :-1], images[:, :, 1:]], dim=3).transpose(1, 2)
-    available = (present[:, :, :-1] & present[:, :, 1:]).transpose(1, 2)
-    return pairs, available, batch["labels"].to(device)
+    available = batch["pair_available"].to(device).transpose(1, 2)
+    return pairs, available, batch["camera_labels"].to(device).transpose(1, 2)
 
 
 class McFusionMethod:
@@ -53,35 +56,76 @@ class McFusionMethod:
 
     def train_dataset(self, sequences):
         c = self.config
-        return SyncWindowDataset(sequences, c.cameras, c.window, c.stride, c.image_size, reference=c.reference_camera,
-                                 mean=c.image_mean, std=c.image_std, max_diff=c.sync_max_diff,
-                                 skips=c.frame_skips, reverse=c.reverse_windows)
+        return MultiCameraWindowDataset(sequences, c.cameras, c.window, c.stride, c.image_size,
+                                        reference=c.reference_camera, mean=c.image_mean, std=c.image_std,
+                                        max_pair_dt=c.max_pair_dt)
 
     def loss(self, model, batch: dict, device):
-        pairs, available, labels = batch_to_pairs(batch, device)
+        pairs, available, camera_labels = batch_to_pairs(batch, device)
         if self.config.stage == "arms":
-            losses = model(pairs, available, targets=labels, mode="arm_losses")
+            losses = model(pairs, available, targets=camera_labels, mode="arm_losses")
             return losses.sum(), {f"nll_{c}": float(v) for c, v in zip(self.config.cameras, losses.detach())}
-        loss = model(pairs, available, targets=labels, mode="fusion_loss")
+        loss = model(pairs, available, targets=batch["labels"].to(device), mode="fusion_loss",
+                     camera_times=batch["camera_times"], reference_times=batch["reference_times"])
         return loss, {"fusion_mse": float(loss.detach())}
 
     def predict_sequence(self, model, sequence, device):
-        """Validation trajectory: the fused pose (stage 2) or the reference camera's MDN mean (stage 1)."""
-        pred = predict(model, self.config, sequence, device)
-        return pred.fused_trajectory() if self.config.stage == "fusion" else pred.camera_trajectory(
-            self.config.reference_camera)
+        """The fused pose's trajectory (reference camera's frame times)."""
+        return predict(model, self.config, sequence, device).fused_trajectory()
+
+    def validate(self, model, sequences, device) -> dict:
+        """Validation record the trainer selects checkpoints by (``rpe_trans_rmse``).
+
+        Stage 2: the fused pose against the reference camera's ground truth. Stage 1: each
+        camera's MDN-mean trajectory on its own frames against its own ground truth; the metric
+        is the mean over cameras of their pooled RPEs (every arm counts, not only the reference
+        camera's), each camera's figure kept as ``rpe_trans_rmse_<CAM>``.
+        """
+        from vobench.learning.metrics import consecutive_rpe
+        from vobench.trajectory import Trajectory
+
+        if self.config.stage == "fusion":
+            from vobench.learning.trainer import validate
+
+            return validate(self, model, sequences, device, camera=self.config.reference_camera)
+        sq = {c: [0.0, 0.0, 0, 0.0] for c in self.config.cameras}
+        for seq in sequences:
+            pred = predict(model, self.config, seq, device)
+            for c in pred.cameras:
+                if c not in seq.cameras or seq.cameras[c].ego_poses is None:
+                    continue
+                est = pred.camera_trajectory(c)
+                if est is None or len(est) < 2:
+                    continue
+                lo, hi = pred.camera_run(c)
+                truth = Trajectory(seq.cameras[c].ego_poses.poses[lo:hi + 1])
+                m = consecutive_rpe(truth, est)
+                zero = consecutive_rpe(truth, Trajectory(np.broadcast_to(np.eye(4), truth.poses.shape)))
+                sq[c][0] += m["rpe_trans_rmse"] ** 2 * m["pairs"]
+                sq[c][1] += m["rpe_rot_rmse"] ** 2 * m["pairs"]
+                sq[c][2] += m["pairs"]
+                sq[c][3] += zero["rpe_trans_rmse"] ** 2 * m["pairs"]
+        per_cam = {c: tuple(float(np.sqrt(v / n)) for v in (t, r, z)) for c, (t, r, n, z) in sq.items() if n}
+        if not per_cam:
+            return {}
+        return {"rpe_trans_rmse": float(np.mean([v[0] for v in per_cam.values()])),
+                "rpe_rot_rmse": float(np.mean([v[1] for v in per_cam.values()])),
+                "zero_motion_trans_rmse": float(np.mean([v[2] for v in per_cam.values()])),
+                **{f"rpe_trans_rmse_{c}": v[0] for c, v in per_cam.items()},
+                "pairs": int(sum(v[2] for v in sq.values())), "sequences": len(sequences)}
 
 
 def prepare_config(config: McFusionConfig, train_sequences) -> McFusionConfig:
     """Fill the image statistics (reference camera's training frames) and the label
-    standardisation (all training labels of the reference camera) when the config leaves them None."""
+    standardisation (every camera's own-pair training labels) when the config leaves them None."""
     changes = {}
     if config.image_mean is None or config.image_std is None:
         mean, std = image_statistics(train_sequences, config.image_size, config.reference_camera)
         changes.update(image_mean=config.image_mean or mean, image_std=config.image_std or std)
     if config.target_mean is None or config.target_std is None:
-        labels = np.concatenate([relative_pose_labels(s.camera(config.reference_camera).ego_poses.poses)
-                                 for s in train_sequences])
+        labels = np.concatenate([relative_pose_labels(s.cameras[c].ego_poses.poses)
+                                 for s in train_sequences for c in config.cameras
+                                 if c in s.cameras and s.cameras[c].ego_poses is not None and len(s.cameras[c]) > 1])
         if len(labels) < 2:
             raise ConfigError("MC-Fusion prepare_config: fewer than 2 training labels")
         std = np.maximum(labels.std(axis=0), 1e-6)  # floor: a dimension that never moves

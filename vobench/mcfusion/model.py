@@ -1,12 +1,18 @@
 """MC-Fusion network: per-camera arms (encoder + BiLSTM over a sliding window + MDN) and the
 uncertainty-based fusion module.
 
-Shapes: ``B`` batch, ``T`` time steps (frame pairs ``(t-1, t)``), ``C`` cameras, ``M`` mixture
-components, ``D = 6`` pose dimensions ``(x, y, z, roll, pitch, yaw)`` of the vehicle's relative
-motion ``T_vehicle(t-1) <- vehicle(t)`` (m, rad; ``R = Rz Ry Rx``). Images enter as ``(B, T, C,
-6, H, W)`` float tensors: the two RGB frames of a pair stacked on channels, already normalised
-the way the encoder expects. ``available`` ``(B, T, C)`` bool says which camera has both frames
-of a pair; unavailable pairs are never fed to the encoder.
+Shapes: ``B`` batch, ``C`` cameras, ``M`` mixture components, ``D = 6`` pose dimensions ``(x, y,
+z, roll, pitch, yaw)`` of the vehicle's relative motion ``T_vehicle(t-1) <- vehicle(t)`` (m, rad;
+``R = Rz Ry Rx``). Two clocks (:mod:`vobench.clocks`):
+
+* the arms run on each camera's **own clock**: ``P`` own pairs per camera, tensors ``(B, P, C,
+  ...)`` where column ``c`` is camera ``c``'s own consecutive frame pairs (so index ``p`` of two
+  cameras is *not* the same instant). Images enter as ``(B, P, C, 6, H, W)`` float tensors (the
+  two RGB frames of a pair stacked on channels, normalised the way the encoder expects);
+  ``available`` ``(B, P, C)`` bool says which own pairs exist; missing pairs never reach the encoder;
+* the fusion module runs on the **reference clock**: ``T`` reference steps, every camera's
+  mixture re-expressed over each reference interval (:meth:`McFusionNet.align_to_reference`),
+  ``(B, T, C, ...)``, with the per-camera timing feature ``share`` ``(B, T, C)``.
 
 Missing-camera behaviour (defined and tested):
 
@@ -14,9 +20,10 @@ Missing-camera behaviour (defined and tested):
   at most ``window`` long: a gap restarts the BiLSTM from a zero state exactly like the start of
   a sequence ("state zero at t = 1"). A missing pair has no mixture (outputs are zeroed and
   flagged unavailable).
-* Fusion: each camera's ``(alpha, mu, sigma)`` are zeroed when missing and an availability flag
-  (1 / 0) per camera is appended to the MLP input; stage-2 training drops cameras at random
-  (``camera_dropout``) so the module learns to rely on the remaining ones.
+* Fusion: each camera's ``(alpha, mu, sigma)`` re-expressed over the reference step are zeroed
+  when missing (the camera has no own pairs covering the step) and an availability flag (1 / 0)
+  and the interpolation share per camera are appended to the MLP input; stage-2 training drops
+  cameras at random (``camera_dropout``) so the module learns to rely on the remaining ones.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import numpy as np
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 
@@ -151,8 +159,10 @@ class CameraArm(nn.Module):
 class FusionModule(nn.Module):
     """Fuse all cameras' mixtures: MLP (ReLU, dropout) -> LSTM -> MLP -> standardised 6-DoF pose.
 
-    Input per camera and step: ``alpha (M), mu (M D), sigma or log sigma (M D)``, zeroed when the
-    camera is missing, and its availability flag; all cameras concatenated in config order.
+    Input per camera and reference step: ``alpha (M), mu (M D), sigma or log sigma (M D)`` over
+    the reference interval, zeroed when the camera is missing, its availability flag and its
+    interpolation share (:attr:`vobench.clocks.ReferenceAlignment.share`, 0 when missing); all
+    cameras concatenated in config order.
     """
 
     def __init__(self, config: McFusionConfig):
@@ -160,7 +170,7 @@ class FusionModule(nn.Module):
         m, d, c = config.num_components, POSE_DIM, len(config.cameras)
         self.num_cameras = c
         self.log_sigma = config.fusion_sigma_input == "log_sigma"
-        self.in_features = c * (m * (1 + 2 * d) + 1)
+        self.in_features = c * (m * (1 + 2 * d) + 2)
         layers, width = [], self.in_features
         for _ in range(max(1, config.fusion_layers)):
             layers += [nn.Linear(width, config.fusion_hidden), nn.ReLU(), nn.Dropout(config.fusion_dropout)]
@@ -171,19 +181,21 @@ class FusionModule(nn.Module):
                                      nn.Linear(config.fusion_hidden, d))
         xavier_init(self)
 
-    def inputs(self, params: MixtureParams, available: torch.Tensor) -> torch.Tensor:
-        """Fusion MLP input ``(B, T, in_features)`` from mixtures ``(B, T, C, M, D)``, available ``(B, T, C)``."""
+    def inputs(self, params: MixtureParams, available: torch.Tensor, share: torch.Tensor) -> torch.Tensor:
+        """Fusion MLP input ``(B, T, in_features)`` from mixtures ``(B, T, C, M, D)``, available
+        and share ``(B, T, C)``."""
         # clamp: a missing camera's sigma is 0 (masked below; keeps log's gradient finite)
         sigma = params.sigma.clamp_min(1e-12).log() if self.log_sigma else params.sigma
         per_cam = torch.cat([params.alpha, params.mu.flatten(-2), sigma.flatten(-2)], dim=-1)
         avail = available.to(per_cam.dtype).unsqueeze(-1)
         # where() rather than multiply: a missing camera's parameters may be anything (even NaN)
         per_cam = torch.where(avail > 0, per_cam, torch.zeros_like(per_cam))
-        return torch.cat([per_cam, avail], dim=-1).flatten(-2)
+        share = torch.where(avail > 0, share.to(per_cam.dtype).unsqueeze(-1), torch.zeros_like(avail))
+        return torch.cat([per_cam, avail, share], dim=-1).flatten(-2)
 
-    def forward(self, params: MixtureParams, available: torch.Tensor, state=None):
+    def forward(self, params: MixtureParams, available: torch.Tensor, share: torch.Tensor, state=None):
         """Returns ``(z (B, T, D) standardised fused pose, rnn_state)``; pass the state back to stream."""
-        q, state = self.rnn(self.mlp_in(self.inputs(params, available)), state)
+        q, state = self.rnn(self.mlp_in(self.inputs(params, available, share)), state)
         return self.mlp_out(q), state
 
 
@@ -202,10 +214,11 @@ def fusion_loss(pred: torch.Tensor, target: torch.Tensor, lambda_rot: float, mas
 class McFusionOutput:
     """Network outputs for ``(B, T)`` steps (standardised units unless stated)."""
 
-    mixtures: MixtureParams            # (B, T, C, M, D), zeros where missing
+    mixtures: MixtureParams            # (B, T, C, M, D) over the reference steps, zeros where missing
     available: torch.Tensor            # (B, T, C) bool
     fused: torch.Tensor                # (B, T, D) physical units (m, rad)
     state: tuple | None = None         # fusion LSTM state after the last step
+    share: torch.Tensor | None = None  # (B, T, C) interpolation share of each camera (vobench.clocks)
 
 
 class McFusionNet(nn.Module):
@@ -271,17 +284,21 @@ class McFusionNet(nn.Module):
     def arm_losses(self, pairs, available, targets) -> list:
         """Each camera's mean NLL (standardised targets) of stage 1, a list of C scalars.
 
-        ``targets`` ``(B, T, D)`` physical relative vehicle poses. The cameras' losses are
-        independent (with a shared encoder only the conv weights receive several of them).
+        ``targets`` ``(B, P, C, D)``: each camera's own-pair vehicle motion (physical units).
+        The cameras' losses are independent (with a shared encoder only the conv weights receive
+        several of them).
         """
         from vobench.mcfusion.mdn import mdn_nll
 
         mix = self.arm_mixtures(pairs, available)
+        if targets.shape[:3] != available.shape:
+            raise ConfigError(f"McFusionNet.arm_losses: targets {tuple(targets.shape)} must be (B, P, C, 6) "
+                              f"like available {tuple(available.shape)}")
         u = self.scaler.standardise(targets).to(mix.mu.dtype)
         # missing entries carry sigma = 0: give them a harmless 1 (they are masked out anyway)
         sigma = torch.where(available[..., None, None], mix.sigma, torch.ones_like(mix.sigma))
-        return [mdn_nll(MixtureParams(mix.log_alpha[:, :, c], mix.mu[:, :, c], sigma[:, :, c]), u, available[:, :, c])
-                for c in range(len(self.arms))]
+        return [mdn_nll(MixtureParams(mix.log_alpha[:, :, c], mix.mu[:, :, c], sigma[:, :, c]), u[:, :, c],
+                        available[:, :, c]) for c in range(len(self.arms))]
 
     def arm_loss(self, pairs, available, targets) -> torch.Tensor:
         """Stage-1 loss: the sum over cameras of :meth:`arm_losses`."""
@@ -298,55 +315,94 @@ class McFusionNet(nn.Module):
             self.arms.eval()
         return self
 
+    # ----------------------------------------------------------------- clocks
+    def align_to_reference(self, mixtures: MixtureParams, available: torch.Tensor, camera_times, reference_times):
+        """Own-clock mixtures re-expressed over the reference steps (:mod:`vobench.clocks`).
+
+        Args:
+            mixtures: standardised ``(B, P, C, M, D)`` over each camera's own pairs.
+            available: ``(B, P, C)`` bool own pairs.
+            camera_times: ``(B, C, P + 1)`` own frame times (s, NaN padding).
+            reference_times: ``(B, T + 1)`` reference frame times (s, same origin).
+
+        Returns:
+            ``(mixtures (B, T, C, M, D) standardised, zeros where missing; available (B, T, C);
+            share (B, T, C))``. Computed in float64 without gradient (stage 2 trains the fusion
+            on frozen arms).
+        """
+        from vobench.clocks import align_mixture, reference_alignment
+
+        device, dtype = mixtures.mu.device, mixtures.mu.dtype
+        with torch.no_grad():
+            phys = self.scaler.mixture_to_physical(mixtures.map(lambda x: x.detach().double()))
+            la, mu, sigma = (x.cpu().numpy().swapaxes(1, 2) for x in (phys.log_alpha, phys.mu, phys.sigma))  # (B,C,P,..)
+            cam_t = np.asarray(torch.as_tensor(camera_times).double().cpu())
+            ref_t = np.asarray(torch.as_tensor(reference_times).double().cpu())
+            own_avail = available.cpu().numpy().swapaxes(1, 2)                                         # (B, C, P)
+            alignment = reference_alignment(ref_t[:, None, :], cam_t, own_avail)
+            la_r, mu_r, sigma_r = align_mixture(la, mu, sigma, alignment)                              # (B, C, T, ..)
+            covered = torch.from_numpy(alignment.covered.swapaxes(1, 2).copy()).to(device)
+            share = torch.from_numpy(alignment.share.swapaxes(1, 2).copy()).to(device=device, dtype=dtype)
+            mean, std = self.scaler.mean, self.scaler.std
+            mu_std = (torch.from_numpy(mu_r.swapaxes(1, 2).copy()).to(device) - mean) / std
+            sigma_std = torch.from_numpy(sigma_r.swapaxes(1, 2).copy()).to(device) / std
+            la_t = torch.from_numpy(la_r.swapaxes(1, 2).copy()).to(device)
+            aligned = MixtureParams(la_t.to(dtype), mu_std.to(dtype), sigma_std.to(dtype))
+        return zero_missing(aligned, covered), covered, share
+
     # ----------------------------------------------------------------- stage 2: fusion
-    def fuse(self, mixtures: MixtureParams, available: torch.Tensor, state=None):
-        """Fused pose ``(B, T, D)`` in physical units and the fusion LSTM state."""
-        z, state = self.fusion(mixtures, available, state)
+    def fuse(self, mixtures: MixtureParams, available: torch.Tensor, share: torch.Tensor, state=None):
+        """Fused pose ``(B, T, D)`` in physical units and the fusion LSTM state, from reference-clock
+        mixtures ``(B, T, C, M, D)``, available and share ``(B, T, C)``."""
+        z, state = self.fusion(mixtures, available, share, state)
         return self.scaler.destandardise(z), state
 
-    def fuse_windowed(self, mixtures: MixtureParams, available: torch.Tensor, steps: int):
+    def fuse_windowed(self, mixtures: MixtureParams, available: torch.Tensor, share: torch.Tensor, steps: int):
         """Fused pose ``(1, T, D)``, step ``t`` from the fusion LSTM run from a zero state over
         the ``steps`` steps ending at ``t`` (the first ``steps`` steps from the first window): the
         clips it was trained on, instead of one state carried over the whole sequence."""
         t = available.shape[1]
         if t <= steps:
-            return self.fuse(mixtures, available)[0]
+            return self.fuse(mixtures, available, share)[0]
 
         def windows(x):  # (1, T, ...) -> (T - steps + 1, steps, ...)
             return x[0].unfold(0, steps, 1).movedim(-1, 1)
 
-        out, _ = self.fuse(mixtures.map(windows), windows(available))
+        out, _ = self.fuse(mixtures.map(windows), windows(available), windows(share))
         return torch.cat([out[:1, :-1], out[None, :, -1]], dim=1)
 
-    def forward(self, pairs, available, state=None, targets=None, mode: str = "outputs"):
+    def forward(self, pairs, available, state=None, targets=None, mode: str = "outputs", camera_times=None,
+                reference_times=None):
         """``mode="outputs"``: :class:`McFusionOutput`; ``"arm_losses"``: ``(C,)`` stage-1 NLLs;
         ``"fusion_loss"``: the stage-2 scalar. The losses go through ``forward`` so a
-        DistributedDataParallel wrapper synchronises their gradients."""
+        DistributedDataParallel wrapper synchronises their gradients. ``pairs``/``available`` are
+        own-clock (``(B, P, C, ...)``); the fusion needs ``camera_times`` and ``reference_times``
+        (see :meth:`align_to_reference`)."""
         if mode == "arm_losses":
             return torch.stack(self.arm_losses(pairs, available, targets))
         if mode == "fusion_loss":
-            return self.fusion_loss(pairs, available, targets)
+            return self.fusion_loss(pairs, available, targets, camera_times, reference_times)
         if mode != "outputs":
             raise ConfigError(f"McFusionNet.forward: unknown mode {mode!r}")
-        mix = self.arm_mixtures(pairs, available)
-        fused, state = self.fuse(mix, available, state)
-        return McFusionOutput(mix, available, fused, state)
+        mix, ref_avail, share = self.align_to_reference(self.arm_mixtures(pairs, available), available, camera_times,
+                                                        reference_times)
+        fused, state = self.fuse(mix, ref_avail, share, state)
+        return McFusionOutput(mix, ref_avail, fused, state, share)
 
-    def fusion_loss(self, pairs, available, targets, generator: torch.Generator | None = None):
-        """Stage-2 loss (paper's weighted MSE); arms frozen unless ``config.finetune_arms``.
+    def fusion_loss(self, pairs, available, targets, camera_times, reference_times,
+                    generator: torch.Generator | None = None):
+        """Stage-2 loss (paper's weighted MSE) on the reference steps; arms frozen.
 
-        Random camera dropout (``config.camera_dropout``) while training.
+        ``pairs``/``available`` own-clock, ``targets`` ``(B, T, D)`` the reference steps' motion.
+        Random camera dropout (``config.camera_dropout``) on the reference steps while training.
         """
-        if self.training and self.config.camera_dropout > 0:
-            keep = torch.rand(available.shape, generator=generator, device=available.device) >= self.config.camera_dropout
-            available = available & keep
-        if self.config.finetune_arms:
+        with torch.no_grad():
             mix = self.arm_mixtures(pairs, available)
-        else:
-            with torch.no_grad():
-                mix = self.arm_mixtures(pairs, available)
-            mix = mix.map(torch.Tensor.detach)
-        fused, _ = self.fuse(mix, available)
+        mix, ref_avail, share = self.align_to_reference(mix, available, camera_times, reference_times)
+        if self.training and self.config.camera_dropout > 0:
+            keep = torch.rand(ref_avail.shape, generator=generator, device=ref_avail.device) >= self.config.camera_dropout
+            ref_avail = ref_avail & keep
+        fused, _ = self.fuse(mix, ref_avail, share)
         return fusion_loss(fused, targets.to(fused.dtype), self.config.lambda_rot)
 
     def fusion_parameters(self):
@@ -408,7 +464,11 @@ def _fold_batchnorm(encoder: nn.Module) -> nn.Module:
 class McFusionStream:
     """Causal frame-by-frame inference (batch 1): what a vehicle runs, and what the benchmark times.
 
-    Keeps each camera's last ``lstm_window`` encoder features (reset at a missing pair, matching
+    Two calls, one per clock (:mod:`vobench.clocks`): :meth:`step` takes every camera's next *own*
+    pair (own step ``p`` of each camera; a camera without a new pair passes ``available = False``)
+    and returns the arms' mixtures; :meth:`fuse_step` takes one reference step's mixtures as
+    re-expressed by :meth:`McFusionNet.align_to_reference` and returns the fused pose. Keeps each
+    camera's last ``lstm_window`` encoder features (reset at a missing pair, matching
     the offline :meth:`McFusionNet.arm_mixtures`) and the fusion LSTM state, or, with
     ``fusion_inference = "window"``, the last ``window - 1`` steps' mixtures the fusion reruns over. Build it after the
     weights are loaded and with the net in ``eval()``: the per-camera BiLSTM (one layer) and MDN
@@ -505,8 +565,9 @@ class McFusionStream:
         return torch.stack(r)
 
     @torch.no_grad()
-    def step(self, pairs: torch.Tensor, available: torch.Tensor) -> McFusionOutput:
-        """One time step: ``pairs`` ``(C, 6, H, W)``, ``available`` ``(C,)`` bool -> outputs with B = T = 1."""
+    def step(self, pairs: torch.Tensor, available: torch.Tensor) -> MixtureParams:
+        """One own-clock step of every arm: ``pairs`` ``(C, 6, H, W)``, ``available`` ``(C,)`` bool ->
+        standardised mixtures ``(1, 1, C, M, D)`` (zeros where missing)."""
         net = self.net
         avail = available.bool()
         feats = self._features(pairs, avail)
@@ -518,16 +579,21 @@ class McFusionStream:
             r = self._represent_loop(feats, avail)
             mixes = [arm.head(r[c]) for c, arm in enumerate(net.arms)]
             mix = MixtureParams.join(mixes, torch.stack)
-        mix = mix.map(lambda x: x[None, None])
-        avail_bt = avail[None, None]
-        mix = zero_missing(mix, avail_bt)
+        return zero_missing(mix.map(lambda x: x[None, None]), avail[None, None])
+
+    @torch.no_grad()
+    def fuse_step(self, mixtures: MixtureParams, available: torch.Tensor, share: torch.Tensor) -> McFusionOutput:
+        """One reference step of the fusion: mixtures ``(1, 1, C, M, D)``, available and share
+        ``(1, 1, C)`` (from :meth:`McFusionNet.align_to_reference`) -> outputs with B = T = 1."""
+        net = self.net
         if net.config.fusion_inference == "window":
             # the fusion LSTM from a zero state over the last window - 1 steps (causal, so equal to
             # McFusionNet.fuse_windowed on the whole sequence)
-            self.history.append((mix, avail_bt))
+            self.history.append((mixtures, available, share))
             del self.history[:-(net.config.window - 1)]
-            clip = MixtureParams.join((m for m, _ in self.history), torch.cat, dim=1)
-            fused, _ = net.fuse(clip, torch.cat([a for _, a in self.history], dim=1))
-            return McFusionOutput(mix, avail_bt, fused[:, -1:], None)
-        fused, self.state = net.fuse(mix, avail_bt, self.state)
-        return McFusionOutput(mix, avail_bt, fused, self.state)
+            clip = MixtureParams.join((m for m, _, _ in self.history), torch.cat, dim=1)
+            fused, _ = net.fuse(clip, torch.cat([a for _, a, _ in self.history], dim=1),
+                                torch.cat([s for _, _, s in self.history], dim=1))
+            return McFusionOutput(mixtures, available, fused[:, -1:], None, share)
+        fused, self.state = net.fuse(mixtures, available, share, self.state)
+        return McFusionOutput(mixtures, available, fused, self.state, share)
