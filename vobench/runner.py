@@ -12,10 +12,24 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
                                               (written last: its presence marks the sequence finished)
 
-Each sequence runs in its own worker process (a fresh interpreter), so a crash (even a segfault) of one sequence
-is recorded as ``failed`` and cannot kill the run. Sequences whose ``status.json`` says
-``complete`` or ``NR`` *and* records the same config and checkpoint hashes are skipped on a rerun
-unless ``rerun=True``; ``failed`` ones, and results of another config or checkpoint, are redone.
+    OUT/<method>/.lock                        held (flock, owner's pid) while a run writes the folder
+    OUT/<method>/.staging/<sequence>/         an attempt being written (swapped in when finished)
+    OUT/<method>/.superseded/<sequence>/      results of an older vobench moved out of the way
+
+Each sequence runs in its own worker process (a fresh interpreter that gets its job on stdin and
+dies with its parent), so a crash (even a segfault) of one sequence is recorded as ``failed`` and
+cannot kill the run. Before the method sees a sequence, its records and frames get the checks of
+``vobench data check``: corrupt input makes it ``failed`` with the file named.
+
+Results are keyed (:data:`KEY_FIELDS`: data identity, method, camera, config and checkpoint
+hashes, in every ``status.json`` and ``run.json``). A ``complete`` / ``NR`` result of this run's
+key is skipped unless ``rerun=True``; ``failed`` ones are redone; a finished result of another key
+makes the run refuse before any worker starts (ConfigError naming the difference) unless
+``rerun=True``. One run writes a folder at a time (:class:`OutputLock`). An attempt is written
+under ``.staging/`` and swapped in only when finished; a failed attempt never replaces a finished
+result (it is kept and listed in ``run.json``'s ``kept``). ``run.json`` lists the sequences the
+folder must hold (``sequences``, with their ``conditions``): the tables refuse a folder where one is
+missing, unfinished or of another key (:func:`vobench.tables.load_results`).
 """
 
 from __future__ import annotations
