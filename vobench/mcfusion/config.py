@@ -23,7 +23,10 @@ class McFusionConfig(TrainConfig):
 
     The trainer fields come from :class:`vobench.learning.config.TrainConfig` (``epochs`` is stage
     1, ``epochs_fusion`` stage 2; ``window`` is the *training clip* in frames, ``window - 1`` pairs;
-    ``lr``, ``lr_patience``, ``lr_factor`` are Adam + ReduceLROnPlateau, paper 1e-3, 8, 0.7).
+    ``lr``, ``lr_patience``, ``lr_factor`` are Adam + ReduceLROnPlateau, paper 1e-3, 8, 0.7; the
+    ``default`` keeps the rate constant). Checkpoints: stage 1 keeps the epoch with the lowest mean
+    over cameras of their own-clock validation RPE, stage 2 the epoch with the lowest validation
+    RPE of the fused pose.
 
     Attributes:
         cameras: channels fused, in input order (a sequence lacking one gets it as always missing).
@@ -82,8 +85,8 @@ class McFusionConfig(TrainConfig):
     window: int = 9
     stride: int = 4
     lr: float = 3e-4
-    lr_factor: float = 1.0  # constant rate: patience 8 cannot act in 6 + 10 epochs; the paper preset sets 0.7
-    epochs: int = 6
+    lr_factor: float = 1.0  # constant rate: patience 8 cannot act in 10 + 10 epochs; the paper preset sets 0.7
+    epochs: int = 10
     grad_clip: float = 5.0
     cameras: tuple = NUSCENES_CAMERAS
     reference_camera: str = "CAM_FRONT"
