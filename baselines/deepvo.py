@@ -117,8 +117,11 @@ PRESETS: dict[str, DeepVOConfig] = {
     # and learning rate for fine-tuning a pretrained encoder: DeepVO-pytorch's 0.2 per conv layer,
     # 0.5 after conv6 and 0.5 in the LSTM, at Adam 1e-3, kept the validation error at the level of
     # predicting the mean motion on the default data (with or without pretraining).
+    # Constant learning rate (lr_factor 1.0): ReduceLROnPlateau with the paper's patience of 8 can
+    # hardly act in 15 epochs (it never did in the committed run: 3e-4 throughout), and no shorter
+    # patience was measured; the paper preset keeps the schedule over its 250 epochs.
     "default": DeepVOConfig(name="default", lr=3e-4, stride=2, epochs=15, conv_dropout=(0.0,) * 8 + (0.2,),
-                            lstm_dropout=0.2, zero_head=True),
+                            lstm_dropout=0.2, zero_head=True, lr_factor=1.0),
     # DeepVO-pytorch's settings (184x608, full encoder, LSTM 2x1000, Adagrad 5e-4, batch 8, 7 frames).
     "paper": DeepVOConfig(name="paper", image_size=(184, 608), encoder_width=1.0, lstm_hidden=1000,
                           lstm_layers=2, optimizer="adagrad", lr=5e-4, batch_size=8, window=7, stride=6,

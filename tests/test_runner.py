@@ -80,7 +80,7 @@ def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
     from evo.tools import file_interface
 
     out = tmp_path / "results"
-    summary = run_method(noisy_method, dataset, out, split=None, progress=False)
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False, drop_static=False)
     assert summary.counts == {"complete": 2, "NR": 1}
     run = json.loads((out / "noisy" / "run.json").read_text())
     assert run["versions"]["numpy"] and "commit" in run["git"] and run["config"]["sigma"] == 0.05
@@ -114,7 +114,7 @@ def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
 
 def test_failures_are_isolated(dataset, noisy_method, tmp_path):
     out = tmp_path / "results"
-    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2,
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2, drop_static=False,
                          config={"crash_on": "scene-0061", "raise_on": "scene-0103"})
     assert summary.counts == {"failed": 2, "NR": 1}
     crashed = read_status(out / "noisy" / "scene-0061")
@@ -123,7 +123,7 @@ def test_failures_are_isolated(dataset, noisy_method, tmp_path):
     assert "deliberate failure" in raised["reason"]
     assert "Traceback" in (out / "noisy" / "scene-0103" / "error.log").read_text()
     # failed sequences are retried on a rerun (and fail again here); finished ones are skipped
-    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2,
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False, workers=2, drop_static=False,
                          config={"crash_on": "scene-0061", "raise_on": "scene-0103"})
     assert summary.skipped == 1 and summary.counts == {"failed": 2, "NR": 1}
 
@@ -136,7 +136,8 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
         from vobench.methods import REGISTRY, MethodSpec
         from vobench.runner import run_method
         REGISTRY["noisy"] = MethodSpec("noisy", "vobench_test_noisy", "NoisyConfig")
-        run_method("noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False)
+        run_method("noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False,
+                   drop_static=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
     deadline = time.time() + 60
@@ -147,9 +148,10 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
     finished = [p.parent.name for p in out_killed.glob("noisy/*/status.json")]
     assert 1 <= len(finished) < 3
     assert not list(out_killed.rglob("*.tmp"))  # atomic writes: no half-written result left behind
-    resumed = run_method(noisy_method, dataset, out_killed, split=None, progress=False, config={"delay": 1.5})
+    resumed = run_method(noisy_method, dataset, out_killed, split=None, progress=False, config={"delay": 1.5},
+                         drop_static=False)
     assert resumed.skipped == len(finished)
-    run_method(noisy_method, dataset, out_clean, split=None, progress=False)
+    run_method(noisy_method, dataset, out_clean, split=None, progress=False, drop_static=False)
     a = tables.format_table(tables.summarise(out_killed), "csv")
     b = tables.format_table(tables.summarise(out_clean), "csv")
     assert a == b
@@ -157,7 +159,7 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
 
 def test_cli_run_and_errors(dataset, tmp_path, capsys):
     out = tmp_path / "r"
-    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--split", "all",
+    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--split", "all", "--keep-static",
                  "--out", str(out), "--no-progress"]) == 0
     assert "3 complete" in capsys.readouterr().out
     assert read_status(out / "zero-motion" / "scene-0103")["status"] == "complete"
@@ -175,15 +177,16 @@ def test_cli_run_and_errors(dataset, tmp_path, capsys):
 
 def test_results_of_another_config_are_redone(dataset, noisy_method, tmp_path):
     out = tmp_path / "results"
-    run_method(noisy_method, dataset, out, split=None, progress=False)
+    run_method(noisy_method, dataset, out, split=None, progress=False, drop_static=False)
     before = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
-    again = run_method(noisy_method, dataset, out, split=None, progress=False)
+    again = run_method(noisy_method, dataset, out, split=None, progress=False, drop_static=False)
     assert again.skipped == 3
     # results of another config are never skipped as finished: refused, then redone under rerun
     with pytest.raises(ConfigError, match="another key .*config"):
-        run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2})
+        run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2}, drop_static=False)
     assert json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"] == before
-    changed = run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2}, rerun=True)
+    changed = run_method(noisy_method, dataset, out, split=None, progress=False, config={"sigma": 0.2}, rerun=True,
+                         drop_static=False)
     assert changed.skipped == 0
     after = json.loads((out / "noisy" / "scene-0061" / "metrics.json").read_text())["rpe"]["rmse"]
     assert after > before
@@ -219,3 +222,16 @@ def test_reference_methods(dataset, tmp_path):
     zero = json.loads((out / "zero-motion" / "scene-0061" / "metrics.json").read_text())
     steps = np.linalg.norm(np.diff(gt.positions, axis=0), axis=1)
     assert zero["rpe"]["rmse"] == pytest.approx(np.sqrt(np.mean(steps**2)), rel=1e-9)
+
+
+def test_static_sequences_are_dropped_by_default_and_recorded(dataset, noisy_method, tmp_path, capsys):
+    out = tmp_path / "results"
+    summary = run_method(noisy_method, dataset, out, split=None, progress=False)
+    assert summary.counts == {"complete": 2}  # scene-0553 (the parked car, < 1 m) is not run
+    run = json.loads((out / "noisy" / "run.json").read_text())
+    assert run["static_dropped"] == ["scene-0553"] and run["min_path_length"] == 10.0
+    assert "scene-0553" not in run["sequences"] and not (out / "noisy" / "scene-0553").exists()
+    assert main(["run", "--method", "zero-motion", "--data", str(dataset), "--split", "all", "--out", str(out),
+                 "--only", "scene-0553", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1 static, path < 10 m, dropped" in err

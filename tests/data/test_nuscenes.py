@@ -124,8 +124,9 @@ def test_custom_split_file_takes_precedence(tmp_path):
 def test_drop_static_scenes(mini_ns):
     root, _ = mini_ns
     ds = open_dataset(root)
-    lengths = {s.name: s.groundtruth.path_length() for s in ds.sequences()}
+    lengths = {s.name: s.groundtruth.path_length() for s in ds.sequences(drop_static=False)}
     assert lengths["scene-0553"] < 1.0 and lengths["scene-0061"] > 10.0 and lengths["scene-0103"] > 10.0
+    assert [s.name for s in ds.sequences()] == ["scene-0061", "scene-0103"]  # the protocol is the default
     assert [s.name for s in ds.sequences(drop_static=True)] == ["scene-0061", "scene-0103"]
     assert [s.name for s in ds.sequences(drop_static=True, min_path_length=12.5)] == ["scene-0103"]
 

@@ -70,3 +70,49 @@ def test_dataset_merged_splits_must_be_disjoint(tmp_path):
     build_mini_nuscenes(tmp_path, version="v1.0-synth", splits={"train": ["scene-0061", "scene-0103"]})
     with pytest.raises(DataError, match=r"vobench_splits.json: 1 scene\(s\).*scene-0103 \(train/val\)"):
         open_dataset(tmp_path)
+
+
+def _hand_made_dataset():
+    """An in-memory dataset: a parked car (8 m of jitter at most), a drive, a sequence without ground truth."""
+    import numpy as np
+
+    from vobench.data.base import CameraStream, Dataset, Sequence
+    from vobench.trajectory import Trajectory
+
+    def seq(name, step_m, gt=True, split="test"):
+        t = np.arange(50) * 0.1
+        poses = np.tile(np.eye(4), (50, 1, 1))
+        poses[:, 0, 3] = np.cumsum(np.full(50, step_m))  # straight line, step_m per frame
+        poses[:, 1, 3] = 0.05 * np.sin(np.arange(50))  # lateral jitter (a parked car's GPS noise)
+        stream = CameraStream("CAM_FRONT", t, tuple(f"{name}/{k}.jpg" for k in range(50)), np.eye(3), (10, 10),
+                              np.eye(4), Trajectory(poses, t) if gt else None)
+        return Sequence(name, "nuscenes", {"CAM_FRONT": stream}, "CAM_FRONT", split=split)
+
+    seqs = {"parked": seq("parked", 0.0), "creeping": seq("creeping", 0.1), "driving": seq("driving", 1.0),
+            "no-gt": seq("no-gt", 0.0, gt=False)}
+
+    class HandMade(Dataset):
+        kind = "nuscenes"
+
+        def sequence_names(self, split=None):
+            return list(seqs)
+
+        def sequence(self, name):
+            return seqs[name]
+
+    return HandMade(), seqs
+
+
+def test_static_rule_on_hand_made_sequences():
+    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH, drop_static, is_static
+
+    ds, seqs = _hand_made_dataset()
+    lengths = {n: s.groundtruth.path_length() for n, s in seqs.items() if s.groundtruth is not None}
+    assert lengths["parked"] < 5.0 < lengths["creeping"] < DEFAULT_MIN_PATH_LENGTH < lengths["driving"]
+    assert is_static(seqs["parked"]) and is_static(seqs["creeping"]) and not is_static(seqs["driving"])
+    # the protocol is the default of Dataset.sequences; no ground truth: nothing to decide from, kept
+    assert [s.name for s in ds.sequences("test")] == ["driving", "no-gt"]
+    assert [s.name for s in ds.sequences("test", drop_static=False)] == list(seqs)
+    assert [s.name for s in ds.sequences("test", min_path_length=lengths["creeping"] - 0.01)] == [
+        "creeping", "driving", "no-gt"]
+    assert drop_static(ds, list(seqs)) == (["driving", "no-gt"], ["parked", "creeping"])

@@ -75,3 +75,24 @@ def test_bad_settings_and_empty_data_fail_clearly(sequence_factory):
     seq = sequence_factory("one", frames=1)
     with pytest.raises(DataError, match="no camera stream with two frames"):
         FlowPairs([seq], FlowPretrainConfig(image_size=(48, 144)), None, None)
+
+
+def test_pretraining_refuses_test_split_sequences(tmp_path, tiny_sequences):
+    from dataclasses import replace
+
+    on_test = replace(tiny_sequences[1], split="test")
+    config = FlowPretrainConfig(image_size=(32, 96), encoder_width=0.125, epochs=1, stride=8)
+    for train, val, role in (([tiny_sequences[0], on_test], [], "training"), ([tiny_sequences[0]], [on_test], "validation")):
+        with pytest.raises(ConfigError, match=f"{role} sequence\\(s\\) {on_test.name} belong to the test split"):
+            pretrain_encoder(train, val, tmp_path / "enc", config, progress=False)
+        assert not (tmp_path / "enc").exists()
+
+
+def test_pretrain_cli_refuses_the_test_split(tmp_path, capsys):
+    from vobench.cli import main
+
+    for option in ("--train-split", "--val-split"):
+        assert main(["pretrain", "--data", str(tmp_path), option, "test", "--out", str(tmp_path / "enc")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and f"{option} test: the encoder is pretrained on train/val only" in err
+    assert not (tmp_path / "enc").exists()

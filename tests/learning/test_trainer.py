@@ -128,3 +128,39 @@ def test_freed_memory_is_handed_back_on_glibc():
 
     # glibc keeps freed heap pages; MC-Fusion's stage 2 grew to 17-24 GB without the trim
     assert release_freed_memory() is sys.platform.startswith("linux")
+
+
+def test_every_preset_schedule_acts_within_its_epochs_or_is_off():
+    from vobench.mcfusion.config import McFusionConfig
+
+    presets = {**{f"deepvo {k}": v for k, v in deepvo.PRESETS.items()},
+               **{f"mcfusion {k}": v for k, v in McFusionConfig.presets().items()}}
+    for name, config in presets.items():
+        assert config.schedule_off or config.schedule_can_act, name
+        if isinstance(config, McFusionConfig) and not config.schedule_off:  # stage 2 runs epochs_fusion epochs
+            assert config.lr_patience < config.epochs_fusion, name
+    # the CPU defaults train at a constant rate; the paper presets keep ReduceLROnPlateau (8, 0.7)
+    assert deepvo.PRESETS["default"].schedule_off and McFusionConfig().schedule_off
+    assert deepvo.PRESETS["paper"].lr_factor == McFusionConfig.paper().lr_factor == 0.7
+    with pytest.raises(ConfigError, match="lr_factor must be in"):
+        deepvo.DeepVOConfig(lr_factor=1.5)
+
+
+def test_schedule_off_keeps_the_rate_and_an_active_one_lowers_it(tiny_sequences, tiny_config, tmp_path):
+    off = train("deepvo", tiny_sequences[:1], [], tmp_path / "off", config=tiny_config(epochs=2, lr_factor=1.0),
+                progress=False)
+    assert [h["lr"] for h in off.history] == [1e-3, 1e-3]
+    assert load_checkpoint(tmp_path / "off" / "last.pt", "deepvo")["scheduler"] is None
+    # a learning rate so high that the loss cannot improve on epoch 1: patience 0 halves it at once
+    on = train("deepvo", tiny_sequences[:1], [], tmp_path / "on",
+               config=tiny_config(epochs=3, lr=1e3, lr_factor=0.5, lr_patience=0, grad_clip=0.0), progress=False)
+    losses = [h["train_loss"] for h in on.history]
+    rates = [h["lr"] for h in on.history]
+    expected, lr, best = [], 1e3, float("inf")
+    for loss in losses:  # ReduceLROnPlateau(patience=0): every epoch that does not improve halves the rate
+        if loss < best * (1 - 1e-4):
+            best = loss
+        else:
+            lr *= 0.5
+        expected.append(lr)
+    assert rates == pytest.approx(expected) and rates[-1] < rates[0]  # it did act within the 3 epochs

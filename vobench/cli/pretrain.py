@@ -27,10 +27,13 @@ def run(args) -> int:
     from vobench.cli.train import _overrides
     from vobench.configs import config_from_dict
     from vobench.data import open_dataset
-    from vobench.errors import DataError
+    from vobench.errors import ConfigError, DataError
     from vobench.learning.flow_pretrain import FlowPretrainConfig, pretrain_encoder
 
     config = config_from_dict(FlowPretrainConfig, _overrides(args), "--set")
+    for option, split in (("--train-split", args.train_split), ("--val-split", args.val_split)):
+        if split == "test":
+            raise ConfigError(f"{option} test: the encoder is pretrained on train/val only (the test split is for the tables)")
     dataset = open_dataset(args.data)
     train = list(dataset.sequences(args.train_split))
     if not train:

@@ -22,6 +22,9 @@ def add_parser(p):
                    help="redo sequences that already finished (complete or NR), and replace results made with another "
                         "data/camera/config/checkpoint (refused otherwise); a failed redo keeps the earlier result")
     p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="run only these sequences")
+    p.add_argument("--keep-static", action="store_true",
+                   help="also run static sequences (ground-truth path < 10 m), which the paper's protocol drops "
+                        "(default: dropped, listed in run.json)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -32,6 +35,7 @@ def run(args) -> int:
         args.method, args.data or default_data_dir(), args.out or default_results_dir(),
         split=None if args.split == "all" else args.split, config=args.config, checkpoint=args.checkpoint,
         camera=args.camera, workers=args.workers, rerun=args.rerun, only=args.only, progress=not args.no_progress,
+        drop_static=not args.keep_static,
     )
     print(summary.line())
     for line in summary.failure_lines():

@@ -4,7 +4,8 @@ A :class:`Sequence` is one scene (nuScenes) or one odometry sequence (KITTI). It
 :class:`CameraStream` per camera. Each stream carries its own frame timestamps, image paths,
 intrinsics, the fixed extrinsic ``T_vehicle_camera`` and the ego (vehicle) pose at each of its
 frames, so streams need not be index-aligned (nuScenes cameras have different frame counts);
-:func:`synchronise` provides the nearest-timestamp alignment used for multi-camera inputs.
+:func:`synchronise` provides a nearest-timestamp alignment of the cameras (a utility: MC-Fusion runs
+each camera on its own clock, :mod:`vobench.clocks`).
 
 Frames: ``world <- vehicle`` for ego poses (nuScenes ``ego_pose``; for KITTI the vehicle frame
 *is* camera 0), ``vehicle <- camera`` for extrinsics (nuScenes ``calibrated_sensor``). All
@@ -21,6 +22,7 @@ from threading import Lock
 import numpy as np
 
 from vobench import geometry
+from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
 from vobench.errors import DataError
 from vobench.trajectory import Trajectory
 
@@ -307,12 +309,14 @@ class Dataset:
         hashed into a run's data identity, so results of changed data are never taken as current."""
         return []
 
-    def sequences(self, split: str | None = None, drop_static: bool = False, min_path_length: float = 10.0):
+    def sequences(self, split: str | None = None, drop_static: bool = True,
+                  min_path_length: float = DEFAULT_MIN_PATH_LENGTH):
         """Iterate over the :class:`Sequence` objects of ``split``.
 
-        ``drop_static`` applies the paper's protocol ("static scenes removed"): a sequence whose
-        ground-truth ego path (default camera frames) is shorter than ``min_path_length`` metres is
-        skipped (see :func:`vobench.data.splits.is_static`); sequences without ground truth are kept.
+        ``drop_static`` (default on) applies the paper's protocol ("static scenes removed"): a
+        sequence whose ground-truth ego path (default camera frames) is shorter than
+        ``min_path_length`` metres is skipped (see :func:`vobench.data.splits.is_static`);
+        sequences without ground truth are kept. ``drop_static=False`` yields every sequence.
         """
         from vobench.data.splits import is_static
 

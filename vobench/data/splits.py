@@ -28,6 +28,7 @@ __all__ = [
     "read_split_file",
     "check_disjoint",
     "is_static",
+    "drop_static",
     "DEFAULT_MIN_PATH_LENGTH",
 ]
 
@@ -114,6 +115,19 @@ def is_static(sequence, min_path_length: float = DEFAULT_MIN_PATH_LENGTH) -> boo
     if gt is None:
         return False
     return gt.path_length() < float(min_path_length)
+
+
+def drop_static(dataset, names, min_path_length: float = DEFAULT_MIN_PATH_LENGTH) -> tuple:
+    """The paper's static-scene rule on a list of sequence names of ``dataset``.
+
+    Returns:
+        ``(kept, dropped)``: the names of the moving sequences and of the static ones
+        (:func:`is_static`), each in the order given.
+    """
+    kept, dropped = [], []
+    for name in names:
+        (dropped if is_static(dataset.sequence(name), min_path_length) else kept).append(name)
+    return kept, dropped
 
 
 #: Official nuScenes split name -> tuple of scene names.

@@ -35,7 +35,10 @@ class TrainConfig:
         betas: Adam betas.
         weight_decay: L2 penalty of the optimiser.
         grad_clip: max global gradient norm (0 disables clipping).
-        lr_patience, lr_factor, lr_min: ReduceLROnPlateau on the validation metric.
+        lr_patience, lr_factor, lr_min: ReduceLROnPlateau on the validation metric: the rate is
+            multiplied by ``lr_factor`` after ``lr_patience + 1`` epochs without improvement, so it
+            can act only when ``lr_patience < epochs`` (:attr:`schedule_can_act`).
+            ``lr_factor = 1.0`` switches the schedule off (constant learning rate).
         window: frames per training window (window - 1 frame pairs / labels).
         stride: frames between the starts of consecutive training windows.
         frame_skips: training windows are also drawn over every ``s``-th frame for each ``s``
@@ -95,3 +98,16 @@ class TrainConfig:
             raise ConfigError(f"{type(self).__name__}.image_size must be (H, W) >= 8 px, got {self.image_size}")
         if self.lr <= 0:
             raise ConfigError(f"{type(self).__name__}.lr must be > 0, got {self.lr}")
+        if not 0.0 < self.lr_factor <= 1.0 or self.lr_patience < 0:
+            raise ConfigError(f"{type(self).__name__}: lr_factor must be in (0, 1] (1: no schedule) and "
+                              f"lr_patience >= 0, got {self.lr_factor}, {self.lr_patience}")
+
+    @property
+    def schedule_off(self) -> bool:
+        """True when the learning rate is constant (``lr_factor == 1``)."""
+        return self.lr_factor >= 1.0
+
+    @property
+    def schedule_can_act(self) -> bool:
+        """True when the schedule is on and can lower the rate within ``epochs``."""
+        return not self.schedule_off and self.lr_patience < self.epochs

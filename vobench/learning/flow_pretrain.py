@@ -207,9 +207,19 @@ def pretrain_encoder(train_sequences, val_sequences, out_dir, config: FlowPretra
 
     With ``resume`` an ``encoder.json`` of the same config makes it return at once (its record).
     Returns the record (``encoder``: path of the weights, ``history``: per-epoch EPEs).
+
+    Raises:
+        ConfigError: a training or validation sequence belongs to the test split (its frames
+            would shape the encoder every learned method starts from); nothing is written.
     """
     from tqdm import tqdm
 
+    train_sequences, val_sequences = list(train_sequences), list(val_sequences)
+    for role, seqs in (("training", train_sequences), ("validation", val_sequences)):
+        on_test = [s.name for s in seqs if getattr(s, "split", None) == "test"]
+        if on_test:
+            raise ConfigError(f"flow pretraining: {role} sequence(s) {', '.join(on_test)} belong to the test "
+                              "split; the encoder is pretrained on train/val only")
     config = config or FlowPretrainConfig()
     out_dir = Path(out_dir)
     record_path, weights_path = out_dir / "encoder.json", out_dir / "encoder.pt"
@@ -217,7 +227,6 @@ def pretrain_encoder(train_sequences, val_sequences, out_dir, config: FlowPretra
         done = json.loads(record_path.read_text())
         if done.get("config") == config_to_dict(config):
             return done
-    train_sequences, val_sequences = list(train_sequences), list(val_sequences)
     if not train_sequences:
         raise DataError("flow pretraining: no training sequence")
     torch.manual_seed(config.seed)

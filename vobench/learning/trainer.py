@@ -236,8 +236,13 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
             model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
             learned.model = model
         optimizer = make_optimizer(config, model.parameters())
+        # lr_factor 1.0: constant learning rate (no scheduler); see TrainConfig.schedule_can_act
         scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-            optimizer, mode="min", factor=config.lr_factor, patience=config.lr_patience, min_lr=config.lr_min)
+            optimizer, mode="min", factor=config.lr_factor, patience=config.lr_patience,
+            min_lr=config.lr_min) if config.lr_factor < 1.0 else None
+        if scheduler is not None and not config.schedule_can_act and ctx.is_main:
+            log(f"warning: lr_patience {config.lr_patience} >= epochs {config.epochs}: the learning-rate "
+                "schedule can never act in this run")
         dataset = learned.train_dataset(train_sequences)
         val_sequences = list(val_sequences)
         if config.val_max_sequences:
@@ -251,7 +256,7 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
             model.load_state_dict(ckpt["model"])
             if ckpt.get("optimizer") is not None:
                 optimizer.load_state_dict(ckpt["optimizer"])
-            if ckpt.get("scheduler") is not None:
+            if ckpt.get("scheduler") is not None and scheduler is not None:
                 scheduler.load_state_dict(ckpt["scheduler"])
             start_epoch, step_in_epoch = int(ckpt["epoch"]), int(ckpt["step_in_epoch"])
             global_step = int(ckpt["global_step"])
@@ -288,7 +293,7 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
         def payload(epoch, step):
             states = _gather_rng(ctx)
             return {"method": method, "config_json": config_to_json(config), "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+                    "optimizer": optimizer.state_dict(), "scheduler": None if scheduler is None else scheduler.state_dict(),
                     "epoch": epoch, "step_in_epoch": step, "global_step": global_step,
                     "best_metric": best_metric, "best_epoch": best_epoch, "history": history,
                     "epoch_sums": dict(sums), "rng": states, "world_size": ctx.world_size}
@@ -357,7 +362,8 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
             val = validate(learned, model, val_sequences, ctx.device, config.camera) if (ctx.is_main and val_sequences) else {}
             metric = val.get("rpe_trans_rmse", train_loss) if ctx.is_main else None
             metric = ddp_util.broadcast_float(metric, ctx)
-            scheduler.step(metric)
+            if scheduler is not None:
+                scheduler.step(metric)
             improved = best_metric is None or metric < best_metric
             if improved:
                 best_metric, best_epoch = float(metric), epoch + 1
