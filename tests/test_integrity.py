@@ -294,9 +294,9 @@ def test_table_refuses_missing_and_prints_with_allow_incomplete(ds, tmp_path, ca
     rc, text, err = cli(["table", "--results", str(out), "--allow-incomplete"], capsys)
     assert rc == 0 and "zero-motion/scene-0103" in err
     night = [line for line in text.splitlines() if line.startswith("| zero-motion")][0]
-    assert "(1 NR)" in night  # counted in its cell ("all"), not averaged
+    assert "1 NR" in night  # counted in its cell ("all"), not averaged
     rc, _, err = cli(["table", "--results", str(out), "--split", "night", "--allow-incomplete"], capsys)
-    assert rc == 0 or "no results" in err
+    assert rc == 2 and err.count("\n") == 1 and "no night sequences" in err  # the fixture's are day and rain
 
 
 def test_table_rejects_wrong_shaped_json_in_one_line(ds, tmp_path, capsys):
@@ -488,3 +488,21 @@ def test_results_outside_the_run_legacy_moved_aside_other_key_refused(ds, tmp_pa
     assert rc == 0 and "1 complete; 0 already finished" in text
     assert (method_dir / ".superseded" / "scene-0103.1" / "status.json").is_file()
     assert not (method_dir / "scene-0103").exists()
+
+
+def test_failed_redo_of_another_keys_result_moves_it_aside(ds, tmp_path, flaky, capsys):
+    out = tmp_path / "r"
+    run_method(flaky, ds, out, split=None, only=MOVING, progress=False)
+    method_dir = out / "flaky"
+    before = snapshot(method_dir / "scene-0061")
+    config = tmp_path / "c.json"
+    config.write_text(json.dumps({"raise_on": "scene-0061"}))
+    rc, _, err = cli(["run", "--method", "flaky", "--data", str(ds), "--split", "all", "--only", *MOVING,
+                      "--out", str(out), "--no-progress", "--rerun", "--config", str(config)], capsys)
+    assert rc == 1 and "deliberate failure" in err and "moved to" in err
+    # never deleted: the earlier result of the other config is kept aside, and the folder holds
+    # exactly what run.json describes (a failure of this config), so the table counts it as NR
+    assert snapshot(method_dir / ".superseded" / "scene-0061") == before
+    assert read_status(method_dir / "scene-0061")["status"] == "failed"
+    rc, text, _ = cli(["table", "--results", str(out)], capsys)
+    assert rc == 0 and "1 NR" in text

@@ -88,6 +88,8 @@ class RunSummary:
     kept: list = field(default_factory=list)
     #: folders where results outside this run, of an older vobench or another key, were moved
     superseded: list = field(default_factory=list)
+    #: sequence -> where its earlier finished result of another key went when this attempt failed
+    moved_aside: dict = field(default_factory=dict)
 
     def line(self) -> str:
         parts = ", ".join(f"{v} {k}" for k, v in sorted(self.counts.items()))
@@ -101,8 +103,14 @@ class RunSummary:
     def failure_lines(self) -> list:
         """One line per failed sequence: its reason, and whether an earlier result was kept."""
         kept = {n for n, _ in self.kept}
-        return [f"{name}: failed: {reason}" + ("; the earlier finished result was kept" if name in kept else "")
-                for name, reason in self.failures]
+        def note(name):
+            if name in kept:
+                return "; the earlier finished result was kept"
+            if name in self.moved_aside:
+                return f"; the earlier result (of another key) was moved to {self.moved_aside[name]}"
+            return ""
+
+        return [f"{name}: failed: {reason}{note(name)}" for name, reason in self.failures]
 
 
 def resolve_config(spec: MethodSpec, config=None):
@@ -512,8 +520,7 @@ def _check_up_front(spec: MethodSpec, dataset, camera, checkpoint, workers) -> N
 
 def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
                camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
-               progress: bool = True, replace_other_keys: bool = False, drop_static: bool = True,
-               min_path_length: float | None = None) -> RunSummary:
+               progress: bool = True, replace_other_keys: bool = False) -> RunSummary:
     """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
 
     Args:
@@ -530,9 +537,6 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         replace_other_keys: redo (instead of refusing) results of this run's sequences that were
             made with another key, still skipping the current ones (for a pipeline that owns its
             results folder, e.g. the benchmark after retraining).
-        drop_static: apply the paper's static-scene rule (default): sequences whose ground-truth
-            path is shorter than ``min_path_length`` m (None: 10 m) are not run and are listed in
-            ``run.json`` (``static_dropped``); see :func:`vobench.data.splits.drop_static`.
 
     Guarantees (see the module docstring): a finished result is skipped only when its key (data
     identity, method, camera, config, checkpoint) is this run's; a result of another key makes
@@ -564,25 +568,19 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         if outside and split is not None:
             raise DataError(f"{data}: {', '.join(outside)} not in split {split!r} (use --split all)")
         names = [n for n in names if n in set(only)]
-    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
-
-    min_path_length = DEFAULT_MIN_PATH_LENGTH if min_path_length is None else float(min_path_length)
-    names, static = _drop_static(dataset, names, min_path_length) if drop_static else (names, [])
     if not names:
-        raise DataError(f"{data}: no sequences in split {split!r}"
-                        + (f" ({len(static)} static, path < {min_path_length:g} m, dropped)" if static else ""))
+        raise DataError(f"{data}: no sequences in split {split!r}")
     method_dir = Path(out_dir) / method
     lock = OutputLock(method_dir).acquire()
     try:
         return _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers,
-                           rerun, progress, tqdm, replace_other_keys,
-                           static_dropped=(static, min_path_length if drop_static else None))
+                           rerun, progress, tqdm, replace_other_keys)
     finally:
         lock.release()
 
 
 def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
-                progress, tqdm, replace_other_keys=False, static_dropped=((), None)) -> RunSummary:
+                progress, tqdm, replace_other_keys=False) -> RunSummary:
     method = spec.name
     recover_folder(method_dir)
     seed = getattr(cfg, "seed", None)
@@ -657,7 +655,6 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
             dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
             checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=key["checkpoint_sha256"],
             sequences=expected, conditions=conditions, key=key, data_identity=identity, kept=kept,
-            static_dropped=list(static_dropped[0]), min_path_length=static_dropped[1],
         ))
 
     write_run_json()
@@ -676,12 +673,18 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
         """Swap the attempt in (or keep the earlier finished result when the attempt failed)."""
         attempt, final = staging / name, method_dir / name
         earlier = read_status(final)
-        if st["status"] == "failed" and earlier is not None and earlier.get("status") in FINISHED:
+        earlier_finished = earlier is not None and earlier.get("status") in FINISHED
+        if st["status"] == "failed" and earlier_finished and key_difference(earlier.get("key"), key) is None:
+            # a finished result of this very key stays: the folder still holds what run.json says
             _rmtree(attempt)
-            kept[name] = {"reason": st.get("reason"), "kept_status": earlier.get("status"),
-                          "kept_key_current": key_difference(earlier.get("key"), key) is None}
+            kept[name] = {"reason": st.get("reason"), "kept_status": earlier.get("status")}
             summary.kept.append((name, st.get("reason")))
             write_run_json()
+        elif st["status"] == "failed" and earlier_finished:
+            # a finished result of another key (or of an older vobench) is not this run's: it is
+            # moved aside, never deleted, and the failure takes its place
+            summary.moved_aside[name] = _set_aside(method_dir, name)
+            _swap_in(attempt, final)
         else:
             _swap_in(attempt, final)
             if kept.pop(name, None) is not None:
@@ -744,21 +747,6 @@ def _set_aside(method_dir: Path, name: str) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     os.rename(method_dir / name, target)
     return target
-
-
-def _drop_static(dataset, names, min_path_length) -> tuple:
-    """:func:`vobench.data.splits.drop_static`, except that a sequence that cannot be read is kept:
-    the run then records it as ``failed`` with the reason instead of stopping before any worker."""
-    from vobench.data.splits import is_static
-
-    kept, dropped = [], []
-    for name in names:
-        try:
-            static = is_static(dataset.sequence(name), min_path_length)
-        except VobenchError:
-            static = False
-        (dropped if static else kept).append(name)
-    return kept, dropped
 
 
 def _read_run_json(method_dir) -> dict | None:

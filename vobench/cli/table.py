@@ -15,7 +15,11 @@ def add_parser(p):
                    help="rpe: translation RPE, delta 1 frame (m); ape: translation APE (m); kitti: t_rel / r_rel")
     p.add_argument("--aggregate", default="sequence", choices=["sequence", "pooled"],
                    help="sequence: per-sequence statistics averaged (paper); pooled: over all frame pairs")
+    p.add_argument("--part", default="trans", choices=["trans", "rot"],
+                   help="trans: translation; rot: rotation RPE in deg per frame (evo's angle_deg; --metric rpe only)")
     p.add_argument("--format", default="md", choices=["md", "latex", "csv"], help="output format")
+    p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap confidence intervals")
+    p.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples of the confidence intervals")
     p.add_argument("--allow-incomplete", action="store_true",
                    help="print the table although sequences expected by a run.json are unfinished, missing or of "
                         "another key (refused by default); each counts as NR in its cells and is listed on stderr")
@@ -26,13 +30,16 @@ def run(args) -> int:
 
     root = args.results or default_results_dir()
     results = tables.load_results(root, allow_incomplete=args.allow_incomplete)
-    summary = tables.summarise(results, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate)
-    if args.by == "camera" and summary.empty:
+    summary = tables.summarise(results, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate,
+                               part=args.part, seed=args.seed, resamples=args.resamples)
+    if summary.empty:
         from vobench.errors import DataError
 
         found = ", ".join(sorted(results["method"].unique())) if not results.empty else "none"
-        raise DataError(f"{root}: no per-camera results for --by camera (methods here: {found}); only multi-camera "
-                        f"methods (mcfusion) store each camera's estimate")
+        if args.by == "camera":
+            raise DataError(f"{root}: no per-camera results for --by camera (methods here: {found}); only "
+                            f"multi-camera methods (mcfusion) store each camera's estimate")
+        raise DataError(f"{root}: no {args.split} sequences in these results (methods here: {found})")
     if not results.empty and (results["status"] == "incomplete").any():
         import sys
 
@@ -40,5 +47,6 @@ def run(args) -> int:
         print(f"vobench table: {len(todo)} incomplete sequence(s), counted as NR in their cells: "
               + ", ".join(f"{m}/{n}" for m, n in zip(todo["method"], todo["sequence"])), file=sys.stderr)
     print(tables.format_table(summary, fmt=args.format, metric=args.metric,
-                              alignments=tables.alignments_of(root), aggregate=args.aggregate), end="")
+                              alignments=tables.alignments_of(root), aggregate=args.aggregate, part=args.part,
+                              static_dropped=tables.static_dropped_of(root)), end="")
     return 0
