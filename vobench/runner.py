@@ -520,7 +520,8 @@ def _check_up_front(spec: MethodSpec, dataset, camera, checkpoint, workers) -> N
 
 def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
                camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
-               progress: bool = True, replace_other_keys: bool = False) -> RunSummary:
+               progress: bool = True, replace_other_keys: bool = False, drop_static: bool = True,
+               min_path_length: float | None = None) -> RunSummary:
     """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
 
     Args:
@@ -537,6 +538,9 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         replace_other_keys: redo (instead of refusing) results of this run's sequences that were
             made with another key, still skipping the current ones (for a pipeline that owns its
             results folder, e.g. the benchmark after retraining).
+        drop_static: apply the paper's static-scene rule (default): sequences whose ground-truth
+            path is shorter than ``min_path_length`` m (None: 10 m) are not run and are listed in
+            ``run.json`` (``static_dropped``); see :func:`vobench.data.splits.drop_static`.
 
     Guarantees (see the module docstring): a finished result is skipped only when its key (data
     identity, method, camera, config, checkpoint) is this run's; a result of another key makes
@@ -568,19 +572,25 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         if outside and split is not None:
             raise DataError(f"{data}: {', '.join(outside)} not in split {split!r} (use --split all)")
         names = [n for n in names if n in set(only)]
+    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
+
+    min_path_length = DEFAULT_MIN_PATH_LENGTH if min_path_length is None else float(min_path_length)
+    names, static = _drop_static(dataset, names, min_path_length) if drop_static else (names, [])
     if not names:
-        raise DataError(f"{data}: no sequences in split {split!r}")
+        raise DataError(f"{data}: no sequences in split {split!r}"
+                        + (f" ({len(static)} static, path < {min_path_length:g} m, dropped)" if static else ""))
     method_dir = Path(out_dir) / method
     lock = OutputLock(method_dir).acquire()
     try:
         return _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers,
-                           rerun, progress, tqdm, replace_other_keys)
+                           rerun, progress, tqdm, replace_other_keys,
+                           static_dropped=(static, min_path_length if drop_static else None))
     finally:
         lock.release()
 
 
 def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
-                progress, tqdm, replace_other_keys=False) -> RunSummary:
+                progress, tqdm, replace_other_keys=False, static_dropped=((), None)) -> RunSummary:
     method = spec.name
     recover_folder(method_dir)
     seed = getattr(cfg, "seed", None)
@@ -655,6 +665,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
             dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
             checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=key["checkpoint_sha256"],
             sequences=expected, conditions=conditions, key=key, data_identity=identity, kept=kept,
+            static_dropped=list(static_dropped[0]), min_path_length=static_dropped[1],
         ))
 
     write_run_json()
@@ -732,6 +743,21 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
         recover_folder(method_dir)
     summary.seconds = time.perf_counter() - start
     return summary
+
+
+def _drop_static(dataset, names, min_path_length) -> tuple:
+    """:func:`vobench.data.splits.drop_static`, except that a sequence that cannot be read is kept:
+    the run then records it as ``failed`` with the reason instead of stopping before any worker."""
+    from vobench.data.splits import is_static
+
+    kept, dropped = [], []
+    for name in names:
+        try:
+            static = is_static(dataset.sequence(name), min_path_length)
+        except VobenchError:
+            static = False
+        (dropped if static else kept).append(name)
+    return kept, dropped
 
 
 SUPERSEDED = ".superseded"
