@@ -65,9 +65,17 @@ def tiny_benchmark(tmp_path_factory):
     """A whole `vobench benchmark` on a tiny synthetic set (every method, trained for one epoch).
 
     Returns the :class:`vobench.benchmark.BenchmarkConfig` it ran with (``.data``, ``.results``,
-    ``.runs``) and its stage record. Shared by the pipeline and notebook tests.
+    ``.runs``) and its stage record. Shared by the pipeline and notebook tests. The dataset reader
+    is instrumented while it runs: every sequence opened and every image decoded, with the stage
+    that did it (``pretrain``, ``fit``, ``run``, ``other``), goes to ``<root>/reads.json``.
     """
+    import json
+
+    from vobench import benchmark as bench
+    from vobench import runner
     from vobench.benchmark import BenchmarkConfig, run_benchmark
+    from vobench.data import base as data_base
+    from vobench.data.nuscenes import NuScenes
 
     root = tmp_path_factory.mktemp("tiny_benchmark")
     small = {"image_size": [32, 96], "epochs": 1}
@@ -76,5 +84,33 @@ def tiny_benchmark(tmp_path_factory):
         synth={"scenes": 6, "frames": 18, "size": (32, 96), "seed": 1},
         train_overrides={"deepvo": small, "mcfusion": {**small, "epochs_fusion": 1}},
         pretrain={"image_size": [32, 96], "epochs": 1, "stride": 4}, workers=2)
-    record = run_benchmark(config, progress=False, log=lambda *_: None)
+    reads, current = [], ["other"]
+
+    def in_stage(name, fn):
+        def wrapped(*args, **kwargs):
+            current[0] = name
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                current[0] = "other"
+        return wrapped
+
+    real_sequence, real_load = NuScenes.sequence, data_base.load_image
+
+    def sequence(self, name, *args, **kwargs):
+        reads.append((current[0], "sequence", name))
+        return real_sequence(self, name, *args, **kwargs)
+
+    def load_image(path, *args, **kwargs):
+        reads.append((current[0], "image", str(path)))
+        return real_load(path, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(NuScenes, "sequence", sequence)
+        mp.setattr(data_base, "load_image", load_image)
+        mp.setattr(bench, "_pretrain", in_stage("pretrain", bench._pretrain))
+        mp.setattr(bench, "_fit", in_stage("fit", bench._fit))
+        mp.setattr(runner, "run_method", in_stage("run", runner.run_method))
+        record = run_benchmark(config, progress=False, log=lambda *_: None)
+    (root / "reads.json").write_text(json.dumps(reads))
     return config, record

@@ -15,10 +15,15 @@ from vobench.data import open_dataset
 
 def test_every_method_ran_on_the_test_split(tiny_benchmark):
     config, record = tiny_benchmark
-    test_names = set(open_dataset(config.data).sequence_names("test"))
+    dataset = open_dataset(config.data)
+    static = {s.name for s in dataset.sequences("test", drop_static=False) if s.groundtruth.path_length() < 10.0}
+    assert static, "the tiny set has a static test sequence (a start from standstill): the rule is exercised"
+    assert record["stages"]["data"]["static_dropped"]["test"] == sorted(static)
+    test_names = set(dataset.sequence_names("test")) - static
     for method in ("zero-motion", "orb", "deepvo", "mcfusion", "ekf"):
         run = json.loads((config.results / method / "run.json").read_text())
-        assert set(run["sequences"]) == test_names
+        assert set(run["sequences"]) == test_names and run["static_dropped"] == sorted(static)
+        assert not any((config.results / method / name).exists() for name in static)
         statuses = {json.loads((config.results / method / n / "status.json").read_text())["status"] for n in test_names}
         assert statuses <= {"complete", "NR"}, (method, statuses)
     summary = tables.summarise(config.results)
@@ -102,3 +107,68 @@ def test_mcfusion_outputs_saved_with_the_run(tiny_benchmark):
     assert pred.mean.shape[1:] == (6, 6) and pred.cov.shape[1:] == (6, 6, 6)
     ok = pred.available
     assert np.isfinite(pred.mean[ok]).all() and np.isnan(pred.mean[~ok]).all()
+
+
+def test_pretrain_and_fit_stages_never_open_a_test_sequence(tiny_benchmark):
+    """The reader was instrumented during the benchmark (see the fixture): every sequence opened
+    and every image decoded, with the stage that did it."""
+    config, _ = tiny_benchmark
+    reads = json.loads((config.results.parent / "reads.json").read_text())
+    dataset = open_dataset(config.data)
+    split_of = {s.name: s.split for s in dataset.sequences(drop_static=False)}
+    scene_of_image = {path: s.name for s in dataset.sequences(drop_static=False)
+                      for stream in s.cameras.values() for path in map(str, stream.image_paths)}
+    touched = {}
+    for stage, kind, what in reads:
+        name = what if kind == "sequence" else scene_of_image.get(what, "?")
+        touched.setdefault(stage, {}).setdefault(kind, set()).add(name)
+    for stage in ("pretrain", "fit"):
+        opened = touched[stage]["sequence"] | touched[stage]["image"]
+        assert opened and "?" not in opened, stage
+        assert {split_of[n] for n in opened} <= {"train", "val"}, (stage, sorted(opened))
+        assert touched[stage]["image"], f"{stage} decoded no image: the instrument saw nothing"
+    # the instrument does see test sequences where they are meant to be read (the scored split)
+    assert "test" in {split_of[n] for n in touched["run"]["sequence"]}
+    # the static training sequence is dropped from training as well
+    static_train = set(json.loads((config.results / "benchmark.json").read_text())
+                       ["stages"]["data"]["static_dropped"]["train"])
+    assert static_train and not static_train & (touched["fit"]["image"] | touched["pretrain"]["image"])
+
+
+def test_rotation_table_equals_evo_angle_deg_rpe_on_the_saved_files(tiny_benchmark):
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    config, _ = tiny_benchmark
+    summary = tables.summarise(config.results, part="rot")
+    checked = 0
+    for method in ("orb", "deepvo", "zero-motion", "constant-velocity"):
+        evo_rmse = []
+        for seq_dir in sorted((config.results / method).iterdir()):
+            if not (seq_dir / "metrics.json").is_file():
+                continue
+            stored = json.loads((seq_dir / "metrics.json").read_text())
+            ref = file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum"))
+            est = file_interface.read_tum_trajectory_file(str(seq_dir / "estimate.tum"))
+            ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
+            if stored["alignment"] == "sim3":
+                est.align(ref, correct_scale=True)
+            rpe = metrics.RPE(metrics.PoseRelation.rotation_angle_deg, 1.0, metrics.Unit.frames)
+            rpe.process_data((ref, est))
+            evo_rmse.append(rpe.get_statistic(metrics.StatisticsType.rmse))
+            assert stored["rpe_rot"]["rmse"] == pytest.approx(evo_rmse[-1], rel=1e-9, abs=1e-12)
+            assert stored["rpe_rot"]["max"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.max),
+                                                             rel=1e-9, abs=1e-12)
+        if evo_rmse:
+            cell = summary.query(f"method == '{method}' and condition == 'all'").iloc[0]
+            assert cell.rmse == pytest.approx(np.mean(evo_rmse), rel=1e-12) and cell.n_sequences == len(evo_rmse)
+            checked += len(evo_rmse)
+    assert checked >= 4
+    md = tables.format_table(summary, "md", part="rot")
+    assert "RPE rotation (deg per frame" in md and "angle_deg" in md
+    for name in ("table2_rpe_rot.md", "table2_rpe_rot.csv", "table2_rpe_rot.tex", "compare_rpe.md",
+                 "compare_rpe_rot.md", "conditions_rpe.md"):
+        assert (config.results / "tables" / name).is_file(), name
+    tables_dir = config.results / "tables"
+    assert (tables_dir / "table1_cameras.md").is_file() == (tables_dir / "table1_cameras_rot.md").is_file()
+    assert (config.results / "plots" / "rpe_rot_by_condition.png").is_file()

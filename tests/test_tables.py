@@ -98,10 +98,11 @@ def test_csv_header_and_roundtrip(results, capsys):
     root, _ = results
     assert main(["table", "--results", str(root), "--format", "csv"]) == 0
     out = capsys.readouterr().out
-    assert out.splitlines()[0] == "method,condition,camera,n_sequences,n_nr,rmse,max,mean,std"
+    assert out.splitlines()[0] == "method,condition,camera,n_sequences,n_nr,rmse,max,mean,std,ci_low,ci_high"
     back = pd.read_csv(io.StringIO(out))
     ref = tables.summarise(root)
     assert np.allclose(back.rmse.to_numpy(), ref.rmse.to_numpy(), rtol=1e-5, equal_nan=True)
+    assert np.allclose(back.ci_low.to_numpy(), ref.ci_low.to_numpy(), rtol=1e-5, equal_nan=True)
 
 
 def test_latex_and_kitti_formats(results):
@@ -116,3 +117,51 @@ def test_bad_options(results, capsys):
         tables.summarise(root, metric="nope")
     assert main(["table", "--results", str(root / "missing")]) == 2
     assert "results folder not found" in capsys.readouterr().err
+
+
+def test_every_cell_has_its_bootstrap_interval_and_count(results):
+    from vobench import stats
+
+    root, _ = results
+    rows = tables.load_results(root)
+    summary = tables.summarise(rows, seed=7, resamples=2000)
+    a_all = summary.query("method == 'a' and condition == 'all'").iloc[0]
+    per_seq = rows.query("method == 'a' and camera == '' and status == 'complete'").rpe_rmse.to_numpy()
+    iv = stats.bootstrap_mean(per_seq, seed=7, resamples=2000)
+    assert (a_all.ci_low, a_all.ci_high, a_all.n_sequences) == (iv.low, iv.high, len(per_seq))
+    assert iv.low < a_all.rmse < iv.high
+    assert summary.attrs["ci"] == {"level": 0.95, "resamples": 2000, "seed": 7, "over": "sequences",
+                                   "aggregate": "sequence", "metric": "rpe", "part": "trans"}
+    md = tables.format_table(summary, "md")
+    assert f"{a_all.rmse:.3f} [{iv.low:.3f}, {iv.high:.3f}] / " in md and "(n=4)" in md
+    assert "seed 7" in md and "2,000 resamples" in md and "Max is the mean of the per-sequence maxima" in md
+    # a one-sequence cell has no interval, and says so
+    rain = summary.query("method == 'a' and condition == 'rain'").iloc[0]
+    assert rain.n_sequences == 1 and np.isnan(rain.ci_low) and "[n/a]" in md
+    # pooled: the block bootstrap of the pooled RMSE over whole sequences
+    pooled = tables.summarise(rows, aggregate="pooled", seed=7, resamples=2000)
+    p_all = pooled.query("method == 'a' and condition == 'all'").iloc[0]
+    errs = list(rows.query("method == 'a' and camera == '' and status == 'complete'").rpe_errors)
+    block = stats.block_bootstrap_pooled(errs, seed=7, resamples=2000).rmse
+    assert (p_all.ci_low, p_all.ci_high) == (block.low, block.high)
+    assert "block bootstrap" in tables.format_table(pooled, "md", aggregate="pooled")
+    tex = tables.format_table(summary, "latex")
+    assert f"[{iv.low:.3f}, {iv.high:.3f}]" in tex and "(n=4)" in tex
+
+
+def test_static_sequences_dropped_are_stated_in_the_footnote(results):
+    root, _ = results
+    (root / "a" / "run.json").write_text(json.dumps({"alignment": "none", "static_dropped": ["scene-0099"]}))
+    note = tables.format_table(tables.summarise(root), "md", static_dropped=tables.static_dropped_of(root))
+    assert "ground-truth path < 10 m" in note and "1 dropped (scene-0099)" in note
+    (root / "a" / "run.json").write_text(json.dumps({"alignment": "none", "static_dropped": []}))
+    note = tables.format_table(tables.summarise(root), "md", static_dropped=tables.static_dropped_of(root))
+    assert ": 0 dropped; not recorded for orb." in note  # orb's run.json predates the rule
+
+
+def test_rotation_part_and_its_refusals(results, capsys):
+    root, _ = results
+    assert main(["table", "--results", str(root), "--part", "rot", "--metric", "ape"]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    with pytest.raises(ConfigError, match="unknown part"):
+        tables.summarise(root, part="yaw")

@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from vobench import formats, tables
+from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
 from vobench.methods import REGISTRY
 from vobench.provenance import run_record
 
@@ -40,6 +41,10 @@ class BenchmarkConfig:
         methods: which methods to run.
         workers: parallel processes for rendering and for the runner.
         split: the split methods are scored on.
+        drop_static, min_path_length: the paper's protocol, on by default: sequences whose
+            ground-truth path is shorter than ``min_path_length`` m are dropped from every split
+            (pretraining, training, EKF tuning and the scored split); the dropped names are in
+            ``benchmark.json`` (stage ``data``) and the scored split's count in the table footnotes.
     """
 
     data: Path = Path("data/default")
@@ -51,6 +56,8 @@ class BenchmarkConfig:
     methods: tuple = METHOD_ORDER
     workers: int = 2
     split: str = "test"
+    drop_static: bool = True
+    min_path_length: float = DEFAULT_MIN_PATH_LENGTH
 
 
 #: the full default study (what results/ holds)
@@ -102,6 +109,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
 
     stage("data", render)
     dataset = open_dataset(config.data)
+    record["stages"]["data"]["static_dropped"] = _static_report(dataset, config)
     methods = [m for m in config.methods if m in REGISTRY]
     for m in config.methods:
         if m not in REGISTRY:
@@ -127,7 +135,8 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         info = fitted.get(method, {})
         summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(
             m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
-            workers=config.workers, progress=progress).line()})
+            workers=config.workers, progress=progress, drop_static=config.drop_static,
+            min_path_length=config.min_path_length).line()})
         log(summary["summary"])
     stage("tables", lambda: {"files": [str(p) for p in write_tables(results)]})
     stage("plots", lambda: {"files": len(_plots(results, config.data))})
@@ -137,12 +146,28 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
     return record
 
 
+def _sequences(dataset, split: str, config: BenchmarkConfig) -> list:
+    """The sequences of ``split`` under the benchmark's static-scene rule."""
+    return list(dataset.sequences(split, drop_static=config.drop_static, min_path_length=config.min_path_length))
+
+
+def _static_report(dataset, config: BenchmarkConfig) -> dict:
+    """split -> names of the sequences the static rule drops (empty lists when it is off)."""
+    from vobench.data.splits import drop_static
+
+    splits = dict.fromkeys(("train", "val", config.split))
+    if not config.drop_static:
+        return {s: [] for s in splits}
+    return {s: drop_static(dataset, dataset.sequence_names(s), config.min_path_length)[1] for s in splits}
+
+
 def _pretrain(dataset, config: BenchmarkConfig, progress: bool) -> dict:
     """Flow-pretrain the encoder into ``runs/encoder`` (returns at once when it already finished)."""
     from vobench.configs import config_from_dict
     from vobench.learning.flow_pretrain import FlowPretrainConfig, pretrain_encoder
 
-    record = pretrain_encoder(dataset.sequences("train"), dataset.sequences("val"), Path(config.runs) / "encoder",
+    record = pretrain_encoder(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
+                              Path(config.runs) / "encoder",
                               config_from_dict(FlowPretrainConfig, dict(config.pretrain), "benchmark pretrain"),
                               progress=progress, resume=True)
     last = record["history"][-1] if record["history"] else {}
@@ -157,33 +182,61 @@ def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoi
     overrides = dict(config.train_overrides.get(method) or {})
     if encoder_weights and spec.encoder_weights_field:
         overrides.setdefault(spec.encoder_weights_field, str(encoder_weights))
-    return spec.load_fit()(list(dataset.sequences("train")), list(dataset.sequences("val")), Path(config.runs) / method,
+    return spec.load_fit()(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
+                           Path(config.runs) / method,
                            overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
 
 
 def write_tables(results) -> list:
-    """Table II (per condition: RPE, APE, KITTI) and Table I (per camera) as Markdown and CSV."""
+    """Table II (per condition: RPE translation and rotation, APE, KITTI) and Table I (per camera,
+    translation and rotation) as Markdown and CSV (Table II RPE also LaTeX), every cell with its
+    95 % interval and sequence count; the paired comparisons of every pair of methods and each
+    method's condition effects (``compare_rpe*.md|csv``, ``conditions_rpe*.md``)."""
+    from vobench import comparison
+
     results = Path(results)
     out = results / "tables"
     alignments = tables.alignments_of(results)
+    static = tables.static_dropped_of(results)
+    rows = tables.load_results(results)
     written = []
-    for metric in ("rpe", "ape", "kitti"):
-        summary = tables.summarise(results, metric=metric, by="condition")
-        written.append(formats.atomic_write_text(out / f"table2_{metric}.md", tables.format_table(
-            summary, "md", metric=metric, alignments=alignments)))
-        written.append(formats.atomic_write_text(out / f"table2_{metric}.csv", tables.format_table(summary, "csv")))
-    pooled = tables.summarise(results, metric="rpe", by="condition", aggregate="pooled")
-    written.append(formats.atomic_write_text(out / "table2_rpe_pooled.md", tables.format_table(
-        pooled, "md", alignments=alignments, aggregate="pooled")))
-    cams = tables.summarise(results, metric="rpe", by="camera")
-    if len(cams):
-        written.append(formats.atomic_write_text(out / "table1_cameras.md", tables.format_table(cams, "md")))
-        written.append(formats.atomic_write_text(out / "table1_cameras.csv", tables.format_table(cams, "csv")))
+
+    def write(name, text):
+        written.append(formats.atomic_write_text(out / name, text))
+
+    for metric, part, stem in (("rpe", "trans", "rpe"), ("rpe", "rot", "rpe_rot"), ("ape", "trans", "ape"),
+                               ("kitti", "trans", "kitti")):
+        summary = tables.summarise(rows, metric=metric, by="condition", part=part)
+        write(f"table2_{stem}.md", tables.format_table(summary, "md", metric=metric, alignments=alignments, part=part,
+                                                       static_dropped=static))
+        write(f"table2_{stem}.csv", tables.format_table(summary, "csv"))
+        if metric == "rpe":
+            write(f"table2_{stem}.tex", tables.format_table(summary, "latex", metric=metric, alignments=alignments,
+                                                            part=part, static_dropped=static))
+    pooled = tables.summarise(rows, metric="rpe", by="condition", aggregate="pooled")
+    write("table2_rpe_pooled.md", tables.format_table(pooled, "md", alignments=alignments, aggregate="pooled",
+                                                      static_dropped=static))
+    for part, suffix in (("trans", ""), ("rot", "_rot")):
+        cams = tables.summarise(rows, metric="rpe", by="camera", part=part)
+        if not len(cams):
+            continue
+        write(f"table1_cameras{suffix}.md", tables.format_table(cams, "md", part=part, static_dropped=static))
+        write(f"table1_cameras{suffix}.csv", tables.format_table(cams, "csv"))
         for cond in ("day", "rain", "night"):
-            per = tables.summarise(results, metric="rpe", by="camera", split=cond)
+            per = tables.summarise(rows, metric="rpe", by="camera", split=cond, part=part)
             if len(per):
-                written.append(formats.atomic_write_text(out / f"table1_cameras_{cond}.md",
-                                                         tables.format_table(per, "md")))
+                write(f"table1_cameras_{cond}{suffix}.md", tables.format_table(per, "md", part=part,
+                                                                                static_dropped=static))
+    methods = rows["method"].unique()
+    for part, suffix in (("trans", ""), ("rot", "_rot")):
+        if len(methods) >= 2:
+            pairs = comparison.compare_all(rows, metric="rpe", part=part)
+            write(f"compare_rpe{suffix}.md", comparison.format_comparisons(pairs, "md"))
+            write(f"compare_rpe{suffix}.csv", comparison.format_comparisons(pairs, "csv"))
+        effects = [e for m in tables.summarise(rows, metric="rpe").method.drop_duplicates()
+                   for e in comparison.condition_effects(rows, m, "rpe", part, keys=comparison.pairing_keys(results, m))]
+        if effects:
+            write(f"conditions_rpe{suffix}.md", comparison.format_effects(effects, "md", "rpe", part))
     from vobench.mcfusion.calibration import calibration_frame, summarise_calibration
 
     frame = calibration_frame(results)

@@ -1,5 +1,6 @@
-"""Figures from stored results: trajectories (top view, like the paper's Fig. 3), error over time,
-per-condition box plots. Reads the files :mod:`vobench.runner` writes; draws with matplotlib (Agg).
+"""Figures from stored results: trajectories (top view, like the paper's Fig. 3), error over time
+(translation and rotation panels), per-condition box plots (translation and rotation RPE). Reads
+the files :mod:`vobench.runner` writes; draws with matplotlib (Agg).
 """
 
 from __future__ import annotations
@@ -27,8 +28,9 @@ def _plt():
 
 
 def sequence_results(results_dir, sequence: str) -> dict:
-    """method -> {"status", "estimate" (aligned, as scored), "groundtruth", "rpe_errors", "condition"}
-    for one sequence; methods without a complete result carry only their status."""
+    """method -> {"status", "estimate" (aligned, as scored), "groundtruth", "rpe_errors",
+    "rpe_rot_errors" (deg, when stored), "condition"} for one sequence; methods without a complete
+    result carry only their status."""
     out = {}
     for seq_dir in sorted(Path(results_dir).glob(f"*/{sequence}")):
         status_path = seq_dir / "status.json"
@@ -41,6 +43,8 @@ def sequence_results(results_dir, sequence: str) -> dict:
             entry["groundtruth"] = formats.read_tum(seq_dir / "groundtruth.tum")
             metrics = json.loads((seq_dir / "metrics.json").read_text())
             entry["rpe_errors"] = np.asarray(metrics["rpe"]["errors"])
+            if "rpe_rot" in metrics:
+                entry["rpe_rot_errors"] = np.asarray(metrics["rpe_rot"]["errors"])
         out[seq_dir.parent.name] = entry
     return out
 
@@ -83,40 +87,47 @@ def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None):
 
 
 def plot_error_over_time(results_dir, sequence: str, out_path):
-    """Per-frame translation RPE (delta 1 frame) of every method along the sequence."""
+    """Per-frame RPE (delta 1 frame) of every method along the sequence: translation (m) above,
+    rotation (deg, evo's angle_deg) below when the results store it."""
     plt = _plt()
     res = sequence_results(results_dir, sequence)
-    fig, ax = plt.subplots(figsize=(8, 3.5))
-    for method, entry in res.items():
-        if "rpe_errors" in entry:
-            t = entry["groundtruth"].timestamps
-            ax.plot(t[1:1 + len(entry["rpe_errors"])] - t[0], entry["rpe_errors"], lw=1, label=method)
-    ax.set_xlabel("time (s)")
-    ax.set_ylabel("RPE translation (m)")
-    ax.set_title(f"{sequence}: error over time")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    panels = [("rpe_errors", "RPE translation (m)")]
+    if any("rpe_rot_errors" in e for e in res.values()):
+        panels.append(("rpe_rot_errors", "RPE rotation (deg)"))
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 3.5 * len(panels)), sharex=True, squeeze=False)
+    for ax, (key, label) in zip(axes[:, 0], panels):
+        for method, entry in res.items():
+            if key in entry:
+                t = entry["groundtruth"].timestamps
+                ax.plot(t[1:1 + len(entry[key])] - t[0], entry[key], lw=1, label=method)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0, 0].set_title(f"{sequence}: error over time")
+    axes[-1, 0].set_xlabel("time (s)")
     return _save(fig, out_path)
 
 
-def plot_condition_boxes(results_dir, out_path):
-    """Box plots of per-sequence RPE RMSE per method and condition."""
+def plot_condition_boxes(results_dir, out_path, part: str = "trans"):
+    """Box plots of per-sequence RPE RMSE per method and condition (``part``: ``trans`` in m,
+    ``rot`` in deg)."""
     from vobench.tables import load_results
 
     plt = _plt()
+    column = "rpe_rot_rmse" if part == "rot" else "rpe_rmse"
     df = load_results(results_dir)
     df = df[(df["camera"] == "") & (df["status"] == "complete")]
-    if "rpe_rmse" not in df.columns or df.empty:
+    if column not in df.columns or df.empty:
         raise DataError(f"{results_dir}: no complete results to plot")
     methods = list(df["method"].unique())
     fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(4 * len(CONDITIONS), 4), sharey=True)
     for ax, cond in zip(axes, CONDITIONS):
-        data = [df[(df["method"] == m) & (df["condition"] == cond)]["rpe_rmse"].dropna().to_numpy() for m in methods]
+        data = [df[(df["method"] == m) & (df["condition"] == cond)][column].dropna().to_numpy() for m in methods]
         ax.boxplot([d if len(d) else [np.nan] for d in data], tick_labels=methods)
         ax.set_title(cond)
         ax.tick_params(axis="x", rotation=30)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].set_ylabel("per-sequence RPE RMSE (m)")
+    axes[0].set_ylabel("per-sequence RPE rotation RMSE (deg)" if part == "rot" else "per-sequence RPE RMSE (m)")
     return _save(fig, out_path)
 
 
@@ -186,6 +197,10 @@ def plot_all(results_dir, out_dir, data=None, sequences=None) -> list:
         written += plot_trajectories(results_dir, name, out_dir / f"trajectory_{name}", image)
         written += plot_error_over_time(results_dir, name, out_dir / f"error_{name}")
     written += plot_condition_boxes(results_dir, out_dir / "rpe_by_condition")
+    try:
+        written += plot_condition_boxes(results_dir, out_dir / "rpe_rot_by_condition", part="rot")
+    except DataError:
+        pass  # results written before the rotation RPE was stored
     if list(results_dir.glob("mcfusion/*/status.json")):
         written += plot_calibration(results_dir, out_dir / "calibration_mcfusion")
     return written

@@ -13,6 +13,13 @@ Aggregation over sequences (``aggregate``):
   statistics computed once over them (long sequences weigh more).
 
 Sequences with status ``NR`` or ``failed`` are excluded from the numbers and counted in ``n_nr``.
+
+Every cell carries the number of sequences it averages (``n_sequences``) and a 95 % confidence
+interval of its headline number (RMSE; KITTI: t_rel), ``ci_low`` / ``ci_high``, from
+:mod:`vobench.stats`: a seeded percentile bootstrap over the cell's sequences (``sequence``
+aggregation), or a block bootstrap over sequences of the pooled frame pairs (``pooled``).
+``part="rot"`` gives the rotation RPE (degrees per frame, evo's ``angle_deg`` relation) stored by
+the evaluator next to the translation RPE.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from vobench import stats
 from vobench.data.base import CONDITIONS
 from vobench.errors import ConfigError, DataError
 
@@ -35,12 +43,17 @@ __all__ = [
     "format_table",
     "SCALE_NOTES",
     "alignments_of",
+    "static_dropped_of",
     "frame_to_markdown",
+    "PARTS",
+    "metric_prefix",
 ]
 
 METRICS = ("rpe", "ape", "kitti")
 AGGREGATES = ("sequence", "pooled")
-CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "rmse", "max", "mean", "std"]
+PARTS = ("trans", "rot")
+CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "rmse", "max", "mean", "std",
+               "ci_low", "ci_high"]
 _STAT_KEYS = ("rmse", "max", "mean", "std")
 
 #: how each alignment handles scale, for the footnote
@@ -148,7 +161,7 @@ def _flatten(metrics: dict) -> dict:
     if not isinstance(metrics, dict):
         raise TypeError("a metrics block is not an object")
     out = {}
-    for key in ("rpe", "ape"):
+    for key in ("rpe", "rpe_rot", "ape"):
         block = metrics.get(key)
         if block:
             if not isinstance(block, dict):
@@ -171,29 +184,51 @@ def _flatten(metrics: dict) -> dict:
     return out
 
 
-def _cell(group: pd.DataFrame, metric: str, aggregate: str) -> dict:
+def metric_prefix(metric: str, part: str = "trans") -> str:
+    """Column prefix of a metric's part in :func:`load_results` rows (``rpe``, ``rpe_rot``, ``ape``).
+
+    Raises:
+        ConfigError: an unknown part, or a rotation part the evaluator does not store (APE, KITTI:
+            KITTI's r_rel is in its cell already).
+    """
+    if part not in PARTS:
+        raise ConfigError(f"unknown part {part!r}; expected trans or rot")
+    if part == "rot" and metric != "rpe":
+        raise ConfigError(f"--part rot is available for --metric rpe only (got {metric}; KITTI cells hold r_rel)")
+    return "rpe_rot" if part == "rot" else metric
+
+
+def _cell(group: pd.DataFrame, metric: str, aggregate: str, prefix: str | None = None, ci: dict | None = None) -> dict:
+    prefix = prefix or metric
+    ci = ci or {}
     done = group[group["status"] == "complete"]
-    key = "kitti_t_rel" if metric == "kitti" else f"{metric}_rmse"
+    key = "kitti_t_rel" if metric == "kitti" else f"{prefix}_rmse"
     done = done.dropna(subset=[key]) if key in done.columns else done.iloc[0:0]
     out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum())}
     if len(done) == 0:
         # complete sequences without a value: the metric is undefined there (KITTI: path < 100 m)
         n_undefined = int((group["status"] == "complete").sum())
-        return {**out, **{k: np.nan for k in _STAT_KEYS}, "n_undefined": n_undefined}
+        return {**out, **{k: np.nan for k in _STAT_KEYS}, "ci_low": np.nan, "ci_high": np.nan,
+                "n_undefined": n_undefined}
     if metric == "kitti":
         # t_rel (%) and r_rel (deg/100 m) averaged over sequences; reported in the rmse/max columns
+        iv = stats.bootstrap_mean(done["kitti_t_rel"].to_numpy(np.float64), **ci)
         return {**out, "rmse": float(done["kitti_t_rel"].mean()), "max": float(done["kitti_r_rel"].mean()),
-                "mean": np.nan, "std": np.nan}
+                "mean": np.nan, "std": np.nan, "ci_low": iv.low, "ci_high": iv.high}
     if aggregate == "pooled":
-        errors = np.concatenate(list(done[f"{metric}_errors"]))
+        errors = np.concatenate(list(done[f"{prefix}_errors"]))
+        iv = stats.block_bootstrap_pooled(list(done[f"{prefix}_errors"]), **ci).rmse
         return {**out, "rmse": float(np.sqrt(np.mean(errors**2))), "max": float(errors.max()),
-                "mean": float(errors.mean()), "std": float(errors.std())}
-    return {**out, **{k: float(done[f"{metric}_{k}"].mean()) for k in _STAT_KEYS}}
+                "mean": float(errors.mean()), "std": float(errors.std()), "ci_low": iv.low, "ci_high": iv.high}
+    iv = stats.bootstrap_mean(done[f"{prefix}_rmse"].to_numpy(np.float64), **ci)
+    return {**out, **{k: float(done[f"{prefix}_{k}"].mean()) for k in _STAT_KEYS}, "ci_low": iv.low, "ci_high": iv.high}
 
 
 def summarise(results, metric: str = "rpe", by: str = "condition", split: str = "all",
-              aggregate: str = "sequence") -> pd.DataFrame:
-    """Long-form table rows with :data:`CSV_COLUMNS`.
+              aggregate: str = "sequence", part: str = "trans", level: float = stats.DEFAULT_LEVEL,
+              resamples: int = stats.DEFAULT_RESAMPLES, seed: int = stats.DEFAULT_SEED) -> pd.DataFrame:
+    """Long-form table rows with :data:`CSV_COLUMNS`; ``ci_low`` / ``ci_high`` bound the RMSE
+    (KITTI: t_rel) at ``level`` (bootstrap settings in ``frame.attrs["ci"]``).
 
     Args:
         results: a results folder or the frame from :func:`load_results`.
@@ -202,6 +237,8 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
             method x camera over the selected split; camera '' is the fused/whole-method row).
         split: ``all`` or one condition (``day``, ``rain``, ``night``) to restrict to.
         aggregate: ``sequence`` (paper) or ``pooled``; see the module docstring.
+        part: ``trans`` (translation) or ``rot`` (rotation RPE, degrees per frame; ``rpe`` only).
+        level, resamples, seed: of the bootstrap intervals (:mod:`vobench.stats`).
     """
     if metric not in METRICS:
         raise ConfigError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
@@ -211,6 +248,8 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
         raise ConfigError(f"unknown grouping {by!r}; expected condition or camera")
     if split not in ("all", *CONDITIONS):
         raise ConfigError(f"unknown split {split!r}; expected all, {', '.join(CONDITIONS)}")
+    prefix = metric_prefix(metric, part)
+    ci = {"level": float(level), "resamples": int(resamples), "seed": int(seed)}
     df = results if isinstance(results, pd.DataFrame) else load_results(results)
     if df.empty:
         raise DataError("no results found")
@@ -227,15 +266,25 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
                 group = whole if cond == "all" else whole[whole["condition"] == cond]
                 if len(group) == 0:
                     continue
-                rows.append({"method": method, "condition": cond, "camera": "", **_cell(group, metric, aggregate)})
+                rows.append({"method": method, "condition": cond, "camera": "",
+                             **_cell(group, metric, aggregate, prefix, ci)})
         else:
             cameras = sorted(c for c in mdf["camera"].unique() if c)
             if not cameras:
                 continue
             for cam in [*cameras, ""]:
                 group = mdf[mdf["camera"] == cam]
-                rows.append({"method": method, "condition": split, "camera": cam, **_cell(group, metric, aggregate)})
-    return pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0})
+                rows.append({"method": method, "condition": split, "camera": cam,
+                             **_cell(group, metric, aggregate, prefix, ci)})
+    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0})
+    frame.attrs["ci"] = {**ci, "over": "sequences", "aggregate": aggregate, "metric": metric, "part": part}
+    return frame
+
+
+def _fmt_interval(low, high, digits: int) -> str:
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "[n/a]"
+    return f"[{low:.{digits}f}, {high:.{digits}f}]"
 
 
 def _fmt_cell(row, metric: str) -> str:
@@ -244,17 +293,22 @@ def _fmt_cell(row, metric: str) -> str:
     if row["n_sequences"] == 0:
         return f"NR ({row['n_nr']})" if row["n_nr"] else "NR"
     if metric == "kitti":
-        text = f"{row['rmse']:.2f} % / {row['max']:.2f} deg/100m"
+        text = (f"{row['rmse']:.2f} {_fmt_interval(row['ci_low'], row['ci_high'], 2)} % / "
+                f"{row['max']:.2f} deg/100m")
     else:
-        text = f"{row['rmse']:.3f} / {row['max']:.3f} / {row['mean']:.3f}±{row['std']:.3f}"
-    if row["n_nr"]:
-        text += f" ({row['n_nr']} NR)"
+        text = (f"{row['rmse']:.3f} {_fmt_interval(row['ci_low'], row['ci_high'], 3)} / {row['max']:.3f} / "
+                f"{row['mean']:.3f}±{row['std']:.3f}")
+    text += f" (n={int(row['n_sequences'])}" + (f", {row['n_nr']} NR)" if row["n_nr"] else ")")
     return text
 
 
 def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", alignments: dict | None = None,
-                 aggregate: str = "sequence") -> str:
-    """Render :func:`summarise` rows as Markdown (``md``), LaTeX (``latex``) or long-form ``csv``."""
+                 aggregate: str = "sequence", part: str = "trans", static_dropped: dict | None = None) -> str:
+    """Render :func:`summarise` rows as Markdown (``md``), LaTeX (``latex``) or long-form ``csv``.
+
+    ``static_dropped``: method -> names of the static sequences its run dropped (from
+    :func:`static_dropped_of`; None: not stated), for the footnote.
+    """
     if fmt == "csv":
         return summary.to_csv(index=False, columns=CSV_COLUMNS, float_format="%.6g")
     if fmt not in ("md", "latex"):
@@ -274,11 +328,27 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
     unit = {"rpe": "RPE translation (m per frame, delta 1 frame)",
             "ape": "APE translation (m; methods without Sim(3) are compared after aligning their first pose, evo's --align_origin)",
             "kitti": "KITTI t_rel (%) / r_rel (deg/100 m)"}[metric]
-    head = "RMSE / Max / Mean±std" if metric != "kitti" else "t_rel / r_rel"
+    if part == "rot":
+        unit = "RPE rotation (deg per frame, delta 1 frame; evo's angle_deg relation)"
+    head = "RMSE [95 % CI] / Max / Mean±std (n = sequences)" if metric != "kitti" else "t_rel [95 % CI] / r_rel (n)"
     notes = [f"{unit}; cells: {head}."]
-    notes.append("Aggregation: " + ("each statistic per sequence, averaged over sequences (as the paper)."
-                                    if aggregate == "sequence" else "statistics over all frame pairs pooled across sequences."))
+    ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
+                                     "seed": stats.DEFAULT_SEED}
+    what = "t_rel" if metric == "kitti" else "RMSE"
+    if aggregate == "sequence":
+        notes.append("Aggregation: each statistic per sequence, averaged over the cell's n sequences (as the paper); "
+                     + ("Max is the mean of the per-sequence maxima, not the largest error." if metric != "kitti"
+                        else "t_rel and r_rel are means of the per-sequence values."))
+        notes.append(f"CI: {ci['level']:.0%} percentile bootstrap interval of the mean per-sequence {what}, resampling "
+                     f"the cell's sequences ({ci['resamples']:,} resamples, seed {ci['seed']}; vobench.stats); "
+                     "with few sequences it is, if anything, narrower than nominal.")
+    else:
+        notes.append("Aggregation: statistics over all frame pairs pooled across the cell's n sequences; Max is the "
+                     "largest error of any pair.")
+        notes.append(f"CI: {ci['level']:.0%} block bootstrap interval of the pooled {what}, resampling whole sequences "
+                     f"({ci['resamples']:,} resamples, seed {ci['seed']}; vobench.stats).")
     notes.append("NR: no result (method's own rule, or failed); NR sequences are excluded and counted.")
+    notes.append(_static_note(static_dropped))
     for method, mode in (alignments or {}).items():
         notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")
     if (summary["method"] == "constant-velocity").any():
@@ -306,6 +376,38 @@ def alignments_of(results_dir) -> dict:
         except json.JSONDecodeError:
             continue
     return out
+
+
+def static_dropped_of(results_dir) -> dict:
+    """method -> names of the static sequences its run dropped (``run.json`` ``static_dropped``),
+    or None for a run recorded before the static-scene rule."""
+    out = {}
+    for run in sorted(Path(results_dir).glob("*/run.json")):
+        try:
+            record = json.loads(run.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            continue
+        dropped = record.get("static_dropped") if isinstance(record, dict) else None
+        out[run.parent.name] = None if dropped is None else [str(n) for n in dropped]
+    return out
+
+
+def _static_note(static_dropped: dict | None) -> str:
+    rule = "static sequences (ground-truth path < 10 m) are dropped before scoring, as the paper"
+    if not static_dropped:
+        return f"Protocol: {rule}; the dropped count is not stated here."
+    recorded = {m: v for m, v in static_dropped.items() if v is not None}
+    if not recorded:
+        return f"Protocol: {rule}; these results were recorded before the rule (run.json has no count)."
+    names = sorted({n for v in recorded.values() for n in v})
+    counts = {len(v) for v in recorded.values()}
+    text = f"Protocol: {rule}: {len(names)} dropped" + (f" ({', '.join(names)})" if names else "")
+    if len(counts) > 1:
+        text += "; per method: " + ", ".join(f"{m} {len(v)}" for m, v in sorted(recorded.items()))
+    unrecorded = sorted(m for m, v in static_dropped.items() if v is None)
+    if unrecorded:
+        text += f"; not recorded for {', '.join(unrecorded)}"
+    return text + "."
 
 
 def frame_to_markdown(frame: pd.DataFrame, digits: int = 3) -> str:

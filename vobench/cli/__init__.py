@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "data": ("vobench.cli.data", "inspect and validate a nuScenes-layout or KITTI dataset folder"),
     "run": ("vobench.cli.run", "run a method over every sequence of a split and store trajectories + metrics"),
     "table": ("vobench.cli.table", "print the per-condition / per-camera tables from stored results"),
+    "compare": ("vobench.cli.compare", "paired comparison of methods over the same sequences (bootstrap CI, Wilcoxon)"),
     "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion)"),
     "pretrain": ("vobench.cli.pretrain", "pretrain the learned methods' encoder on OpenCV DIS optical flow"),
     "plot": ("vobench.cli.plot", "draw trajectories, error over time and per-condition box plots"),
