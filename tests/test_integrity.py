@@ -506,3 +506,17 @@ def test_failed_redo_of_another_keys_result_moves_it_aside(ds, tmp_path, flaky, 
     assert read_status(method_dir / "scene-0061")["status"] == "failed"
     rc, text, _ = cli(["table", "--results", str(out)], capsys)
     assert rc == 0 and "1 NR" in text
+
+
+def test_training_refuses_corrupt_frames_before_computing(ds, tmp_path, capsys):
+    from vobench.data import open_dataset
+
+    frame = first_cam_rows(ds, "scene-0103", "CAM_FRONT_LEFT").image_paths[1]
+    frame.write_bytes(frame.read_bytes()[: frame.stat().st_size // 2])
+    with pytest.raises(DataError, match="sequence scene-0103: .*truncated JPEG"):
+        list(open_dataset(ds).sequences(None, drop_static=False))
+    out = tmp_path / "runs"
+    rc, _, err = cli(["train", "--method", "deepvo", "--data", str(ds), "--train-split", "mini_train",
+                      "--val-split", "mini_val", "--out", str(out)], capsys)
+    assert rc == 2 and err.count("\n") == 1 and str(frame) in err
+    assert not list(out.rglob("*.pt")) if out.exists() else True

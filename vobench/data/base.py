@@ -281,6 +281,8 @@ class Dataset:
     kind: str = ""
     version: str = ""
     root: Path
+    #: :meth:`sequences` checks every frame file by default (the on-disk readers)
+    checks_frames: bool = False
 
     def sequence_names(self, split: str | None = None) -> list:
         """Names of the sequences of ``split`` present in this folder (all when ``None``), in
@@ -310,20 +312,35 @@ class Dataset:
         return []
 
     def sequences(self, split: str | None = None, drop_static: bool = True,
-                  min_path_length: float = DEFAULT_MIN_PATH_LENGTH):
+                  min_path_length: float = DEFAULT_MIN_PATH_LENGTH, validate: bool | None = None):
         """Iterate over the :class:`Sequence` objects of ``split``.
 
         ``drop_static`` (default on) applies the paper's protocol ("static scenes removed"): a
         sequence whose ground-truth ego path (default camera frames) is shorter than
         ``min_path_length`` metres is skipped (see :func:`vobench.data.splits.is_static`);
         sequences without ground truth are kept. ``drop_static=False`` yields every sequence.
+
+        ``validate`` (default: :attr:`checks_frames`, on for the nuScenes and KITTI readers):
+        each sequence's frames get the checks of ``vobench data check``
+        (:func:`vobench.data.check.validate_sequence`: missing, truncated or wrongly sized images)
+        before it is yielded, so training never computes a number from corrupt input; its
+        records are checked by :meth:`sequence` itself.
+
+        Raises:
+            DataError: a sequence with a problem (names the file and record).
         """
+        from vobench.data.check import validate_sequence
         from vobench.data.splits import is_static
 
         for name in self.sequence_names(split):
             seq = self.sequence(name)
             if drop_static and is_static(seq, min_path_length):
                 continue
+            if self.checks_frames if validate is None else validate:
+                problems = validate_sequence(seq)
+                if problems:
+                    raise DataError(f"sequence {name}: {problems[0]}" + (
+                        f" (and {len(problems) - 1} more problem(s) in its frames)" if len(problems) > 1 else ""))
             yield seq
 
     def __repr__(self) -> str:

@@ -121,6 +121,7 @@ class KittiOdometry(Dataset):
 
     kind = "kitti"
     version = "odometry"
+    checks_frames = True
 
     def __init__(self, root, stereo: bool = True):
         self.root = Path(root)

@@ -288,6 +288,7 @@ class NuScenes(Dataset):
     """
 
     kind = "nuscenes"
+    checks_frames = True
 
     def __init__(self, root, version: str | None = None):
         root = Path(root)
