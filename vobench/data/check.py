@@ -17,6 +17,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -128,10 +129,24 @@ def validate_sequence(sequence, cameras=None, deep: bool = False) -> list:
     for channel in (cameras or list(sequence.cameras)):
         stream = sequence.camera(channel)
         for path in stream.image_paths:
+            try:
+                st = os.stat(path)
+                key = (str(path), st.st_mtime_ns, st.st_size, tuple(stream.image_size or ()), deep)
+            except OSError:
+                key = None
+            if key is not None and key in _PASSED:
+                continue
             msg = check_image(path, stream.image_size, deep)
             if msg:
                 problems.append(msg)
+            elif key is not None:
+                _PASSED.add(key)
     return problems
+
+
+#: frames that passed :func:`validate_sequence` in this process, by (path, mtime, size, expected
+#: size, deep): a pipeline that lists the same sequences in several stages checks each file once
+_PASSED: set = set()
 
 
 def _images(paths, sizes, deep, report, bar):
