@@ -729,7 +729,8 @@ class NuScenes(Dataset):
         return tuple(self.camera_channels)
 
     def identity_files(self) -> list:
-        return sorted(self.version_dir.glob("*.json"))
+        manifest = self.root / "vobench_synth.json"  # the synthetic world's render manifest
+        return sorted(self.version_dir.glob("*.json")) + ([manifest] if manifest.is_file() else [])
 
     def scene_rows(self, name: str) -> dict:
         """Camera -> number of camera sample_data records whose sample belongs to scene ``name``
