@@ -143,6 +143,8 @@ def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
 
     edit(ds, "ego_pose", spoil)
     edit(ds, "calibrated_sensor", lambda rows: [*rows, dict(rows[0])])  # duplicate calibration token
+    sd = json.loads(table_path(ds, "sample_data").read_text())
+    edit(ds, "sample_data", lambda rows: [*rows, dict(rows[3])])  # duplicate frame record
     ego = json.loads(table_path(ds, "ego_pose").read_text())
     rc, out, _ = cli(["data", "check", str(ds), "--json"], capsys)
     assert rc == 2
@@ -151,6 +153,7 @@ def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
     for k, what in ((4, "is not finite"), (9, "not a unit quaternion"), (12, "out of range")):
         assert f"ego_pose.json: record {k} (token {ego[k]['token']})" in text and what in text
     assert "calibrated_sensor.json" in text and "duplicate token" in text
+    assert f"sample_data.json: record {len(sd)}: duplicate token {sd[3]['token']} (also record 3)" in text
     # a NaN ego pose is a problem of ego_pose.json, never blamed on calibrated_sensor.json
     assert not any("calibrated_sensor" in p and "finite" in p for p in problems)
 

@@ -404,7 +404,7 @@ class NuScenes(Dataset):
         del samples
 
         # --- camera sample_data rows (streamed)
-        cols = _Columns(("S", "S", "S", "S", "i8", "?", "i4", "i4", "S", "S", "S", "i2"))
+        cols = _Columns(("S", "S", "S", "S", "i8", "?", "i4", "i4", "S", "S", "S", "i2", "i8"))
         self._dropped = {}  # token -> why a camera-looking row was not indexed
         cs_channel, calib = self._cs_channel, self._calib
         sd_path = vd("sample_data")
@@ -423,21 +423,21 @@ class NuScenes(Dataset):
                 cols.append((r["token"], r["sample_token"], r["ego_pose_token"], cs, int(r["timestamp"]),
                              bool(r["is_key_frame"]), int(r.get("height") or 0), int(r.get("width") or 0),
                              r["filename"], r.get("prev", ""), r.get("next", ""),
-                             channel_index[calib[cs][0]]))
+                             channel_index[calib[cs][0]], k))
             except (KeyError, TypeError, ValueError) as exc:
                 # a problem of this record: listed, the record left out (its scene then fails where
                 # its chain needs it), the rest of the table still checked
                 why = f"{sd_path}: record {k} ({r.get('token')}): missing or bad field {exc}"
                 self._dropped[r.get("token")] = why
                 self.problems.append(why)
-        (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan) = cols.finish()
+        (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan, rec) = cols.finish()
         order = np.argsort(tok, kind="stable")
-        tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan = (
-            a[order] for a in (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan))
+        tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan, rec = (
+            a[order] for a in (tok, smp, ego, cst, ts, key, h, w, fname, prev, nxt, chan, rec))
         dup = np.flatnonzero(tok[1:] == tok[:-1])
         self._bad_sd = {}  # sample_data token (bytes) -> its problem
         for i in dup:
-            msg = f"{vd('sample_data')}: duplicate token {_tok(tok[i])} (two records carry it)"
+            msg = f"{vd('sample_data')}: record {rec[i + 1]}: duplicate token {_tok(tok[i])} (also record {rec[i]})"
             if bytes(tok[i]) not in self._bad_sd:
                 self.problems.append(msg)
             self._bad_sd.setdefault(bytes(tok[i]), msg)
