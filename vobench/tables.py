@@ -353,6 +353,10 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
         notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")
     if (summary["method"] == "constant-velocity").any():
         notes.append("constant-velocity is an oracle reference: it moves at the ground truth's mean velocity.")
+    if by_camera:
+        notes.append("Cameras: each camera's MDN mean is scored on its own frames against its own ground truth (its ego "
+                     "poses at its own timestamps; only pairs it has, never zero-filled); FUSED is the fusion module's "
+                     "pose on the reference camera's (CAM_FRONT's) frames.")
     cols = list(wide.columns)
     first = "method" if not by_camera else "camera"
     if fmt == "md":
