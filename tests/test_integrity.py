@@ -40,7 +40,7 @@ class FlakyConfig:
     raise_on: str = ""
     offset: float = 0.0
 
-def run_sequence(sequence, config, camera=None):
+def run_sequence(sequence, config, camera=None, checkpoint=None):
     if sequence.name == config.raise_on:
         raise RuntimeError("deliberate failure")
     gt = sequence.camera(camera).ego_poses
@@ -430,6 +430,9 @@ def test_sigkill_parent_or_worker_at_random_points(pristine, tmp_path):
             assert (seq_dir / "status.json").is_file(), f"trial {trial}: {seq_dir} without status"
         print(f"trial {trial}: worker={target_worker} delay={delay:.2f} workers={len(workers_seen)} "
               f"done={len(list(method_dir.glob('*/status.json')))} staging={(method_dir / STAGING).exists()}")
+        finished = [d for d in method_dir.glob("scene-*")] if method_dir.exists() else []
+        if (method_dir / "run.json").is_file() and len(finished) < len(MOVING):
+            assert main(["table", "--results", str(out)]) == 2  # a partial folder is refused, not averaged
         # the resumed run ends exactly where an uninterrupted one does, leaving nothing behind
         run_method("zero-motion", pristine, out, split=None, only=MOVING, progress=False, workers=2)
         assert _result_files(method_dir) == reference, f"trial {trial}"
@@ -523,3 +526,29 @@ def test_training_refuses_corrupt_frames_before_computing(ds, tmp_path, capsys):
                       "--val-split", "mini_val", "--out", str(out)], capsys)
     assert rc == 2 and err.count("\n") == 1 and str(frame) in err
     assert not list(out.rglob("*.pt")) if out.exists() else True
+
+
+def test_truncated_checkpoint_never_touches_good_results(ds, tmp_path, flaky, monkeypatch, capsys):
+    import torch
+
+    from vobench.learning.checkpoint import save_checkpoint
+
+    monkeypatch.setitem(REGISTRY, "flaky", MethodSpec("flaky", "vobench_test_flaky", "FlakyConfig",
+                                                      needs_checkpoint=True))
+    good = tmp_path / "good.pt"
+    save_checkpoint(good, {"method": "flaky", "config_json": "{}", "model": {"w": torch.zeros(2)}})
+    out = tmp_path / "r"
+    args = ["run", "--method", "flaky", "--data", str(ds), "--split", "all", "--only", *MOVING, "--out", str(out),
+            "--no-progress", "--checkpoint"]
+    assert cli([*args, str(good)], capsys)[0] == 0
+    before = snapshot(out)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    for extra in ([], ["--rerun"]):
+        rc, _, err = cli([*args, str(bad), *extra], capsys)
+        assert rc == 2 and err.count("\n") == 1 and str(bad) in err and "cannot read checkpoint" in err
+        assert snapshot(out) == before  # refused before any worker: the good results are untouched
+    other = tmp_path / "other.pt"
+    save_checkpoint(other, {"method": "deepvo", "config_json": "{}", "model": {"w": torch.zeros(2)}})
+    rc, _, err = cli([*args, str(other)], capsys)
+    assert rc == 2 and "checkpoint of method 'deepvo'" in err and snapshot(out) == before
