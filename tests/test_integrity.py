@@ -145,6 +145,7 @@ def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
     edit(ds, "calibrated_sensor", lambda rows: [*rows, dict(rows[0])])  # duplicate calibration token
     sd = json.loads(table_path(ds, "sample_data").read_text())
     edit(ds, "sample_data", lambda rows: [*rows, dict(rows[3])])  # duplicate frame record
+    edit(ds, "scene", lambda rows: [{**rows[0], "first_sample_token": "0" * 32}, *rows[1:]])  # dangling token
     ego = json.loads(table_path(ds, "ego_pose").read_text())
     rc, out, _ = cli(["data", "check", str(ds), "--json"], capsys)
     assert rc == 2
@@ -154,6 +155,7 @@ def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
         assert f"ego_pose.json: record {k} (token {ego[k]['token']})" in text and what in text
     assert "calibrated_sensor.json" in text and "duplicate token" in text
     assert f"sample_data.json: record {len(sd)}: duplicate token {sd[3]['token']} (also record 3)" in text
+    assert f"first_sample_token {'0' * 32} not found in sample.json" in text
     # a NaN ego pose is a problem of ego_pose.json, never blamed on calibrated_sensor.json
     assert not any("calibrated_sensor" in p and "finite" in p for p in problems)
 

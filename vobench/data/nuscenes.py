@@ -401,6 +401,11 @@ class NuScenes(Dataset):
         for i in np.flatnonzero(self._sample_scene == _DANGLING):
             self.problems.append(f"{vd('sample')}: record {_tok(self._sample_tokens[i])}: scene_token "
                                  f"{samples[order[i]].get('scene_token')!r} not found in scene.json")
+        for k, r in enumerate(self._scenes):
+            first = r.get("first_sample_token")
+            if first and _lookup(self._sample_tokens, np.array([first], dtype="S"))[0] < 0:
+                self.problems.append(f"{vd('scene')}: record {k} (scene {r['name']}): first_sample_token {first} "
+                                     f"not found in sample.json")
         del samples
 
         # --- camera sample_data rows (streamed)
