@@ -156,6 +156,10 @@ def test_nan_ego_pose_and_other_problems_all_listed(ds, capsys):
     assert "calibrated_sensor.json" in text and "duplicate token" in text
     assert f"sample_data.json: record {len(sd)}: duplicate token {sd[3]['token']} (also record 3)" in text
     assert f"first_sample_token {'0' * 32} not found in sample.json" in text
+    from vobench.data import open_dataset
+
+    with pytest.raises(DataError, match="first_sample_token"):  # what the check lists, the reader refuses
+        open_dataset(ds).sequence(json.loads(table_path(ds, "scene").read_text())[0]["name"])
     # a NaN ego pose is a problem of ego_pose.json, never blamed on calibrated_sensor.json
     assert not any("calibrated_sensor" in p and "finite" in p for p in problems)
 

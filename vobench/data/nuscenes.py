@@ -401,11 +401,14 @@ class NuScenes(Dataset):
         for i in np.flatnonzero(self._sample_scene == _DANGLING):
             self.problems.append(f"{vd('sample')}: record {_tok(self._sample_tokens[i])}: scene_token "
                                  f"{samples[order[i]].get('scene_token')!r} not found in scene.json")
+        self._scene_problems = {}  # scene index -> its record's problem
         for k, r in enumerate(self._scenes):
             first = r.get("first_sample_token")
             if first and _lookup(self._sample_tokens, np.array([first], dtype="S"))[0] < 0:
-                self.problems.append(f"{vd('scene')}: record {k} (scene {r['name']}): first_sample_token {first} "
-                                     f"not found in sample.json")
+                msg = (f"{vd('scene')}: record {k} (scene {r['name']}): first_sample_token {first} "
+                       f"not found in sample.json")
+                self.problems.append(msg)
+                self._scene_problems[k] = msg
         del samples
 
         # --- camera sample_data rows (streamed)
@@ -713,6 +716,8 @@ class NuScenes(Dataset):
         """
         idx = self._scene_idx(name)
         rec = self._scenes[idx]
+        if idx in self._scene_problems:
+            raise DataError(self._scene_problems[idx])
         streams = {}
         for ch in self._check_channels(cameras):
             rows = self._walk(idx, ch)
