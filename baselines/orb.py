@@ -78,14 +78,15 @@ class OrbConfig:
     """Settings of the ORB/KLT monocular VO. Pixel thresholds are given for an image
     ``reference_width`` pixels wide and scaled by ``max(W / reference_width, min_pixel_scale)``.
 
-    The tracking defaults (``klt_window`` 11, ``max_features`` 3000, ``fb_threshold_px`` 2) were
-    chosen on the real KITTI 06 excerpt and the 42 synthetic training scenes
-    (``python benchmarks/orb_synthetic.py [--orb JSON]``: 0.387 m RPE, 1 NR, against 0.467 m for
-    the former 21x21 window, 1500 features and 1 px check). The window matters
-    most: under forward motion a patch scales and straddles depth edges, and a large window drifts
-    with it. KITTI 06 at full resolution (``python benchmarks/kitti06_rpe_floor.py [--orb JSON]``):
-    translation RPE 0.0084 m, APE after Sim(3) 0.015 m; with the former settings 0.0148 m and
-    0.067 m; at 613x185 0.015 vs 0.040 m RPE.
+    The tracking defaults (``klt_window`` 15, ``max_features`` 1500, ``fb_threshold_px`` 1) were
+    chosen on the **val** split of the default synthetic data only (12 scenes; ``python
+    benchmarks/orb_synthetic.py --split val --orb JSON``), by the fewest NR and then the lowest
+    RMS over sequences of the Sim(3) translation RPE: 0.458 m, no NR, against 0.552 m and 1 NR for
+    the previous defaults (11, 3000, 2), which had been chosen with the test split in view. The
+    grid (klt_window 7/11/15/21 x max_features 1500/3000 x fb_threshold_px 1/2, plus three points
+    around the choice) and every val figure are in ``benchmarks/orb_val_choice.md``; neighbouring
+    settings differ by a few centimetres on 12 sequences, which this split does not resolve.
+    Large windows drift with the patch under forward motion (21x21: 0.54-0.61 m on val).
 
     Attributes:
         size: processing size ``(H, W)``; None = the camera's native resolution.
@@ -103,7 +104,8 @@ class OrbConfig:
         min_pixel_scale: floor of the pixel-threshold scale (KLT precision does not shrink below
             a fraction of a pixel at low resolution).
         ransac_method: ``"RANSAC"`` or an OpenCV USAC variant (``"USAC_MAGSAC"``, ...). Default
-            MAGSAC++: with the default tracking, on the real KITTI 06 excerpt translation RPE
+            MAGSAC++ (not re-chosen on val): with the former tracking defaults (11, 3000, 2), on
+            the real KITTI 06 excerpt translation RPE
             0.0084 m against 0.0396 m for plain RANSAC and 0.0086 m for USAC_ACCURATE (APE after
             Sim(3) 0.015 / 0.140 / 0.018 m); on the 42 synthetic training scenes 0.387 m (1 NR)
             against 0.482 m (3 NR) and 0.411 m (3 NR).
@@ -128,16 +130,16 @@ class OrbConfig:
     """
 
     size: tuple[int, int] | None = None
-    max_features: int = 3000
+    max_features: int = 1500
     grid_rows: int = 6
     grid_cols: int = 12
     fast_threshold: int = 20
     min_fast_threshold: int = 7
     min_feature_distance_px: float = 8.0
     redetect_fraction: float = 0.7
-    klt_window: int = 11
+    klt_window: int = 15
     klt_levels: int = 3
-    fb_threshold_px: float = 2.0
+    fb_threshold_px: float = 1.0
     reference_width: float = 1280.0
     min_pixel_scale: float = 0.5
     ransac_method: str = "USAC_MAGSAC"

@@ -1,11 +1,12 @@
 """ORB VO quality on a split of a synthetic (or any nuScenes-layout) dataset: Sim(3) translation
 RPE per condition and NR counts, for comparing ``OrbConfig`` settings without writing results.
 
-ORB learns nothing, so its settings may be chosen on the training split; the test split is for
-the tables (``vobench run --method orb``). Each cell is the RMS over sequences of the per-sequence
-RPE RMSE (delta 1 frame); NR or unscorable sequences are counted, not averaged. Usage::
+ORB's settings are chosen on the val split (``benchmarks/orb_val_choice.md``); the test split is
+for the tables (``vobench run --method orb``) and this script refuses it. Each cell is the RMS over
+sequences of the per-sequence RPE RMSE (delta 1 frame); NR or unscorable sequences are counted, not
+averaged. Usage::
 
-    python benchmarks/orb_synthetic.py [--data data/default] [--split train] [--orb '{"klt_window": 21}']
+    python benchmarks/orb_synthetic.py [--data data/default] [--split val] [--orb '{"klt_window": 21}']
 """
 
 from __future__ import annotations
@@ -42,13 +43,18 @@ def score_sequence(name: str, data: str, overrides: dict) -> tuple:
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--data", default="data/default", help="dataset folder")
-    parser.add_argument("--split", default="train", help="split to score")
+    parser.add_argument("--split", default="val", help="split to score (train or val; never test)")
     parser.add_argument("--orb", default="{}", help="OrbConfig overrides as JSON")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes")
     args = parser.parse_args(argv)
+    if "test" in args.split:
+        parser.error(f"--split {args.split}: ORB settings are chosen on train/val only; the test split is for the tables")
     from vobench.data import open_dataset
 
-    names = open_dataset(args.data).sequence_names(args.split)
+    from vobench.data.splits import drop_static
+
+    dataset = open_dataset(args.data)
+    names, static = drop_static(dataset, dataset.sequence_names(args.split))  # the benchmark's protocol
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         rows = list(pool.map(partial(score_sequence, data=args.data, overrides=json.loads(args.orb)), names))
@@ -59,7 +65,7 @@ def main(argv=None):
         rms = float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
         cells.append(f"{condition} {rms:.3f} m (NR {len(picked) - len(values)} of {len(picked)})")
     print(f"orb {args.orb} on {args.data} {args.split}: " + " | ".join(cells)
-          + f" | {time.perf_counter() - t0:.0f} s")
+          + f" | {len(static)} static dropped | {time.perf_counter() - t0:.0f} s")
     for name, (condition, rpe, reason) in zip(names, rows):
         if rpe is None:
             print(f"  {name} ({condition}): {reason}")
