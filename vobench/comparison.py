@@ -4,8 +4,8 @@
 per-sequence headline number of a table cell (RMSE of the chosen metric and part; KITTI: t_rel),
 with :func:`vobench.stats.paired_comparison`. A sequence one side lacks (NR, failed, incomplete,
 or not run at all) is listed with its reason and used on neither side. :func:`condition_effects`
-gives, per method, each condition against day (and rain against night... every pair of
-conditions), paired over a pairing key when the data have one (see :func:`pairing_keys`).
+gives, per method, every pair of conditions (rain - day, night - day, night - rain), paired over
+a pairing key when the data have one (see :func:`pairing_keys`).
 :func:`format_comparisons` / :func:`format_effects` render them as Markdown, LaTeX or CSV.
 """
 
@@ -224,10 +224,9 @@ def format_comparisons(comparisons: list, fmt: str = "md") -> str:
              f"({d0.resamples:,} resamples, seed {d0.seed}); verdict 'A ahead' / 'B ahead' only when the interval "
              "excludes 0, else 'tied'. Wilcoxon: two-sided signed-rank test (scipy.stats.wilcoxon, zero differences "
              "dropped), reported, not used for the verdict."]
-    unpaired = [(c, n, why) for c in comparisons if c.condition == "all" or len(comparisons) == 1
-                for n, why in c.missing.items()]
-    if not any(c.condition == "all" for c in comparisons):
-        unpaired = [(c, n, why) for c in comparisons for n, why in c.missing.items()]
+    # each unpaired sequence once: from the "all" rows when there are any (they hold every condition's)
+    listed = [c for c in comparisons if c.condition == "all"] or comparisons
+    unpaired = [(c, n, why) for c in listed for n, why in c.missing.items()]
     if unpaired:
         notes.append("Unpaired (left out of both sides): " + "; ".join(
             f"{c.result.a} vs {c.result.b} {n} ({why})" for c, n, why in unpaired) + ".")

@@ -237,8 +237,8 @@ def block_bootstrap_pooled(errors_per_sequence, level: float = DEFAULT_LEVEL, re
     def pooled(which):
         def stat(i, axis=-1):
             i = np.asarray(i, dtype=np.intp)
-            n, m1, m2 = count[i].sum(axis), s1[i].sum(axis) / count[i].sum(axis), s2[i].sum(axis) / count[i].sum(axis)
-            del n
+            pairs = count[i].sum(axis)
+            m1, m2 = s1[i].sum(axis) / pairs, s2[i].sum(axis) / pairs  # pooled mean and mean square
             if which == "rmse":
                 return np.sqrt(m2)
             if which == "mean":
