@@ -44,8 +44,52 @@ updating). filterpy's update is the Joseph form; ``P`` is re-symmetrised after e
 The fused pose is integrated outside the filter by SE(3) composition:
 ``T_(t-1,t) = se3_exp(dt x_t)``, chained with :func:`vobench.geometry.chain_relative_poses`.
 
-Tuning (:func:`tune`) follows the paper (process noise and initial covariance picked by a search)
-but on training/validation streams only: streams marked ``split="test"`` are refused.
+Correlated cameras (``EkfConfig.correlation_model``). The six cameras' MDN errors are strongly
+correlated (translation-error correlation 0.57-0.89 between cameras on the default data: they
+see the same motion through the same kind of network, and share blur, lighting and dynamic
+scenes), so sequential independent updates count the shared error six times and the filter is
+overconfident (train/val NEES 41 for a 6-D state). Three models:
+
+* ``independent``: the sequential updates above (the paper's / robot_localization's EKF).
+* ``joint`` (the correlation-aware model): all measurements assigned to an output step form
+  one stacked measurement ``Z = H x + e``, ``H = [I; ...; I]``, with
+  ``Cov(e_i, e_j) = rho_ij R_i^1/2 R_j^1/2`` (``R^1/2`` the *symmetric* square root of each
+  measurement's twist-space covariance, so ``R_ii = R_i``; the symmetric root is basis
+  invariant, unlike a Cholesky factor, and two cameras with equal covariances get
+  ``rho R``), i.e. ``R = D (C kron I_6) D`` with ``D = blockdiag(R_i^1/2)``, PSD for every PSD
+  correlation matrix ``C``. Its update is computed exactly in information form as one 6-D
+  update: ``Lambda = H^T R^-1 H = sum_ij W_ij A_i A_j``, ``z = Lambda^-1 sum_ij W_ij A_i A_j z_j``,
+  ``R_eq = Lambda^-1`` with ``A_i = R_i^-1/2`` (vectorised before the loop) and ``W = C^-1``
+  (cached per camera set). ``rho_ij`` is ``pair_correlations`` (per camera pair) or the scalar
+  ``correlation``, estimated by :func:`estimate_camera_correlation` from normalised train/val
+  residuals ``u_i = R_i^-1/2 (z_i - x_true)``, for which the model gives
+  ``E[u_i u_j^T] = rho_ij I``. Two slots of one camera in one step (own clocks faster than the
+  reference's) are taken as uncorrelated (different frame pairs); ``C`` is then floored to stay
+  positive definite. With ``rho = 0`` this equals the sequential updates (tested).
+* ``covariance_intersection``: the step's measurements are fused by fast covariance intersection
+  (Niehsen 2002: ``Lambda = sum w_i R_i^-1``, ``w_i ~ 1 / tr R_i``), consistent for *any*
+  unknown correlation but conservative when the errors are partly independent (an option; it
+  needs no estimated parameter).
+
+Under ``joint`` and ``covariance_intersection`` each measurement is gated on its own against the
+predicted state of the step (status and ``mahalanobis_sq`` stay per measurement slot); the
+accepted ones are combined. ``joint`` is the model to use when train/val residuals are
+available: it keeps the independent part of each camera's error (covariance intersection
+throws it away) and is consistent when the correlation is right (Monte-Carlo test).
+
+Tuning (:func:`tune`) follows the paper (noise settings picked by a search) but on
+training/validation streams only: streams marked ``split="test"`` are refused. A coordinate
+search over the correlation treatment, the per-camera covariance scales, process noise, initial
+covariance and gate, ranked by translation RMSE [m] + 10 x rotation RMSE [rad] of the per-frame
+RPE (10 = sqrt of MC-Fusion's lambda = 100 on squared angles); a range whose edge wins is
+widened. The global measurement-noise scale is then set by consistency, not RPE: scaling
+``R``, ``Q``, ``P0`` (and the gate threshold) by one factor changes no estimate, so the factor is
+chosen to make the train/val NEES equal to 6 (:class:`TuneSpec`, ``calibrate_nees``).
+
+Consistency afterwards: :func:`run_sequence` stores the posterior twists, covariances and every
+measurement's status (``ekf_outputs.npz``, no ground truth involved); :func:`consistency_frame`
+and :func:`summarise_consistency` compute the NEES against the ground truth from the results
+folder (``results/tables/ekf_consistency.md``).
 """
 
 from __future__ import annotations
@@ -86,11 +130,19 @@ __all__ = [
     "relative_poses_to_twists",
     "nees",
     "nees_bounds",
+    "CORRELATION_MODELS",
+    "CORRELATION_OPTIONS",
+    "estimate_camera_correlation",
+    "evaluate_config",
+    "save_outputs",
+    "consistency_frame",
+    "summarise_consistency",
     "rpe_per_frame",
     "simulate_stream",
 ]
 
 STATE_MODELS = ("constant_velocity", "constant_acceleration")
+CORRELATION_MODELS = ("independent", "joint", "covariance_intersection")
 
 #: robot_localization's default process noise (per second) for vx vy vz, vroll vpitch vyaw.
 ROBOT_LOCALIZATION_PROCESS_NOISE = (0.025, 0.025, 0.04, 0.01, 0.01, 0.02)
@@ -102,6 +154,12 @@ _COEFF_SERIES_ANGLE = 0.05
 
 
 # ====================================================================== configuration
+def _pair_key(a: str, b: str) -> str:
+    """Key of a camera pair in :attr:`EkfConfig.pair_correlations` (names sorted, ``|``-joined)."""
+    a, b = sorted((str(a), str(b)))
+    return f"{a}|{b}"
+
+
 @dataclass
 class EkfConfig:
     """Settings of the EKF fusion baseline (saved with every run).
@@ -128,6 +186,16 @@ class EkfConfig:
             allocates ~20 arrays and re-inverts ``S``); the results agree to rounding (tested) and
             it is ~1.4-1.9x faster (``benchmarks/ekf.py``). filterpy's update already meets the
             2,000 frames/s target, so it stays the default.
+        correlation_model: one of :data:`CORRELATION_MODELS` (module docstring, *Correlated
+            cameras*): ``independent`` (sequential updates, the paper's EKF), ``joint`` (one update
+            per output step with cross-covariances ``rho_ij R_i^1/2 R_j^1/2``) or
+            ``covariance_intersection``.
+        correlation: ``rho`` of every pair of different cameras under ``joint`` that
+            ``pair_correlations`` does not list, in ``[0, 1)``.
+        pair_correlations: ``{"CAM_A|CAM_B": rho}`` per camera pair (names sorted, ``|``-joined),
+            estimated by :func:`estimate_camera_correlation` on train/val residuals.
+        camera_covariance_scales: ``{channel: scale}`` per-camera multiplier of the camera's
+            covariance on top of ``measurement_covariance_scale`` (missing channels: 1).
     """
 
     state_model: str = "constant_velocity"
@@ -142,6 +210,10 @@ class EkfConfig:
     gate_probability: float | None = 0.99
     min_variance: float = 1e-9
     fast_update: bool = False
+    correlation_model: str = "independent"
+    correlation: float = 0.0
+    pair_correlations: dict = field(default_factory=dict)
+    camera_covariance_scales: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.state_model not in STATE_MODELS:
@@ -168,6 +240,29 @@ class EkfConfig:
             self.gate_probability = p
         if not (np.isfinite(self.min_variance) and self.min_variance >= 0):
             raise ConfigError(f"EkfConfig.min_variance: expected >= 0, got {self.min_variance!r}")
+        if self.correlation_model not in CORRELATION_MODELS:
+            raise ConfigError(f"EkfConfig.correlation_model: {self.correlation_model!r} is not one of "
+                              f"{CORRELATION_MODELS}")
+        rho = float(self.correlation)
+        if not (np.isfinite(rho) and 0.0 <= rho < 1.0):
+            raise ConfigError(f"EkfConfig.correlation: expected a number in [0, 1), got {self.correlation!r}")
+        self.correlation = rho
+        pairs = {}
+        for key, value in dict(self.pair_correlations or {}).items():
+            names = str(key).split("|")
+            v = float(value)
+            if len(names) != 2 or names[0] == names[1] or not (np.isfinite(v) and 0.0 <= v < 1.0):
+                raise ConfigError(f"EkfConfig.pair_correlations: expected 'CAM_A|CAM_B': rho in [0, 1), "
+                                  f"got {key!r}: {value!r}")
+            pairs[_pair_key(*names)] = v
+        self.pair_correlations = pairs
+        scales = {}
+        for key, value in dict(self.camera_covariance_scales or {}).items():
+            v = float(value)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"EkfConfig.camera_covariance_scales: expected positive numbers, got {key!r}: {value!r}")
+            scales[str(key)] = v
+        self.camera_covariance_scales = scales
 
     @property
     def dim_x(self) -> int:
@@ -182,6 +277,22 @@ class EkfConfig:
     def to_dict(self) -> dict:
         """JSON-serialisable dict (tuples become lists)."""
         return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+    def camera_scales(self, channels) -> np.ndarray:
+        """``(C,)`` total covariance multiplier of each channel (global x per camera)."""
+        return np.array([self.measurement_covariance_scale * self.camera_covariance_scales.get(c, 1.0)
+                         for c in channels], dtype=np.float64)
+
+    def correlation_matrix(self, channels) -> np.ndarray:
+        """``(C, C)`` camera-to-camera error correlation used by ``joint`` (unit diagonal)."""
+        n = len(channels)
+        out = np.full((n, n), self.correlation)
+        for i, a in enumerate(channels):
+            for j, b in enumerate(channels):
+                if i != j:
+                    out[i, j] = self.pair_correlations.get(_pair_key(a, b), self.correlation)
+        np.fill_diagonal(out, 1.0)
+        return out
 
     @classmethod
     def from_dict(cls, values: dict) -> "EkfConfig":
@@ -579,42 +690,38 @@ def _make_filter(config: EkfConfig):
     return kf
 
 
-def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> FusedResult:
-    """Fuse all cameras' relative-pose Gaussians of one sequence with the EKF.
+@dataclass(eq=False)
+class _Prepared:
+    """What :func:`fuse` computes from the measurements alone (reused by :func:`tune` across configs).
 
-    Per output step: filterpy ``predict`` with ``F(dt)``, ``Q = dt scale diag(q)``; then each
-    measurement whose own interval's midpoint lies in the step, in midpoint order (ties: channel
-    order), is gated on ``y^T S^-1 y`` (``S = H P H^T + R``) and, if it passes, fused by filterpy
-    ``update(z, R)`` (Joseph form), after which ``P`` is re-symmetrised. On one shared clock this is
-    every present camera of the step in channel order.
-    Everything that does not depend on the filter state (twist measurements, their covariances,
-    ``F`` and ``Q`` for every step) is computed vectorised before the loop.
-
-    Returns:
-        :class:`FusedResult`.
+    ``z (P, C, 6)`` twist measurements, ``r (P, C, 6, 6)`` their twist-space covariances *before*
+    any covariance scale (symmetrised ``J C J^T``), ``status`` the initial status (OUTSIDE marked),
+    ``events`` per output step the ``(ks, cs)`` index arrays of its measurements in midpoint order.
     """
-    config = config or EkfConfig()
+
+    measurements: CameraMeasurements
+    z: np.ndarray
+    r: np.ndarray
+    status: np.ndarray
+    events: list
+
+
+def _prepare(measurements: CameraMeasurements) -> _Prepared:
     m = measurements
     n_steps, n_slots, n_cams = m.n_steps, m.n_slots, m.n_cameras
-    n = config.dim_x
-    dt = m.dt
     present = m.present
     spans = m.spans()                                                           # (P, C, 2)
-
-    # ---- measurement conversion, vectorised over all (k, c) that are present
     z = np.zeros((n_slots, n_cams, 6))
     r = np.zeros((n_slots, n_cams, 6, 6))
     status = np.zeros((n_slots, n_cams), dtype=np.int8)
-    events_by_step: list = [[] for _ in range(n_steps)]
+    events: list = [(np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)) for _ in range(n_steps)]
     if present.any():
         dt_tc = (spans[..., 1] - spans[..., 0])[present]
         y = m.means[present]
-        cov_y = m.covariances[present] * config.measurement_covariance_scale
         jac = relative_pose_to_twist_jacobian(y, dt_tc)
         z[present] = relative_pose_to_twist(y, dt_tc)
-        rz = jac @ cov_y @ np.swapaxes(jac, -1, -2)
-        rz = 0.5 * (rz + np.swapaxes(rz, -1, -2)) + config.min_variance * np.eye(6)
-        r[present] = rz
+        rz = jac @ m.covariances[present] @ np.swapaxes(jac, -1, -2)
+        r[present] = 0.5 * (rz + np.swapaxes(rz, -1, -2))
         # each measurement in the output step holding its interval's midpoint, in midpoint order
         ks, cs = np.nonzero(present)
         mid = spans[ks, cs].mean(axis=-1)
@@ -622,8 +729,123 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
         inside = (step >= 0) & (step < n_steps)
         status[ks[~inside], cs[~inside]] = FusedResult.OUTSIDE
         order = np.lexsort((cs, mid))
-        for i in order[inside[order]].tolist():
-            events_by_step[step[i]].append((int(ks[i]), int(cs[i])))
+        order = order[inside[order]]
+        bounds = np.searchsorted(step[order], np.arange(n_steps + 1), side="left")
+        for t in range(n_steps):
+            sel = order[bounds[t]:bounds[t + 1]]
+            if len(sel):
+                events[t] = (ks[sel], cs[sel])
+    return _Prepared(m, z, r, status, events)
+
+
+def _sym_inv_sqrt(cov: np.ndarray) -> np.ndarray:
+    """``cov^(-1/2)`` (symmetric) of SPD matrices ``(..., 6, 6)``."""
+    w, v = np.linalg.eigh(cov)
+    return (v / np.sqrt(np.maximum(w, 1e-300))[..., None, :]) @ np.swapaxes(v, -1, -2)
+
+
+def _step_correlation(rho: np.ndarray, cams: np.ndarray) -> np.ndarray:
+    """Correlation matrix ``(m, m)`` of one step's measurements of cameras ``cams``: ``rho`` between
+    different cameras, 0 between two slots of one camera (different frame pairs), floored to be
+    positive definite when a camera appears twice (``[[1, 0, r], [0, 1, r], [r, r, 1]]`` is not PD
+    for ``r > 0.71``)."""
+    c = rho[np.ix_(cams, cams)].copy()
+    same = cams[:, None] == cams[None, :]
+    c[same] = 0.0
+    np.fill_diagonal(c, 1.0)
+    if same.sum() > len(cams):
+        w, v = np.linalg.eigh(c)
+        c = (v * np.maximum(w, 0.05)) @ v.T
+        d = np.sqrt(np.diag(c))
+        c = c / d[:, None] / d[None, :]
+    return c
+
+
+def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None, *, _prepared=None) -> FusedResult:
+    """Fuse all cameras' relative-pose Gaussians of one sequence with the EKF.
+
+    Per output step: filterpy ``predict`` with ``F(dt)``, ``Q = dt scale diag(q)``; then the
+    measurements whose own interval's midpoint lies in the step, in midpoint order (ties: channel
+    order). ``correlation_model="independent"``: each is gated on ``y^T S^-1 y``
+    (``S = H P H^T + R``) and, if it passes, fused by filterpy ``update(z, R)`` (Joseph form), one
+    after the other. ``joint`` / ``covariance_intersection``: each is gated against the predicted
+    state, the accepted ones are combined into one 6-D measurement (exactly the joint update with
+    the stacked ``H``, see the module docstring) fused by one update. ``P`` is re-symmetrised after
+    every update. On one shared clock the measurements of a step are its present cameras.
+    Everything that does not depend on the filter state (twist measurements, their covariances and
+    inverse square roots, ``F`` and ``Q`` for every step) is computed vectorised before the loop.
+
+    Returns:
+        :class:`FusedResult`.
+    """
+    config = config or EkfConfig()
+    prep = _prepared if _prepared is not None else _prepare(measurements)
+    m = prep.measurements
+    n_steps, n_slots, n_cams = m.n_steps, m.n_slots, m.n_cameras
+    n = config.dim_x
+    dt = m.dt
+    status = prep.status.copy()
+    events = prep.events
+    present = m.present
+
+    # ---- covariance scales (global x per camera) and what the combined updates need, vectorised
+    scale = config.camera_scales(m.channels)                                   # (C,)
+    r = prep.r * scale[None, :, None, None] + config.min_variance * np.eye(6)
+    z = prep.z
+    mode = config.correlation_model
+    a_half = az = r_inv = r_inv_z = w_ci = rho = None
+    if mode != "independent" and present.any():
+        if mode == "joint":
+            a_half = np.zeros_like(r)
+            a_half[present] = _sym_inv_sqrt(r[present])                         # R^-1/2
+            az = np.einsum("kcij,kcj->kci", a_half, z)
+            rho = config.correlation_matrix(m.channels)
+        else:
+            r_inv = np.zeros_like(r)
+            r_inv[present] = np.linalg.inv(r[present])
+            r_inv = 0.5 * (r_inv + np.swapaxes(r_inv, -1, -2))
+            r_inv_z = np.einsum("kcij,kcj->kci", r_inv, z)
+            w_ci = np.zeros((n_slots, n_cams))
+            w_ci[present] = 1.0 / np.trace(r[present], axis1=-2, axis2=-1)
+
+    def combine(ka, ca):
+        """The accepted measurements ``(ka, ca)`` of a step as one 6-D ``(z, R)``, batched over
+        leading axes of ``ka`` (steps x measurements; ``ca`` one step's camera order)."""
+        if mode == "joint":
+            # information of the stacked measurement with R = D (C kron I) D, D = blockdiag R_i^1/2:
+            # H^T R^-1 H = sum_ij W_ij A_i A_j, H^T R^-1 z = sum_ij W_ij A_i A_j z_j, W = C^-1, A = R^-1/2
+            key = ca.tobytes()
+            w = w_cache.get(key)
+            if w is None:
+                w = w_cache[key] = np.linalg.inv(_step_correlation(rho, ca)) if len(ca) > 1 else np.ones((1, 1))
+            a = a_half[ka, ca]                                                   # (..., m, 6, 6)
+            aw = np.einsum("ij,...jbc->...ibc", w, a)                            # sum_j W_ij A_j
+            info = np.einsum("...iab,...ibc->...ac", a, aw)
+            vec = np.einsum("...iab,...ib->...a", a, np.einsum("ij,...jb->...ib", w, az[ka, ca]))
+        else:
+            # covariance intersection, weights ~ 1 / trace(R_i) (Niehsen's fast CI)
+            wt = w_ci[ka, ca]
+            wt = wt / wt.sum(axis=-1, keepdims=True)
+            info = np.einsum("...i,...iab->...ab", wt, r_inv[ka, ca])
+            vec = np.einsum("...i,...ia->...a", wt, r_inv_z[ka, ca])
+        info = 0.5 * (info + np.swapaxes(info, -1, -2))
+        r_eq = np.linalg.inv(info)
+        r_eq = 0.5 * (r_eq + np.swapaxes(r_eq, -1, -2))
+        return np.einsum("...ab,...b->...a", r_eq, vec), r_eq
+
+    # ---- the combined measurement of every step with all its measurements accepted (the usual
+    # case), batched over the steps that share one camera order; recomputed in the loop after a rejection
+    w_cache: dict = {}
+    all_z = np.zeros((n_steps, 6))
+    all_r = np.zeros((n_steps, 6, 6))
+    if mode != "independent":
+        groups: dict = {}
+        for t, (ks, cs) in enumerate(events):
+            if len(ks):
+                groups.setdefault(cs.tobytes(), []).append(t)
+        for steps in groups.values():
+            ka = np.stack([events[t][0] for t in steps])
+            all_z[steps], all_r[steps] = combine(ka, events[steps[0]][1])
 
     # ---- process model for every step
     q = np.asarray(config.process_noise, dtype=np.float64)
@@ -657,112 +879,311 @@ def fuse(measurements: CameraMeasurements, config: EkfConfig | None = None) -> F
     eye_n = np.eye(n)
     inv = np.linalg.inv
     fast = config.fast_update
+
+    def update(zc, rc, s_inverse):
+        """One 6-D update of (kf.x, kf.P) with measurement zc, covariance rc."""
+        nonlocal x, p
+        if fast:
+            # filterpy's KalmanFilter.update maths (Joseph form) with H = [I | 0], in place:
+            # K = P H^T S^-1, x += K y, P = (I - K H) P (I - K H)^T + K R K^T
+            np.subtract(zc, x[:6], out=innovation)
+            np.matmul(p[:, :6], s_inverse, out=gain)
+            x += gain @ innovation
+            i_kh[:] = eye_n
+            i_kh[:, :6] -= gain
+            np.matmul(i_kh, p, out=tmp_nn)
+            np.matmul(tmp_nn, i_kh.T, out=p_new)
+            np.matmul(gain, rc, out=tmp_n6)
+            np.matmul(tmp_n6, gain.T, out=tmp_nn)
+            np.add(p_new, tmp_nn, out=p_new)
+            # re-symmetrise: the Joseph form is symmetric only up to rounding
+            np.add(p_new, p_new.T, out=p)
+            p *= 0.5
+        else:
+            kf.update(zc, R=rc)
+            x, p = kf.x, kf.P
+            np.add(p, p.T, out=p_new)
+            np.multiply(p_new, 0.5, out=p)
+
+    x, p = kf.x, kf.P
     for t in range(n_steps):
-        if f_all is None:
+        if fast:
+            # filterpy's predict maths in place: x = F x, P = F P F^T + Q
+            if f_all is not None:
+                x[:] = f_all[t] @ x
+                p[:] = f_all[t] @ p @ f_all[t].T
+            p += q_all[t]
+        elif f_all is None:
             kf.predict(Q=q_all[t])
         else:
             kf.predict(F=f_all[t], Q=q_all[t])
         x, p = kf.x, kf.P
         np.add(p, p.T, out=p_new)  # F P F^T + Q is symmetric only up to rounding
         np.multiply(p_new, 0.5, out=p)
-        for k, c in events_by_step[t]:
-            zc, rc = z[k, c], r[k, c]
-            # gate BEFORE the update: filterpy only offers mahalanobis after it
-            np.subtract(zc, x[:6], out=innovation)
-            np.add(p[:6, :6], rc, out=s)
-            s_inv[:] = inv(s)
-            np.matmul(s_inv, innovation, out=si_y)
-            d2 = float(innovation @ si_y)
-            d2_all[k, c] = d2
-            if d2 > gate:
-                status[k, c] = FusedResult.REJECTED
-                continue
-            status[k, c] = FusedResult.ACCEPTED
-            if fast:
-                # filterpy's KalmanFilter.update maths (Joseph form) with H = [I | 0], in place:
-                # K = P H^T S^-1, x += K y, P = (I - K H) P (I - K H)^T + K R K^T
-                np.matmul(p[:, :6], s_inv, out=gain)
-                x += gain @ innovation
-                i_kh[:] = eye_n
-                i_kh[:, :6] -= gain
-                np.matmul(i_kh, p, out=tmp_nn)
-                np.matmul(tmp_nn, i_kh.T, out=p_new)
-                np.matmul(gain, rc, out=tmp_n6)
-                np.matmul(tmp_n6, gain.T, out=tmp_nn)
-                p_new += tmp_nn
-                # re-symmetrise: the Joseph form is symmetric only up to rounding
-                np.add(p_new, p_new.T, out=p)
-                p *= 0.5
-            else:
-                kf.update(zc, R=rc)
-                x, p = kf.x, kf.P
-                np.add(p, p.T, out=p_new)
-                np.multiply(p_new, 0.5, out=p)
-        twists[t] = kf.x[:6]
-        twist_cov[t] = kf.P[:6, :6]
+        ks, cs = events[t]
+        if mode == "independent":
+            for k, c in zip(ks.tolist(), cs.tolist()):
+                zc, rc = z[k, c], r[k, c]
+                # gate BEFORE the update: filterpy only offers mahalanobis after it
+                np.subtract(zc, x[:6], out=innovation)
+                np.add(p[:6, :6], rc, out=s)
+                s_inv[:] = inv(s)
+                np.matmul(s_inv, innovation, out=si_y)
+                d2 = float(innovation @ si_y)
+                d2_all[k, c] = d2
+                if d2 > gate:
+                    status[k, c] = FusedResult.REJECTED
+                    continue
+                status[k, c] = FusedResult.ACCEPTED
+                update(zc, rc, s_inv)
+        elif len(ks):
+            # every measurement of the step gated against the predicted state (batched)
+            innov = z[ks, cs] - x[:6]
+            d2 = np.einsum("mi,mi->m", innov, np.linalg.solve(p[:6, :6] + r[ks, cs], innov[..., None])[..., 0])
+            d2_all[ks, cs] = d2
+            ok = d2 <= gate
+            status[ks, cs] = np.where(ok, FusedResult.ACCEPTED, FusedResult.REJECTED)
+            if ok.all():
+                z_eq, r_eq = all_z[t], all_r[t]
+            elif ok.any():
+                z_eq, r_eq = combine(ks[ok], cs[ok])
+            if ok.any():
+                np.add(p[:6, :6], r_eq, out=s)
+                s_inv[:] = inv(s)
+                update(z_eq, r_eq, s_inv)
+        twists[t] = x[:6]
+        twist_cov[t] = p[:6, :6]
         if n == 9:
-            accel[t] = kf.x[6:]
-            accel_cov[t] = kf.P[6:, 6:]
+            accel[t] = x[6:]
+            accel_cov[t] = p[6:, 6:]
 
     relative = geometry.se3_exp(twists * dt[:, None]) if n_steps else np.zeros((0, 4, 4))
     return FusedResult(m.timestamps, relative, twists, twist_cov, status, d2_all, m.channels, config,
                        accel, accel_cov)
 
 
+# ====================================================================== cross-camera correlation
+def _whitened_residuals(prep: _Prepared, true_twists: np.ndarray) -> np.ndarray:
+    """``(T, C, 6)`` residuals ``R_i^-1/2 (z_i - x_true)`` of each camera's first measurement in each
+    output step (NaN where the camera has none); ``x_true`` the true twist of that output step."""
+    m = prep.measurements
+    out = np.full((m.n_steps, m.n_cameras, 6), np.nan)
+    for t, (ks, cs) in enumerate(prep.events):
+        seen = set()
+        for k, c in zip(ks.tolist(), cs.tolist()):
+            if c in seen:
+                continue
+            seen.add(c)
+            out[t, c] = _sym_inv_sqrt(prep.r[k, c] + 1e-12 * np.trace(prep.r[k, c]) * np.eye(6)) @ (
+                prep.z[k, c] - true_twists[t])
+    return out
+
+
+def estimate_camera_correlation(streams, truths, trim_probability: float = 0.999) -> dict:
+    """Cross-camera error correlation of the ``joint`` model, from train/val residuals.
+
+    Each camera's twist residual against the truth is whitened by the symmetric inverse square
+    root of its own covariance, ``u_i = R_i^-1/2 (z_i - x)``; under the model
+    ``Cov(e_i, e_j) = rho_ij R_i^1/2 R_j^1/2`` (module docstring) ``E[u_i u_j^T] = rho_ij I``, so
+    ``rho_ij = sum u_i . u_j / sqrt(sum |u_i|^2 sum |u_j|^2)`` over the output steps where both
+    cameras measured (the normalisation makes it independent of each camera's covariance scale,
+    which :func:`tune` searches separately). Outliers are trimmed first: a residual whose
+    ``|u_i|^2`` exceeds the ``trim_probability`` chi-square(6) quantile times that camera's
+    robust scale (median ``|u_i|^2`` / chi-square(6) median) is left out of every pair. Estimates
+    are clipped to ``[0, 0.95]`` (a negative estimate would let the filter claim more information
+    than the cameras carry), the pair matrix is floored to be positive definite, and the scalar
+    ``correlation`` is the pair-count-weighted mean of the pairs.
+
+    Args:
+        streams: :class:`CameraMeasurements` of train/val sequences (``split="test"`` refused).
+        truths: their ground truths (world <- vehicle poses at the stream timestamps).
+
+    Returns:
+        ``{"correlation": rho, "pair_correlations": {"A|B": rho}, "pair_counts": {"A|B": n},
+        "raw_pair_correlations": {...}}``.
+    """
+    streams, truths = list(streams), list(truths)
+    for s in streams:
+        meas = s.measurements if isinstance(s, _Prepared) else s
+        if meas.split is not None and meas.split.lower() == "test":
+            raise ConfigError(f"estimate_camera_correlation: stream {meas.name!r} is in the test split")
+    preps = [s if isinstance(s, _Prepared) else _prepare(s) for s in streams]
+    channels = sorted({c for p in preps for c in p.measurements.channels})
+    resid = []
+    for prep, truth in zip(preps, truths):
+        m = prep.measurements
+        tw = relative_poses_to_twists(_true_relative(truth, m.n_steps, m.name), m.dt)
+        u = _whitened_residuals(prep, tw)
+        full = np.full((m.n_steps, len(channels), 6), np.nan)
+        full[:, [channels.index(c) for c in m.channels]] = u
+        resid.append(full)
+    if not resid:
+        raise ConfigError("estimate_camera_correlation: no streams")
+    u = np.concatenate(resid, axis=0)                                             # (N, C, 6)
+    sq = np.einsum("nci,nci->nc", u, u)
+    import warnings
+
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a camera without any residual: all-NaN
+        robust = np.nanmedian(np.where(np.isfinite(sq), sq, np.nan), axis=0) / chi2.median(6)
+        keep = np.isfinite(sq) & (sq <= chi2.ppf(trim_probability, 6) * robust[None, :])
+    n_cam = len(channels)
+    raw = np.zeros((n_cam, n_cam))
+    counts = np.zeros((n_cam, n_cam), dtype=int)
+    for i in range(n_cam):
+        for j in range(i + 1, n_cam):
+            both = keep[:, i] & keep[:, j]
+            counts[i, j] = counts[j, i] = int(both.sum())
+            if both.sum() < 2:
+                continue
+            ui, uj = u[both, i], u[both, j]
+            raw[i, j] = raw[j, i] = float(np.sum(ui * uj) / np.sqrt(np.sum(ui * ui) * np.sum(uj * uj)))
+    rho = np.clip(raw, 0.0, 0.95)
+    np.fill_diagonal(rho, 1.0)
+    w, v = np.linalg.eigh(rho)
+    if w[0] < 0.05:
+        rho = (v * np.maximum(w, 0.05)) @ v.T
+        d = np.sqrt(np.diag(rho))
+        rho = np.clip(rho / d[:, None] / d[None, :], 0.0, 0.95)
+    iu = np.triu_indices(n_cam, 1)
+    total = counts[iu].sum()
+    scalar = float(np.sum(rho[iu] * counts[iu]) / total) if total else 0.0
+    name = lambda i, j: _pair_key(channels[i], channels[j])  # noqa: E731
+    return {"correlation": min(max(scalar, 0.0), 0.95),
+            "pair_correlations": {name(i, j): float(rho[i, j]) for i, j in zip(*iu) if counts[i, j] >= 2},
+            "pair_counts": {name(i, j): int(counts[i, j]) for i, j in zip(*iu)},
+            "raw_pair_correlations": {name(i, j): float(raw[i, j]) for i, j in zip(*iu)},
+            "trim_probability": trim_probability}
+
+
 # ====================================================================== tuning
+#: options of :attr:`TuneSpec.correlation_options`: how each maps onto the config
+CORRELATION_OPTIONS = ("independent", "joint", "joint_pairs", "covariance_intersection", "base")
+
+#: hard limits of the widening of each searched scale (a range is never widened past them)
+_SEARCH_LIMITS = {"measurement_covariance_scale": (1e-4, 1e4), "process_noise_scale": (1e-4, 1e9),
+                  "initial_covariance_scale": (1e-6, 1e6), "camera": (1e-3, 1e3), "gate_tail": (1e-12, 0.5)}
+
+
 @dataclass
 class TuneSpec:
-    """Grid searched by :func:`tune` (every combination; ties keep the first in grid order).
+    """What :func:`tune` searches: the starting value lists of a coordinate search.
+
+    Every numeric list is a log-spaced grid (the gate's as ``1 - p``); a list of one value fixes
+    that setting. The search (see :func:`tune`) sweeps one setting at a time over its list with
+    the others held, widens a list by one log step past an edge whose value wins (up to
+    ``max_widen`` times, never past the hard limits), repeats rounds until nothing changes, then
+    ``refine`` times inserts the geometric midpoints next to the chosen value and sweeps again.
 
     Attributes:
         base: config whose other fields are kept.
-        process_noise_scales, initial_covariance_scales, measurement_covariance_scales,
-        state_models: the values tried.
-        objective: ``rpe_translation_rmse`` (m, the paper's headline RPE) or
-            ``rpe_rotation_rmse_deg``; per-frame RPE RMSE of each stream, averaged over streams.
+        correlation_options: of :data:`CORRELATION_OPTIONS`: ``independent``; ``joint`` with one
+            scalar ``rho`` and ``joint_pairs`` with a ``rho`` per camera pair, both estimated by
+            :func:`estimate_camera_correlation` on the tuning streams; ``covariance_intersection``;
+            ``base`` keeps the base config's correlation fields.
+        measurement_covariance_scales: global multiplier of every camera's covariance.
+        camera_covariance_scales: per-camera multiplier (one coordinate per camera); ``(1.0,)``
+            disables the per-camera search.
+        process_noise_scales, initial_covariance_scales: as the config fields.
+        gate_probabilities: chi-square gate probabilities (searched on ``1 - p``).
+        state_models: of :data:`STATE_MODELS`.
+        objective: ``rpe_combined`` (default): per stream ``trans RMSE [m] + rotation_weight x
+            rotation RMSE [rad]`` of the per-frame RPE, averaged over streams; or
+            ``rpe_translation_rmse`` / ``rpe_rotation_rmse_deg`` alone.
+        rotation_weight: metres per radian in ``rpe_combined``. 10 = sqrt(100): MC-Fusion's fusion
+            loss weights squared angle errors by lambda = 100 against squared translation errors,
+            i.e. 10 on RMSE-scale errors; on the default data (~0.15 m, ~0.007 rad per frame) this
+            gives rotation about a third of the objective, so neither part can be ignored.
+        widen, max_widen, refine, max_rounds, max_evaluations: search control (see above);
+            ``max_evaluations`` bounds the configs run (each runs every stream).
+        tolerance: relative objective difference below which two values of a sweep tie (ties
+            keep the current value, else the one nearest the middle of the list, so a flat
+            direction, e.g. an ever broader initial covariance, does not walk to an edge).
+        calibrate_nees: after the search, scale ``R`` (all cameras), ``Q`` and ``P0`` by one factor
+            ``k`` = train/val mean NEES / 6 and the gate threshold by ``k`` (every gate decision, so
+            the estimate and its RPE, unchanged) so the train/val NEES is 6. This is how the
+            *global* measurement-noise scale is chosen: a Kalman filter's mean depends only on the
+            ratios of ``R``, ``Q``, ``P0`` (and the gate decisions), so the RPE cannot identify their
+            common factor, and a search of it by RPE only drifts along that flat direction; the
+            per-camera scales are renormalised to geometric mean 1 into the global one. The
+            global scale list (default ``(1.0,)``) can still be searched by RPE before that.
     """
 
     base: EkfConfig = field(default_factory=EkfConfig)
-    process_noise_scales: tuple = (0.1, 1.0, 10.0, 100.0, 1000.0, 10000.0)
-    initial_covariance_scales: tuple = (0.01, 1.0, 100.0)
+    correlation_options: tuple = ("independent", "joint", "joint_pairs", "covariance_intersection")
     measurement_covariance_scales: tuple = (1.0,)
+    camera_covariance_scales: tuple = (0.5, 1.0, 2.0)
+    process_noise_scales: tuple = (1.0, 10.0, 100.0)
+    initial_covariance_scales: tuple = (0.01, 1.0, 100.0)
+    gate_probabilities: tuple = (0.99, 0.999, 0.9999)
     state_models: tuple = ("constant_velocity",)
-    objective: str = "rpe_translation_rmse"
+    objective: str = "rpe_combined"
+    rotation_weight: float = 10.0
+    widen: bool = True
+    max_widen: int = 6
+    refine: int = 1
+    max_rounds: int = 4
+    max_evaluations: int = 300
+    tolerance: float = 1e-4
+    calibrate_nees: bool = True
 
-    OBJECTIVES = ("rpe_translation_rmse", "rpe_rotation_rmse_deg")
+    OBJECTIVES = ("rpe_combined", "rpe_translation_rmse", "rpe_rotation_rmse_deg")
 
     def __post_init__(self):
         if self.objective not in self.OBJECTIVES:
             raise ConfigError(f"TuneSpec.objective: {self.objective!r} is not one of {self.OBJECTIVES}")
-        for name in ("process_noise_scales", "initial_covariance_scales", "measurement_covariance_scales", "state_models"):
+        for name in ("correlation_options", "measurement_covariance_scales", "camera_covariance_scales",
+                     "process_noise_scales", "initial_covariance_scales", "gate_probabilities", "state_models"):
             values = tuple(getattr(self, name))
             if not values:
                 raise ConfigError(f"TuneSpec.{name}: needs at least one value")
+            if len(set(values)) != len(values):
+                raise ConfigError(f"TuneSpec.{name}: duplicate values {values}")
             setattr(self, name, values)
-
-    def candidates(self):
-        """The configs of the grid, in search order."""
-        for model, pn, ic, mc in itertools.product(self.state_models, self.process_noise_scales,
-                                                   self.initial_covariance_scales,
-                                                   self.measurement_covariance_scales):
-            yield self.base.replace(state_model=model, process_noise_scale=pn, initial_covariance_scale=ic,
-                                    measurement_covariance_scale=mc)
+        bad = [o for o in self.correlation_options if o not in CORRELATION_OPTIONS]
+        if bad:
+            raise ConfigError(f"TuneSpec.correlation_options: {bad[0]!r} is not one of {CORRELATION_OPTIONS}")
+        bad = [o for o in self.state_models if o not in STATE_MODELS]
+        if bad:
+            raise ConfigError(f"TuneSpec.state_models: {bad[0]!r} is not one of {STATE_MODELS}")
+        for name in ("measurement_covariance_scales", "camera_covariance_scales", "process_noise_scales",
+                     "initial_covariance_scales"):
+            values = tuple(float(v) for v in getattr(self, name))
+            if not all(np.isfinite(v) and v > 0 for v in values):
+                raise ConfigError(f"TuneSpec.{name}: expected positive numbers, got {values}")
+            setattr(self, name, values)
+        gates = tuple(float(v) for v in self.gate_probabilities)
+        if not all(0.0 < g < 1.0 for g in gates):
+            raise ConfigError(f"TuneSpec.gate_probabilities: expected probabilities in (0, 1), got {gates}")
+        self.gate_probabilities = gates
+        if not (np.isfinite(self.rotation_weight) and self.rotation_weight >= 0):
+            raise ConfigError(f"TuneSpec.rotation_weight: expected >= 0, got {self.rotation_weight!r}")
 
     def to_dict(self) -> dict:
-        return {"base": self.base.to_dict(), "process_noise_scales": list(self.process_noise_scales),
-                "initial_covariance_scales": list(self.initial_covariance_scales),
-                "measurement_covariance_scales": list(self.measurement_covariance_scales),
-                "state_models": list(self.state_models), "objective": self.objective}
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = v.to_dict() if isinstance(v, EkfConfig) else (list(v) if isinstance(v, tuple) else v)
+        return out
 
 
 @dataclass
 class TuneResult:
-    """What :func:`tune` found: the chosen config, the full search table and what was searched."""
+    """What :func:`tune` found: the chosen config, every config run, what was searched.
+
+    ``search`` holds, per searched setting, its final value list, the chosen value, how often its
+    range was widened and whether the choice sits on an edge (``on_edge``; only where a hard limit
+    or the evaluation budget stopped the widening, ``stopped_by``). ``correlation`` is the
+    :func:`estimate_camera_correlation` result (None when no joint option was searched).
+    """
 
     config: EkfConfig
     table: list
     spec: TuneSpec
     streams: list
+    search: dict = field(default_factory=dict)
+    correlation: dict | None = None
+    best: dict | None = None
 
     def to_dict(self) -> dict:
         versions = {}
@@ -772,6 +1193,7 @@ class TuneResult:
             except importlib.metadata.PackageNotFoundError:
                 versions[pkg] = None
         return {"method": "ekf", "config": self.config.to_dict(), "spec": self.spec.to_dict(),
+                "best": self.best, "search": self.search, "correlation": self.correlation,
                 "streams": self.streams, "table": self.table, "versions": versions}
 
     def save(self, path):
@@ -806,8 +1228,38 @@ def _true_relative(truth, n_steps: int, name: str) -> np.ndarray:
     return geometry.consecutive_relative_poses(poses)
 
 
+def evaluate_config(prepared, true_relative, true_twists, config: EkfConfig, rotation_weight: float = 10.0) -> dict:
+    """Scores of one config over prepared streams (what :func:`tune` ranks): per-frame RPE RMSE
+    (translation m, rotation deg) per stream averaged over streams, ``rpe_combined`` (m + weight x
+    rad), mean NEES of the posterior twist, fraction of tested measurements the gate rejected."""
+    trans, rot, mean_nees, rejected, tested = [], [], [], 0, 0
+    for prep, rel, tw in zip(prepared, true_relative, true_twists):
+        res = fuse(None, config, _prepared=prep)
+        err = geometry.compose(geometry.inverse(rel), res.relative_poses)   # == rpe_per_frame (tested)
+        trans.append(float(np.sqrt(np.mean(np.sum(err[:, :3, 3] ** 2, axis=1)))))
+        rot.append(float(np.sqrt(np.mean(geometry.rotation_angle(err[:, :3, :3]) ** 2))))
+        mean_nees.append(float(np.mean(res.nees(tw))))
+        rejected += int(np.sum(res.status == FusedResult.REJECTED))
+        tested += int(np.sum((res.status == FusedResult.ACCEPTED) | (res.status == FusedResult.REJECTED)))
+    trans, rot = np.array(trans), np.array(rot)
+    return {"rpe_translation_rmse": float(trans.mean()), "rpe_rotation_rmse_deg": float(np.degrees(rot).mean()),
+            "rpe_combined": float(np.mean(trans + rotation_weight * rot)), "mean_nees": float(np.mean(mean_nees)),
+            "rejected_fraction": rejected / tested if tested else 0.0}
+
+
 def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = True) -> TuneResult:
-    """Pick process noise / initial covariance (and whatever else ``spec`` varies) by grid search.
+    """Choose the EKF's noise settings and correlation treatment on train/val streams.
+
+    Searched (:class:`TuneSpec`): the correlation treatment, the global and per-camera measurement
+    covariance scales, the process-noise scale, the initial-covariance scale, the gate
+    probability (and the state model if several are listed), by coordinate descent: one setting
+    at a time is swept over its list with the others held at their current best; a numeric list
+    whose edge value wins is widened by one log step past that edge and swept again (so the
+    chosen value ends with a tried value on each side, unless a hard limit or the budget stopped
+    it, which ``search[...]["on_edge"]`` records); rounds repeat until no setting changes
+    (``max_rounds``); then ``refine`` times the geometric midpoints next to each chosen value are
+    added and the rounds rerun. Every config is run on every stream once (cached). Ties keep the
+    current value (then the first in list order): deterministic, no randomness.
 
     Args:
         train_streams: :class:`CameraMeasurements` of training/validation sequences only; a stream
@@ -815,12 +1267,12 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
             sequences; vobench does not).
         truths: one ground truth per stream: world <- vehicle poses ``(T + 1, 4, 4)`` or a
             :class:`Trajectory` at the stream's timestamps.
-        spec: the grid (default :class:`TuneSpec`).
+        spec: the search (default :class:`TuneSpec`).
 
     Returns:
-        :class:`TuneResult`; deterministic (no randomness: same inputs, same table and choice).
+        :class:`TuneResult`.
     """
-    from tqdm import tqdm
+    import time
 
     spec = spec or TuneSpec()
     streams = list(train_streams)
@@ -834,50 +1286,214 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
             raise ConfigError(f"tune: expected CameraMeasurements, got {type(s).__name__}")
         if s.split is not None and s.split.lower() == "test":
             raise ConfigError(f"tune: stream {s.name!r} is marked split='test'; tune only on train/val data")
+    tick = time.perf_counter()
     true_rel = [_true_relative(tr, s.n_steps, s.name) for s, tr in zip(streams, truths)]
     true_tw = [relative_poses_to_twists(rel, s.dt) for rel, s in zip(true_rel, streams)]
+    prepared = [_prepare(s) for s in streams]
+    correlation = None
+    if {"joint", "joint_pairs"} & set(spec.correlation_options):
+        correlation = estimate_camera_correlation(prepared, truths)
+    channels = sorted({c for s in streams for c in s.channels})
+    base = spec.base
 
-    table = []
-    candidates = list(spec.candidates())
-    for cfg in tqdm(candidates, desc="ekf tune", disable=not progress, leave=False):
-        trans, rot, mean_nees, rejected, total = [], [], [], 0, 0
-        for s, rel, tw in zip(streams, true_rel, true_tw):
-            res = fuse(s, cfg)
-            et, er = rpe_per_frame(res.relative_poses, rel)
-            trans.append(float(np.sqrt(np.mean(et**2))))
-            rot.append(float(np.degrees(np.sqrt(np.mean(er**2)))))
-            mean_nees.append(float(np.mean(res.nees(tw))))
-            rejected += int(res.rejected.sum())
-            total += int(np.sum((res.status == FusedResult.ACCEPTED) | (res.status == FusedResult.REJECTED)))
-        table.append({"state_model": cfg.state_model, "process_noise_scale": cfg.process_noise_scale,
-                      "initial_covariance_scale": cfg.initial_covariance_scale,
-                      "measurement_covariance_scale": cfg.measurement_covariance_scale,
-                      "rpe_translation_rmse": float(np.mean(trans)), "rpe_rotation_rmse_deg": float(np.mean(rot)),
-                      "mean_nees": float(np.mean(mean_nees)),
-                      "rejected_fraction": rejected / total if total else 0.0})
-    scores = np.array([row[spec.objective] for row in table])
-    if not np.all(np.isfinite(scores)):
-        raise ConfigError("tune: a candidate produced a non-finite objective; check the streams")
-    best = int(np.argmin(scores))  # argmin keeps the first of equal scores: grid order breaks ties
-    result = TuneResult(candidates[best], table, spec,
-                        [{"name": s.name, "split": s.split, "steps": s.n_steps} for s in streams])
+    # ---- the settings searched: (name, kind, values); numeric values are in log space order
+    params = [("correlation", "cat", list(spec.correlation_options)),
+              ("measurement_covariance_scale", "log", sorted(spec.measurement_covariance_scales)),
+              ("process_noise_scale", "log", sorted(spec.process_noise_scales))]
+    if len(spec.camera_covariance_scales) > 1:
+        params += [(f"camera:{c}", "log", sorted(spec.camera_covariance_scales)) for c in channels]
+    params += [("gate_tail", "log", sorted(1.0 - g for g in spec.gate_probabilities)),
+               ("initial_covariance_scale", "log", sorted(spec.initial_covariance_scales)),
+               ("state_model", "cat", list(spec.state_models))]
+    names = [p[0] for p in params]
+    kinds = {p[0]: p[1] for p in params}
+    grids = {p[0]: list(p[2]) for p in params}
+
+    def start_value(name):
+        grid = grids[name]
+        if name == "correlation":
+            return next((o for o in ("base", "independent") if o in grid), grid[0])
+        current = {"measurement_covariance_scale": base.measurement_covariance_scale,
+                   "process_noise_scale": base.process_noise_scale,
+                   "gate_tail": None if base.gate_probability is None else 1.0 - base.gate_probability,
+                   "initial_covariance_scale": base.initial_covariance_scale,
+                   "state_model": base.state_model}.get(name)
+        if name.startswith("camera:"):
+            current = base.camera_covariance_scales.get(name[7:], 1.0)
+        for v in grid:
+            if current is not None and (v == current or (kinds[name] == "log" and np.isclose(v, current, rtol=1e-9))):
+                return v
+        return grid[(len(grid) - 1) // 2] if kinds[name] == "log" else grid[0]
+
+    point = {n: start_value(n) for n in names}
+
+    def make_config(pt) -> EkfConfig:
+        opt = pt["correlation"]
+        changes = {}
+        if opt == "independent":
+            changes = {"correlation_model": "independent", "correlation": 0.0, "pair_correlations": {}}
+        elif opt == "joint":
+            changes = {"correlation_model": "joint", "correlation": correlation["correlation"], "pair_correlations": {}}
+        elif opt == "joint_pairs":
+            changes = {"correlation_model": "joint", "correlation": correlation["correlation"],
+                       "pair_correlations": dict(correlation["pair_correlations"])}
+        elif opt == "covariance_intersection":
+            changes = {"correlation_model": "covariance_intersection"}
+        cams = dict(base.camera_covariance_scales)
+        cams.update({n[7:]: float(pt[n]) for n in names if n.startswith("camera:")})
+        return base.replace(state_model=pt["state_model"], process_noise_scale=float(pt["process_noise_scale"]),
+                            initial_covariance_scale=float(pt["initial_covariance_scale"]),
+                            measurement_covariance_scale=float(pt["measurement_covariance_scale"]),
+                            gate_probability=float(1.0 - pt["gate_tail"]), camera_covariance_scales=cams,
+                            **changes)
+
+    cache: dict = {}
+    table: list = []
+    budget = {"left": int(spec.max_evaluations)}
+
+    def score(pt) -> float:
+        key = tuple(pt[n] for n in names)
+        if key not in cache:
+            if budget["left"] <= 0:
+                return np.inf
+            budget["left"] -= 1
+            cfg = make_config(pt)
+            row = {"correlation_option": pt["correlation"], "correlation_model": cfg.correlation_model,
+                   "state_model": cfg.state_model, "process_noise_scale": cfg.process_noise_scale,
+                   "initial_covariance_scale": cfg.initial_covariance_scale,
+                   "measurement_covariance_scale": cfg.measurement_covariance_scale,
+                   "gate_probability": cfg.gate_probability,
+                   "camera_covariance_scales": {n[7:]: float(pt[n]) for n in names if n.startswith("camera:")}}
+            row.update(evaluate_config(prepared, true_rel, true_tw, cfg.replace(fast_update=True),
+                                       spec.rotation_weight))
+            if not np.isfinite(row[spec.objective]):
+                raise ConfigError("tune: a candidate produced a non-finite objective; check the streams")
+            table.append(row)
+            cache[key] = row
+        return cache[key][spec.objective]
+
+    widened = {n: 0 for n in names}
+    stopped = {n: None for n in names}
+
+    def limits(name):
+        return _SEARCH_LIMITS["camera" if name.startswith("camera:") else name]
+
+    def sweep(name) -> bool:
+        grid = grids[name]
+        while True:
+            vals = [score({**point, name: v}) for v in grid]
+            best = min(vals)
+            if not np.isfinite(best):
+                stopped[name] = stopped[name] or "budget"
+                return False
+            # values within the tolerance of the best tie: keep the current value if it is interior
+            # (or categorical), else the tied value nearest the middle of the list
+            tied = [j for j, v in enumerate(vals) if v <= best + spec.tolerance * abs(best)]
+            cur = grid.index(point[name]) if point[name] in grid else None
+            edge = (0, len(grid) - 1)
+            if cur in tied and (kinds[name] != "log" or cur not in edge or len(tied) == 1):
+                i = cur
+            elif kinds[name] != "log":
+                i = tied[0]
+            else:
+                i = min(tied, key=lambda j: (abs(j - 0.5 * (len(grid) - 1)), j))
+            if kinds[name] == "log" and len(grid) > 1 and spec.widen and i in edge:
+                j = 1 if i == 0 else len(grid) - 2
+                new = grid[i] * (grid[i] / grid[j])  # the edge wins: one log step further
+                lo, hi = limits(name)
+                if widened[name] >= spec.max_widen:
+                    stopped[name] = "max_widen"
+                elif not lo <= new <= hi:
+                    stopped[name] = "hard limit"
+                elif budget["left"] <= 0:
+                    stopped[name] = "budget"
+                else:
+                    widened[name] += 1
+                    grid.insert(0, new) if i == 0 else grid.append(new)
+                    continue
+            changed = grid[i] != point[name]
+            point[name] = grid[i]
+            return changed
+
+    def rounds():
+        for _ in range(spec.max_rounds):
+            if not any([sweep(n) for n in names if len(grids[n]) > 1]):
+                break
+
+    rounds()
+    for _ in range(spec.refine):
+        for n in names:
+            grid = grids[n]
+            if kinds[n] != "log" or len(grid) < 2:
+                continue
+            i = grid.index(point[n])
+            extra = [np.sqrt(grid[i] * grid[j]) for j in (i - 1, i + 1) if 0 <= j < len(grid)]
+            grids[n] = sorted(set(grid) | set(extra))
+        rounds()
+
+    chosen = make_config(point)
+    best_row = cache[tuple(point[n] for n in names)]
+    calibration = None
+    if spec.calibrate_nees and np.isfinite(best_row["mean_nees"]) and best_row["mean_nees"] > 0:
+        # the mean of a Kalman filter is unchanged when R, Q and P0 are all scaled by one factor k
+        # (and the gate threshold by k, which keeps every gate decision): RPE cannot choose that
+        # factor, consistency can. k = train/val mean NEES / 6 makes it 6 (NEES scales as 1/k).
+        k = best_row["mean_nees"] / 6.0
+        cams = {c: v for c, v in chosen.camera_covariance_scales.items()}
+        gm = float(np.exp(np.mean(np.log(list(cams.values()))))) if cams else 1.0
+        threshold = chi2.isf(1.0 - chosen.gate_probability, 6)
+        tail = max(float(chi2.sf(threshold * 1.0 / k, 6)), 1e-15)
+        chosen = chosen.replace(measurement_covariance_scale=chosen.measurement_covariance_scale * gm * k,
+                                camera_covariance_scales={c: v / gm for c, v in cams.items()},
+                                process_noise_scale=chosen.process_noise_scale * k,
+                                initial_covariance_scale=chosen.initial_covariance_scale * k,
+                                gate_probability=1.0 - tail)
+        row = dict(best_row, measurement_covariance_scale=chosen.measurement_covariance_scale,
+                   camera_covariance_scales=dict(chosen.camera_covariance_scales),
+                   process_noise_scale=chosen.process_noise_scale,
+                   initial_covariance_scale=chosen.initial_covariance_scale,
+                   gate_probability=chosen.gate_probability, calibrated=True)
+        row.update(evaluate_config(prepared, true_rel, true_tw, chosen.replace(fast_update=True), spec.rotation_weight))
+        table.append(row)
+        calibration = {"nees_before": best_row["mean_nees"], "factor": k, "camera_geometric_mean": gm,
+                       "nees_after": row["mean_nees"], "gate_probability_before": 1.0 - float(point["gate_tail"]),
+                       "gate_probability_after": chosen.gate_probability}
+        best_row = row
+    chosen = chosen.replace(fast_update=base.fast_update)
+    search = {}
+    for n in names:
+        grid = grids[n]
+        value = point[n]
+        on_edge = kinds[n] == "log" and len(grid) > 1 and value in (grid[0], grid[-1])
+        shown = (lambda v: float(1.0 - v)) if n == "gate_tail" else (lambda v: v)
+        search["gate_probability" if n == "gate_tail" else n] = {
+            "values": [shown(v) for v in grid], "chosen": shown(value), "widened": widened[n],
+            "on_edge": bool(on_edge), "stopped_by": stopped[n] if on_edge else None}
+    best_row = dict(best_row, calibration=calibration, evaluations=len(table), seconds=round(time.perf_counter() - tick, 2),
+                    objective=spec.objective, rotation_weight=spec.rotation_weight)
+    result = TuneResult(chosen, table, spec, [{"name": s.name, "split": s.split, "steps": s.n_steps} for s in streams],
+                        search=search, correlation=correlation, best=best_row)
     if progress:
-        row = table[best]
-        print(f"ekf tune: {len(candidates)} configs x {len(streams)} streams; best process_noise_scale="
-              f"{row['process_noise_scale']:g} initial_covariance_scale={row['initial_covariance_scale']:g} "
-              f"{spec.objective}={row[spec.objective]:.4f}")
+        print(f"ekf tune: {len(table)} configs x {len(streams)} streams in {best_row['seconds']:.0f} s; best "
+              f"{point['correlation']} meas_scale={chosen.measurement_covariance_scale:.3g} "
+              f"process_noise_scale={chosen.process_noise_scale:.3g} gate={chosen.gate_probability:.6g} "
+              f"{spec.objective}={best_row[spec.objective]:.4f} (trans {best_row['rpe_translation_rmse']:.4f} m, "
+              f"rot {best_row['rpe_rotation_rmse_deg']:.4f} deg, NEES {best_row['mean_nees']:.2f})")
     return result
 
 
 # ====================================================================== method entry point
 def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None = None, checkpoint=None,
-                 measurements: CameraMeasurements | None = None):
+                 measurements: CameraMeasurements | None = None, output_dir=None):
     """Run the EKF baseline on one sequence.
 
     The EKF consumes MC-Fusion's per-camera MDN outputs; until MC-Fusion inference is wired here,
     they must be passed as ``measurements``. ``camera`` restricts the fusion to one channel
     (a single-camera EKF). The trajectory starts at the identity, like DeepVO's and MC-Fusion's:
     a method never reads ground truth (RPE does not depend on the start; APE aligns first).
+    With ``output_dir`` (the runner passes the sequence folder) the posterior twists, their
+    covariances and every measurement's status go to ``<output_dir>/ekf_outputs.npz``
+    (:func:`save_outputs`), from which :func:`consistency_frame` computes the NEES afterwards.
 
     Returns:
         :class:`vobench.methods.MethodResult` whose ``info`` holds the per-camera
@@ -900,12 +1516,125 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
         measurements = measurements.select([camera])
     result = fuse(measurements, config)
     name = f"ekf:{getattr(sequence, 'name', measurements.name)}"
+    info = {"counts": result.counts(), "config": config.to_dict(), "channels": list(measurements.channels)}
+    if output_dir is not None:
+        from pathlib import Path
+
+        info["outputs"] = str(save_outputs(result, Path(output_dir) / "ekf_outputs.npz"))
     return MethodResult(result.trajectory(name=name), "complete",
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
                         reference_camera=getattr(sequence, "default_camera", None) if measurements.camera_timestamps is None
                         else _mcfusion_reference_camera(checkpoint),
-                        info={"counts": result.counts(), "config": config.to_dict(),
-                              "channels": list(measurements.channels)})
+                        info=info)
+
+
+# ====================================================================== stored outputs and consistency
+def save_outputs(result: FusedResult, path):
+    """Write what the consistency check needs, atomically, as ``.npz``: ``timestamps (T + 1,)``
+    (those of the estimate), ``twists (T, 6)``, ``twist_covariances (T, 6, 6)``, ``status (P, C)``,
+    ``mahalanobis_sq (P, C)``, ``channels``, ``correlation_model``. No ground truth is involved."""
+    import io
+
+    from vobench.formats import atomic_write_bytes
+
+    buf = io.BytesIO()
+    np.savez(buf, timestamps=result.timestamps, twists=result.twists, twist_covariances=result.twist_covariances,
+             status=result.status, mahalanobis_sq=result.mahalanobis_sq, channels=np.array(result.channels),
+             correlation_model=np.array(result.config.correlation_model))
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _sequence_consistency(outputs_path, groundtruth_path) -> dict:
+    """NEES per output step of one sequence: its stored posterior vs the ground truth's twists."""
+    from vobench.formats import read_tum
+
+    with np.load(outputs_path, allow_pickle=False) as z:
+        stamps, twists, covs, status = z["timestamps"], z["twists"], z["twist_covariances"], z["status"]
+    gt = read_tum(groundtruth_path)
+    # groundtruth.tum holds the ground truth at the estimate's frames that had one: match by time
+    idx = np.searchsorted(gt.timestamps, stamps)
+    idx = np.clip(idx, 0, max(len(gt.timestamps) - 1, 0))
+    found = np.abs(gt.timestamps[idx] - stamps) <= 1e-4 if len(gt.timestamps) else np.zeros(len(stamps), bool)
+    usable = found[:-1] & found[1:]
+    dt = np.diff(stamps)[usable]
+    rel = geometry.compose(geometry.inverse(gt.poses[idx[:-1][usable]]), gt.poses[idx[1:][usable]])
+    true_tw = relative_poses_to_twists(rel, dt)
+    values = nees(twists[usable] - true_tw, covs[usable])
+    tested = (status == FusedResult.ACCEPTED) | (status == FusedResult.REJECTED)
+    return {"nees": values, "steps": int(usable.sum()), "steps_total": int(len(stamps) - 1),
+            "tested": int(tested.sum()), "rejected": int((status == FusedResult.REJECTED).sum()),
+            "missing": int((status == FusedResult.MISSING).sum()), "outside": int((status == FusedResult.OUTSIDE).sum())}
+
+
+def consistency_frame(results_dir, method: str = "ekf"):
+    """Per-sequence consistency of the EKF runs stored under ``results_dir/<method>/``.
+
+    Reads each complete sequence's ``ekf_outputs.npz`` (written while the filter ran, without
+    ground truth) and ``groundtruth.tum`` (written by the runner when scoring), and computes the
+    NEES of the posterior twist at every output step against the ground truth's twist
+    ``se3_log(inv(T_(t-1)) T_t) / dt_t``.
+
+    Returns:
+        pandas DataFrame, one row per sequence: sequence, condition, steps, nees_sum, mean_nees,
+        nees_in_step_bounds (steps inside the per-step 95 % chi-square(6) interval), tested,
+        rejected, rejected_fraction, missing, outside. Empty when none has outputs.
+    """
+    from pathlib import Path
+
+    import pandas as pd
+
+    lo1, hi1 = nees_bounds(6, 1)
+    rows = []
+    for status_path in sorted(Path(results_dir).glob(f"{method}/*/status.json")):
+        seq_dir = status_path.parent
+        outputs, gt = seq_dir / "ekf_outputs.npz", seq_dir / "groundtruth.tum"
+        try:
+            status = json.loads(status_path.read_text())
+        except json.JSONDecodeError:
+            continue
+        if status.get("status") != "complete" or not outputs.is_file() or not gt.is_file():
+            continue
+        c = _sequence_consistency(outputs, gt)
+        v = c["nees"]
+        rows.append({"sequence": status.get("sequence", seq_dir.name), "condition": status.get("condition"),
+                     "steps": c["steps"], "nees_sum": float(v.sum()),
+                     "mean_nees": float(v.mean()) if len(v) else float("nan"),
+                     "nees_in_step_bounds": int(np.sum((v >= lo1) & (v <= hi1))),
+                     "tested": c["tested"], "rejected": c["rejected"],
+                     "rejected_fraction": c["rejected"] / c["tested"] if c["tested"] else 0.0,
+                     "missing": c["missing"], "outside": c["outside"]})
+    return pd.DataFrame(rows)
+
+
+def summarise_consistency(frame, by=("condition",), probability: float = 0.95, dof: int = 6):
+    """Per group (``by`` columns) and over all sequences (``all``): the step-pooled mean NEES,
+    its two-sided ``probability`` chi-square bounds for that many steps (:func:`nees_bounds`,
+    which assumes independent steps: consecutive posteriors are correlated, so the bounds are
+    narrower than the real spread), whether the mean lies inside them and within 3x of ``dof``
+    (``dof / 3 <= mean <= 3 dof``), the fraction of steps inside the per-step interval, and the
+    fraction of tested measurements the gate rejected."""
+    import pandas as pd
+
+    if frame.empty:
+        return frame
+    groups = [(key if isinstance(key, tuple) else (key,), part)
+              for key, part in frame.groupby(list(by), sort=False)]
+    groups.append((("all",) * len(by), frame))
+    lo1, hi1 = nees_bounds(dof, 1, probability)
+    rows = []
+    for key, part in groups:
+        steps = int(part["steps"].sum())
+        mean = float(part["nees_sum"].sum() / steps) if steps else float("nan")
+        lo, hi = nees_bounds(dof, steps, probability) if steps else (float("nan"), float("nan"))
+        tested = int(part["tested"].sum())
+        rows.append({**dict(zip(by, key)), "sequences": len(part), "steps": steps, "mean_nees": mean,
+                     "dof": dof, "bound_low": lo, "bound_high": hi, "inside_bounds": bool(lo <= mean <= hi),
+                     "within_3x": bool(dof / 3 <= mean <= 3 * dof),
+                     "steps_in_step_bounds": float(part["nees_in_step_bounds"].sum() / steps) if steps else float("nan"),
+                     "step_bounds": f"[{lo1:.2f}, {hi1:.2f}]",
+                     "rejected_fraction": float(part["rejected"].sum() / tested) if tested else 0.0,
+                     "tested": tested})
+    return pd.DataFrame(rows)
 
 
 def mcfusion_measurements(sequence, checkpoint) -> CameraMeasurements:
@@ -992,7 +1721,8 @@ def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None,
 def simulate_stream(rng: np.random.Generator, n_steps: int, n_cameras: int = 6, *,
                     process_noise=ROBOT_LOCALIZATION_PROCESS_NOISE, initial_twist=None,
                     initial_covariance=None, translation_sigma=0.05, rotation_sigma=2e-3,
-                    sigma_spread=0.5, dts=(0.05, 0.1), channels=None, split=None, name="synthetic"):
+                    sigma_spread=0.5, dts=(0.05, 0.1), channels=None, split=None, name="synthetic",
+                    camera_correlation=0.0, covariance_report_scale=1.0):
     """A synthetic measurement stream with known truth and known noise (for tests and benchmarks).
 
     Truth follows the constant-velocity model exactly: ``x_0 ~ N(initial_twist, diag(initial_covariance))``
@@ -1000,7 +1730,12 @@ def simulate_stream(rng: np.random.Generator, n_steps: int, n_cameras: int = 6, 
     ``y_t = T(se3_exp(dt x_t))``, ``dt`` drawn from ``dts`` (nuScenes 50/100 ms sweeps). Each camera's
     measurement is ``y_t + e`` with ``e ~ N(0, C_tc)``, ``C_tc`` a random correlated covariance
     with per-axis std ``translation_sigma`` m / ``rotation_sigma`` rad times a per-frame log-normal
-    factor (``sigma_spread``) and camera-specific correlation; the reported covariance is ``C_tc``.
+    factor (``sigma_spread``) and camera-specific correlation; the reported covariance is ``C_tc``
+    times ``covariance_report_scale`` (1: calibrated).
+
+    ``camera_correlation = rho > 0`` correlates the cameras' errors exactly as the ``joint`` model
+    assumes: ``e_tc = C_tc^1/2 (sqrt(rho) g_t + sqrt(1 - rho) n_tc)`` with one shared ``g_t`` per
+    frame, so ``Cov(e_ti, e_tj) = rho C_ti^1/2 C_tj^1/2`` (symmetric square roots).
 
     Returns:
         ``(CameraMeasurements, true_poses (T + 1, 4, 4), true_twists (T, 6))``.
@@ -1025,8 +1760,17 @@ def simulate_stream(rng: np.random.Generator, n_steps: int, n_cameras: int = 6, 
     chol = d[:, :, None] * corr / np.linalg.norm(corr, axis=2, keepdims=True)      # rows unit-norm
     chol = frame_scale[:, :, None, None] * chol                                    # (T, C, 6, 6)
     cov = chol @ np.swapaxes(chol, -1, -2)
-    noise = np.einsum("tcij,tcj->tci", chol, rng.normal(size=(n_steps, n_cameras, 6)))
+    if camera_correlation:
+        rho = float(camera_correlation)
+        w, v = np.linalg.eigh(cov)
+        root = (v * np.sqrt(np.maximum(w, 0.0))[..., None, :]) @ np.swapaxes(v, -1, -2)
+        white = np.sqrt(rho) * rng.normal(size=(n_steps, 1, 6)) + np.sqrt(1.0 - rho) * rng.normal(
+            size=(n_steps, n_cameras, 6))
+        noise = np.einsum("tcij,tcj->tci", root, white)
+    else:
+        noise = np.einsum("tcij,tcj->tci", chol, rng.normal(size=(n_steps, n_cameras, 6)))
     means = y_true[:, None, :] + noise
+    cov = cov * float(covariance_report_scale)
     stamps = np.concatenate([[0.0], np.cumsum(dt)])
     channels = channels or tuple(f"CAM_{i}" for i in range(n_cameras))
     poses = geometry.chain_relative_poses(rel)

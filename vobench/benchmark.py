@@ -245,6 +245,13 @@ def write_tables(results) -> list:
             table = summarise_calibration(frame, by=by)
             written.append(formats.atomic_write_text(out / f"{name}.md", tables.frame_to_markdown(table)))
             written.append(formats.atomic_write_text(out / f"{name}.csv", table.to_csv(index=False, float_format="%.6g")))
+    from baselines.ekf import consistency_frame, summarise_consistency
+
+    frame = consistency_frame(results)  # EKF NEES vs chi-square bounds, rejected fraction (test split)
+    if len(frame):
+        table = summarise_consistency(frame)
+        written.append(formats.atomic_write_text(out / "ekf_consistency.md", tables.frame_to_markdown(table)))
+        written.append(formats.atomic_write_text(out / "ekf_consistency.csv", table.to_csv(index=False, float_format="%.6g")))
     return written
 
 

@@ -274,20 +274,83 @@ def test_tune_refuses_test_split():
         ekf.tune([streams[0], test_stream], truths * 2, progress=False)
 
 
+def _pn_spec(values, **kw):
+    """A search of the process-noise scale alone (everything else fixed)."""
+    fixed = dict(correlation_options=("independent",), camera_covariance_scales=(1.0,), gate_probabilities=(0.99,),
+                 initial_covariance_scales=(1.0,), process_noise_scales=values)
+    fixed.update(kw)
+    return ekf.TuneSpec(**fixed)
+
+
 def test_tune_is_reproducible_and_follows_the_dynamics(tmp_path):
-    spec = ekf.TuneSpec(process_noise_scales=(0.1, 10.0, 1000.0), initial_covariance_scales=(1.0,))
-    calm = ekf.tune(*_tune_data(0.1, [21, 22]), spec, progress=False)
-    again = ekf.tune(*_tune_data(0.1, [21, 22]), spec, progress=False)
+    spec = _pn_spec((1.0, 10.0, 100.0))
+    calm = ekf.tune(*_tune_data(1.0, [21, 22]), spec, progress=False)
+    again = ekf.tune(*_tune_data(1.0, [21, 22]), spec, progress=False)
     assert calm.table == again.table and calm.config == again.config
-    scores = [row["rpe_translation_rmse"] for row in calm.table]
-    assert calm.config.process_noise_scale == calm.table[int(np.argmin(scores))]["process_noise_scale"]
-    # a truth whose twist wanders 1e4 x faster must select a larger process noise
+    scores = {row["process_noise_scale"]: row["rpe_combined"] for row in calm.table if not row.get("calibrated")}
+    assert calm.search["process_noise_scale"]["chosen"] == min(scores, key=scores.get)
+    # a truth whose twist wanders 1e3 x faster must select a larger process noise
     lively = ekf.tune(*_tune_data(1000.0, [21, 22]), spec, progress=False)
-    assert lively.config.process_noise_scale > calm.config.process_noise_scale
+    assert lively.search["process_noise_scale"]["chosen"] > 10 * calm.search["process_noise_scale"]["chosen"]
     path = lively.save(tmp_path / "ekf_tune.json")
     stored = json.loads(path.read_text())
-    assert len(stored["table"]) == 3 and stored["streams"][0]["split"] == "train"
+    assert stored["streams"][0]["split"] == "train" and stored["best"]["objective"] == "rpe_combined"
     assert ekf.load_config(path) == lively.config
+
+
+def test_tuner_finds_a_known_optimum_inside_its_range():
+    """Truth with 300 x the default process noise and calibrated cameras: the search puts the
+    process-noise scale near 300, inside its range. The same truth seen by cameras that report
+    a quarter of their real covariance: the NEES calibration sets the global measurement scale to
+    the real factor 4, and changes no estimate."""
+    q = np.asarray(ekf.ROBOT_LOCALIZATION_PROCESS_NOISE) * 300.0
+    spec = _pn_spec((1.0, 10.0, 100.0, 1000.0, 10000.0))
+    out = [_stream(s, 150, process_noise=q, split="train") for s in (40, 41, 42)]
+    res = ekf.tune([o[0] for o in out], [o[1] for o in out], spec, progress=False)
+    pn = res.search["process_noise_scale"]
+    assert not pn["on_edge"] and pn["values"][0] < pn["chosen"] < pn["values"][-1]
+    assert 100.0 <= pn["chosen"] <= 1000.0
+    assert res.config.measurement_covariance_scale == pytest.approx(1.0, rel=0.2)
+    out = [_stream(s, 150, process_noise=q, covariance_report_scale=0.25, split="train") for s in (40, 41, 42)]
+    # (gate at 1 - 1e-12: with reports 4x too small a 99 % gate would drop most good measurements)
+    res = ekf.tune([o[0] for o in out], [o[1] for o in out], _pn_spec(spec.process_noise_scales,
+                                                                      gate_probabilities=(1 - 1e-12,)), progress=False)
+    assert res.config.measurement_covariance_scale == pytest.approx(4.0, rel=0.3)
+    assert res.best["mean_nees"] == pytest.approx(6.0, rel=0.02) and res.best["calibrated"]
+    searched = min((r for r in res.table if not r.get("calibrated")), key=lambda r: r["rpe_combined"])
+    assert res.best["rpe_combined"] == pytest.approx(searched["rpe_combined"], rel=1e-6)
+
+
+def test_tuner_widens_a_range_whose_edge_wins():
+    """Truth at the default process noise, a search range 100-10,000 x above it: the lower edge wins,
+    the range is widened downwards until the choice has a tried value on each side."""
+    out = [_stream(s, 150, split="train") for s in (43, 44)]
+    res = ekf.tune([o[0] for o in out], [o[1] for o in out], _pn_spec((100.0, 1000.0, 10000.0)), progress=False)
+    pn = res.search["process_noise_scale"]
+    assert pn["widened"] >= 2 and min(pn["values"]) < 100.0
+    assert not pn["on_edge"] and pn["values"][0] < pn["chosen"] < pn["values"][-1]
+    assert 0.1 <= pn["chosen"] <= 10.0
+    # a capped widening leaves the choice on the edge, and the result says why
+    stuck = ekf.tune([o[0] for o in out], [o[1] for o in out], _pn_spec((100.0, 1000.0, 10000.0), max_widen=1),
+                     progress=False)
+    assert stuck.search["process_noise_scale"]["on_edge"]
+    assert stuck.search["process_noise_scale"]["stopped_by"] == "max_widen"
+
+
+def test_tuner_trusts_an_overconfident_camera_less():
+    """One camera reports a tenth of its real covariance: its per-camera scale goes up."""
+    out = []
+    for s in (45, 46):
+        m, poses, _ = _stream(s, 100, split="train")
+        noise = np.random.default_rng(s).normal(size=(m.n_steps, 6)) * np.array([0.15] * 3 + [6e-3] * 3)
+        means = m.means.copy()
+        means[:, 0] += noise  # CAM_0 gets extra noise its covariance does not report
+        out.append((ekf.CameraMeasurements(m.timestamps, means, m.covariances, m.channels, split="train"), poses))
+    spec = ekf.TuneSpec(correlation_options=("independent",), process_noise_scales=(1.0,),
+                        initial_covariance_scales=(1.0,), gate_probabilities=(0.999,), refine=0)
+    res = ekf.tune([o[0] for o in out], [o[1] for o in out], spec, progress=False)
+    scales = res.config.camera_covariance_scales
+    assert scales["CAM_0"] > 2 * max(v for c, v in scales.items() if c != "CAM_0")
 
 
 # ---------------------------------------------------------------- method entry point
@@ -396,3 +459,147 @@ def test_measurement_time_spans_are_validated():
         ekf.CameraMeasurements(ref, m.means, m.covariances, m.channels, camera_timestamps=bad[:-1])
     one = m.select(["CAM_1"])
     assert one.camera_timestamps.shape == (m.n_slots + 1, 1) and one.n_steps == m.n_steps
+
+
+# ---------------------------------------------------------------- correlated cameras
+def _mc_nees(n_runs, n_steps, rho_true, **changes):
+    out = np.empty((n_runs, n_steps))
+    for i in range(n_runs):
+        m, _, tw = _stream(200 + i, n_steps, initial_twist=MEAN0, initial_covariance=P0, camera_correlation=rho_true)
+        cfg = ekf.EkfConfig(initial_twist=tuple(MEAN0), initial_covariance=tuple(P0), **changes)
+        out[i] = ekf.fuse(m, cfg).nees(tw)
+    return out.mean(axis=0)
+
+
+def test_correlation_aware_filter_is_consistent_where_the_independent_one_is_not():
+    """Six cameras whose errors share 70 % of their variance (Cov(e_i, e_j) = 0.7 C_i^1/2 C_j^1/2):
+    the joint update with the correlation estimated from separate training streams keeps the
+    Monte-Carlo average NEES inside its 95 % chi-square bounds; the independent sequential update
+    (the paper's EKF) is overconfident; covariance intersection is conservative (NEES below 6)."""
+    n_runs, n_steps, rho = 25, 60, 0.7
+    lo, hi = ekf.nees_bounds(6, n_runs)
+    train = [_stream(300 + s, 150, camera_correlation=rho, split="train") for s in range(3)]
+    est = ekf.estimate_camera_correlation([t[0] for t in train], [t[1] for t in train])
+    assert est["correlation"] == pytest.approx(rho, abs=0.05)
+    assert len(est["pair_correlations"]) == 15
+    assert all(abs(v - rho) < 0.1 for v in est["pair_correlations"].values())
+    joint = _mc_nees(n_runs, n_steps, rho, correlation_model="joint", pair_correlations=est["pair_correlations"])
+    assert lo < joint.mean() < hi
+    assert np.mean((joint > lo) & (joint < hi)) >= 0.85
+    independent = _mc_nees(n_runs, n_steps, rho)
+    assert independent.mean() > 2 * hi and np.mean(independent > hi) > 0.9
+    ci = _mc_nees(n_runs, n_steps, rho, correlation_model="covariance_intersection")
+    assert ci.mean() < hi
+
+
+def test_joint_update_without_correlation_equals_sequential_updates():
+    m, _, _ = _stream(50, 120)
+    cfg = ekf.EkfConfig(gate_probability=None)
+    seq = ekf.fuse(m, cfg)
+    joint = ekf.fuse(m, cfg.replace(correlation_model="joint", correlation=0.0))
+    np.testing.assert_allclose(joint.twists, seq.twists, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(joint.twist_covariances, seq.twist_covariances, rtol=1e-8, atol=1e-14)
+    # one camera: every model is the plain update
+    one = m.select(["CAM_2"])
+    for model in ("joint", "covariance_intersection"):
+        other = ekf.fuse(one, ekf.EkfConfig(correlation_model=model, correlation=0.5))
+        np.testing.assert_allclose(other.twists, ekf.fuse(one).twists, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(other.status, ekf.fuse(one).status)
+
+
+def test_joint_update_equals_the_stacked_measurement_update():
+    """The 6-D information form used in fuse() is the full 36-D update with R_ij = rho R_i^1/2 R_j^1/2."""
+    m, _, _ = _stream(51, 3, camera_correlation=0.5)
+    cfg = ekf.EkfConfig(correlation_model="joint", correlation=0.5, gate_probability=None, process_noise_scale=1.0)
+    res = ekf.fuse(m, cfg)
+    prep = ekf._prepare(m)
+    # step 0 by hand: prior N(0, P0) + Q dt, the stacked H = [I; ...; I]
+    p = np.diag(np.asarray(cfg.initial_covariance)) + m.dt[0] * np.diag(cfg.process_noise)
+    r = prep.r[0] + cfg.min_variance * np.eye(6)
+    roots = [np.linalg.inv(ekf._sym_inv_sqrt(ri)) for ri in r]
+    big = np.block([[(1.0 if i == j else 0.5) * roots[i] @ roots[j] for j in range(6)] for i in range(6)])
+    h = np.tile(np.eye(6), (6, 1))
+    s = h @ p @ h.T + big
+    k = p @ h.T @ np.linalg.inv(s)
+    x = k @ prep.z[0].reshape(-1)
+    np.testing.assert_allclose(res.twists[0], x, rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(res.twist_covariances[0], (np.eye(6) - k @ h) @ p, rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["joint", "covariance_intersection"])
+def test_combined_updates_match_filterpy_and_gate_each_camera(model):
+    m, _, _ = _stream(52, 200)
+    means = m.means.copy()
+    means[60, 2, :3] += (5.0, -3.0, 1.0)
+    bad = ekf.CameraMeasurements(m.timestamps, means, m.covariances, m.channels)
+    cfg = ekf.EkfConfig(correlation_model=model, correlation=0.6)
+    a, b = ekf.fuse(bad, cfg.replace(fast_update=True)), ekf.fuse(bad, cfg)
+    np.testing.assert_allclose(a.twists, b.twists, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(a.status, b.status)
+    assert a.status[60, 2] == a.REJECTED and np.sum(a.status[60] == a.ACCEPTED) == 5
+
+
+def test_correlated_asynchronous_cameras_still_fused_with_their_own_time_spans():
+    twist = np.array([8.0, 0.2, 0.0, 0.01, 0.0, 0.3])
+    m, ref = _own_clock_stream(twist, [0.011, 0.035, 0.046], drop={1: [5]})
+    for model in ("joint", "covariance_intersection"):
+        cfg = ekf.EkfConfig(initial_twist=tuple(twist), min_variance=0.0, correlation_model=model, correlation=0.8)
+        res = ekf.fuse(m, cfg)
+        np.testing.assert_allclose(res.relative_poses, geometry.se3_exp(np.outer(np.diff(ref), twist)), atol=1e-6)
+
+
+def test_correlation_config_validation_and_round_trip():
+    with pytest.raises(ConfigError, match="correlation_model"):
+        ekf.EkfConfig(correlation_model="magic")
+    with pytest.raises(ConfigError, match="correlation"):
+        ekf.EkfConfig(correlation=1.0)
+    with pytest.raises(ConfigError, match="pair_correlations"):
+        ekf.EkfConfig(pair_correlations={"CAM_A": 0.5})
+    with pytest.raises(ConfigError, match="camera_covariance_scales"):
+        ekf.EkfConfig(camera_covariance_scales={"CAM_A": 0.0})
+    cfg = ekf.EkfConfig(correlation_model="joint", correlation=0.3, pair_correlations={"B|A": 0.6},
+                        camera_covariance_scales={"A": 2.0})
+    assert cfg.pair_correlations == {"A|B": 0.6}
+    assert ekf.EkfConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    np.testing.assert_allclose(cfg.correlation_matrix(["A", "B", "C"]), [[1, 0.6, 0.3], [0.6, 1, 0.3], [0.3, 0.3, 1]])
+    np.testing.assert_allclose(cfg.camera_scales(["A", "C"]), [2.0, 1.0])
+    with pytest.raises(ConfigError, match="test"):
+        m, poses, _ = _stream(53, 20, split="test")
+        ekf.estimate_camera_correlation([m], [poses])
+
+
+# ---------------------------------------------------------------- stored outputs and consistency table
+def test_consistency_table_nees_equals_direct_computation(tmp_path):
+    from vobench import formats
+    from vobench.trajectory import Trajectory
+
+    direct = {"day": [], "night": []}
+    rejected = tested = 0
+    cfg = ekf.EkfConfig(correlation_model="joint", correlation=0.5)
+    for i, cond in enumerate(["day", "day", "night"]):
+        m, poses, tw = _stream(60 + i, 80 + 10 * i, camera_correlation=0.5)
+        stamps = m.timestamps + 1.6e9  # Unix times as in the results
+        m = ekf.CameraMeasurements(stamps, m.means, m.covariances, m.channels, name=f"seq{i}")
+        seq_dir = tmp_path / "ekf" / f"seq{i}"
+        result = ekf.run_sequence(None, cfg, measurements=m, output_dir=seq_dir)
+        assert (seq_dir / "ekf_outputs.npz").is_file() and result.info["outputs"].endswith("ekf_outputs.npz")
+        formats.write_tum(seq_dir / "groundtruth.tum", Trajectory(poses, stamps))
+        (seq_dir / "status.json").write_text(json.dumps({"sequence": f"seq{i}", "condition": cond,
+                                                          "status": "complete"}))
+        fused = ekf.fuse(m, cfg)
+        direct[cond].append(fused.nees(tw))
+        rejected += int(np.sum(fused.status == fused.REJECTED))
+        tested += int(np.sum((fused.status == fused.ACCEPTED) | (fused.status == fused.REJECTED)))
+    frame = ekf.consistency_frame(tmp_path)
+    assert list(frame["sequence"]) == ["seq0", "seq1", "seq2"]
+    table = ekf.summarise_consistency(frame).set_index("condition")
+    for cond, values in direct.items():
+        v = np.concatenate(values)
+        assert table.loc[cond, "mean_nees"] == pytest.approx(v.mean(), rel=1e-6)
+        assert table.loc[cond, "steps"] == len(v)
+        lo, hi = ekf.nees_bounds(6, len(v))
+        assert table.loc[cond, "bound_low"] == pytest.approx(lo) and table.loc[cond, "bound_high"] == pytest.approx(hi)
+    everything = np.concatenate([np.concatenate(v) for v in direct.values()])
+    assert table.loc["all", "mean_nees"] == pytest.approx(everything.mean(), rel=1e-6)
+    assert table.loc["all", "rejected_fraction"] == pytest.approx(rejected / tested)
+    assert table.loc["all", "within_3x"] == bool(2 <= everything.mean() <= 18)
