@@ -39,6 +39,9 @@ def run(args) -> int:
     if not train:
         raise DataError(f"{args.data}: split {args.train_split!r} holds no sequence")
     val = list(dataset.sequences(args.val_split)) if args.val_split else []
+    from vobench.cli.train import _say_static
+
+    _say_static(dataset, {args.train_split: train, args.val_split: val}, "pretrain")
     record = pretrain_encoder(train, val, Path(args.out), config, progress=not args.no_progress, resume=not args.force)
     last = record["history"][-1] if record["history"] else {}
     val_part = (f", validation EPE {last['val_epe_conv6']:.3f} px at conv6 (zero flow {last['val_zero_flow_epe_conv6']:.3f})"

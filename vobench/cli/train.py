@@ -64,6 +64,7 @@ def run(args) -> int:
     if not train_seqs:
         raise DataError(f"{args.data}: split {args.train_split!r} holds no sequence")
     val_seqs = list(dataset.sequences(args.val_split)) if args.val_split else []
+    _say_static(dataset, {args.train_split: train_seqs, args.val_split: val_seqs}, "train", args.max_sequences)
     config_name = Path(args.config).stem if args.config else "default"
     out = Path(args.out or Path("runs") / f"{args.method}-{config_name}")
     spec = get_method(args.method)
@@ -75,3 +76,16 @@ def run(args) -> int:
                    workers=args.workers, device=args.device, max_steps=args.max_steps, data_source=str(args.data))
     print(f"vobench train: {args.method} -> " + ", ".join(f"{k} {v}" for k, v in out_info.items() if k in ("checkpoint", "config")))
     return 0
+
+
+def _say_static(dataset, kept: dict, command: str, capped: int = 0) -> None:
+    """One stderr line per split that lost static sequences to the paper's rule (Dataset.sequences)."""
+    import sys
+
+    for split, seqs in kept.items():
+        if not split or capped:
+            continue
+        dropped = len(dataset.sequence_names(split)) - len(seqs)
+        if dropped:
+            print(f"vobench {command}: {dropped} static sequence(s) of split {split!r} dropped "
+                  "(ground-truth path < 10 m, the paper's protocol)", file=sys.stderr)
