@@ -1074,6 +1074,8 @@ class TuneSpec:
     the others held, widens a list by one log step past an edge whose value wins (up to
     ``max_widen`` times, never past the hard limits), repeats rounds until nothing changes, then
     ``refine`` times inserts the geometric midpoints next to the chosen value and sweeps again.
+    The first round tries every value of each list; later sweeps are line searches that try the
+    neighbours of the current value and walk while one of them is better.
 
     Attributes:
         base: config whose other fields are kept.
@@ -1096,6 +1098,8 @@ class TuneSpec:
             gives rotation about a third of the objective, so neither part can be ignored.
         widen, max_widen, refine, max_rounds, max_evaluations: search control (see above);
             ``max_evaluations`` bounds the configs run (each runs every stream).
+        refine_cameras: also refine the per-camera scales (off by default: six more coordinates
+            at half steps roughly double the search for little gain).
         tolerance: relative objective difference below which two values of a sweep tie (ties
             keep the current value, else the one nearest the middle of the list, so a flat
             direction, e.g. an ever broader initial covariance, does not walk to an edge).
@@ -1123,8 +1127,9 @@ class TuneSpec:
     max_widen: int = 6
     refine: int = 1
     max_rounds: int = 4
-    max_evaluations: int = 300
+    max_evaluations: int = 200
     tolerance: float = 1e-4
+    refine_cameras: bool = False
     calibrate_nees: bool = True
 
     OBJECTIVES = ("rpe_combined", "rpe_translation_rmse", "rpe_rotation_rmse_deg")
@@ -1378,18 +1383,25 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
     def limits(name):
         return _SEARCH_LIMITS["camera" if name.startswith("camera:") else name]
 
-    def sweep(name) -> bool:
+    def sweep(name, full: bool) -> bool:
+        """Line search along one setting: a categorical one tries every option; a numeric one tries
+        its whole list (``full``, the first round) or the neighbours of the current value, and walks
+        while one is better, widening the list past an edge that wins. Returns whether the value
+        changed."""
         grid = grids[name]
+        changed = False
         while True:
-            vals = [score({**point, name: v}) for v in grid]
-            best = min(vals)
+            cur = grid.index(point[name])
+            window = list(range(len(grid))) if kinds[name] != "log" or full else \
+                [j for j in (cur - 1, cur, cur + 1) if 0 <= j < len(grid)]
+            vals = {j: score({**point, name: grid[j]}) for j in window}
+            best = min(vals.values())
             if not np.isfinite(best):
                 stopped[name] = stopped[name] or "budget"
-                return False
+                return changed
             # values within the tolerance of the best tie: keep the current value if it is interior
             # (or categorical), else the tied value nearest the middle of the list
-            tied = [j for j, v in enumerate(vals) if v <= best + spec.tolerance * abs(best)]
-            cur = grid.index(point[name]) if point[name] in grid else None
+            tied = [j for j in window if vals[j] <= best + spec.tolerance * abs(best)]
             edge = (0, len(grid) - 1)
             if cur in tied and (kinds[name] != "log" or cur not in edge or len(tied) == 1):
                 i = cur
@@ -1397,6 +1409,12 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
                 i = tied[0]
             else:
                 i = min(tied, key=lambda j: (abs(j - 0.5 * (len(grid) - 1)), j))
+            if i != cur:
+                point[name] = grid[i]
+                changed = True
+                if kinds[name] == "log":
+                    continue  # walk on from the new value
+                return changed
             if kinds[name] == "log" and len(grid) > 1 and spec.widen and i in edge:
                 j = 1 if i == 0 else len(grid) - 2
                 new = grid[i] * (grid[i] / grid[j])  # the edge wins: one log step further
@@ -1411,20 +1429,18 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
                     widened[name] += 1
                     grid.insert(0, new) if i == 0 else grid.append(new)
                     continue
-            changed = grid[i] != point[name]
-            point[name] = grid[i]
             return changed
 
-    def rounds():
-        for _ in range(spec.max_rounds):
-            if not any([sweep(n) for n in names if len(grids[n]) > 1]):
+    def rounds(first: bool = False):
+        for r in range(spec.max_rounds):
+            if not any([sweep(n, first and r == 0) for n in names if len(grids[n]) > 1]):
                 break
 
-    rounds()
+    rounds(first=True)
     for _ in range(spec.refine):
         for n in names:
             grid = grids[n]
-            if kinds[n] != "log" or len(grid) < 2:
+            if kinds[n] != "log" or len(grid) < 2 or (n.startswith("camera:") and not spec.refine_cameras):
                 continue
             i = grid.index(point[n])
             extra = [np.sqrt(grid[i] * grid[j]) for j in (i - 1, i + 1) if 0 <= j < len(grid)]
