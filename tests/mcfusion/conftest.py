@@ -95,6 +95,12 @@ def make_multicam_sequence(root, name, frames=16, size=(32, 96), cameras=("CAM_F
     return Sequence(name, "nuscenes", streams, cameras[0], condition="day")
 
 
+@pytest.fixture
+def multicam_factory():
+    """:func:`make_multicam_sequence` for tests that build their own sequence."""
+    return make_multicam_sequence
+
+
 @pytest.fixture(scope="session")
 def multicam_sequences(tmp_path_factory):
     """Three 16-frame, three-camera sequences; CAM_BACK of the last one lacks frames 5-7 and 12."""

@@ -16,7 +16,8 @@ from vobench.mcfusion import McFusionConfig, train_two_stage
 from vobench.mcfusion.inference import load_model, predict
 from vobench.mcfusion.model import window_lengths
 
-from conftest import NUSCENES_TIMING_CAMERAS as CAMS
+#: the cameras of the ``nuscenes_timing_sequences`` fixture (conftest.py)
+CAMS = ("CAM_FRONT", "CAM_BACK_LEFT", "CAM_FRONT_LEFT", "CAM_BACK")
 
 WINDOW = 6
 
@@ -31,6 +32,7 @@ def tiny_config(**kw):
 def test_the_fixture_has_the_old_duplicate_frame_problem(nuscenes_timing_sequences):
     """Nearest-timestamp synchronisation on CAM_FRONT hands CAM_BACK_LEFT one frame twice: the
     pattern the own-clock pipeline must never train on."""
+    assert tuple(nuscenes_timing_sequences[0].cameras) == CAMS
     _, idx = synchronise(nuscenes_timing_sequences[0], "CAM_FRONT", max_diff=0.05)
     picks = idx["CAM_BACK_LEFT"][idx["CAM_BACK_LEFT"] >= 0]
     assert (np.diff(picks) == 0).any()
@@ -150,3 +152,22 @@ def test_table_one_scores_each_camera_on_its_own_frames_as_evo_does(trained_nusc
         assert scores[channel]["rpe"]["rmse"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse),
                                                                 rel=1e-9)
         assert scores[channel]["n_matched"] == len(est.timestamps)
+
+
+def test_windows_over_a_dropped_reference_sweep_hold_every_own_frame(multicam_factory, tmp_path):
+    """Where the reference camera drops sweeps inside a window, the window spans more time and the
+    other cameras need more frames: items are padded to the most any window needs."""
+    seq = multicam_factory(tmp_path, "drops", frames=20, cameras=CAMS, nuscenes_timing=True,
+                                 drop={"CAM_FRONT": [5, 7, 8]})
+    ds = MultiCameraWindowDataset([seq], CAMS, window=WINDOW, stride=1, size=(32, 96))
+    assert ds.frames_per_camera > WINDOW + 2
+    ref = seq.camera("CAM_FRONT")
+    for i in range(len(ds)):
+        item = ds[i]
+        start = int(ds.index[i, 1])
+        span = ref.timestamps[[start, start + WINDOW - 1]]
+        for c, channel in enumerate(CAMS):
+            t = seq.cameras[channel].timestamps
+            n = int(np.isfinite(item["camera_times"][c].numpy()).sum())
+            first, last = np.searchsorted(t, span[0], side="right") - 1, np.searchsorted(t, span[1], side="left")
+            assert n == min(last, len(t) - 1) - max(first, 0) + 1

@@ -75,12 +75,15 @@ def test_batch_to_pairs_layout(multicam_sequences):
     item = ds[1]  # reference frames 2..7; CAM_BACK's own frames 2, 3, 4, then 8 (frames 5-7 dropped)
     batch = {k: (v[None] if isinstance(v, torch.Tensor) else torch.tensor([v])) for k, v in item.items()}
     pairs, avail, labels = batch_to_pairs(batch)
-    # P = window + 1 = 7 own pairs at most per camera
-    assert pairs.shape == (1, 7, 3, 6, 32, 96) and avail.shape == (1, 7, 3) and labels.shape == (1, 7, 3, 6)
+    # P = 6 own pairs at most per camera: CAM_FRONT_LEFT (+22 ms) needs 7 frames to cover 6 reference frames
+    p = ds.frames_per_camera - 1
+    assert p == 6
+    assert pairs.shape == (1, p, 3, 6, 32, 96) and avail.shape == (1, p, 3) and labels.shape == (1, p, 3, 6)
     torch.testing.assert_close(pairs[0, 0, 0, 3:], item["images"][0, 1])  # second frame of pair 0 = frame 1
     # CAM_FRONT (the reference): its frames 2..7 exactly; CAM_BACK (+11 ms): from its frame 1 (before tau_0)
-    assert avail[0, :, 0].tolist() == [True] * 5 + [False] * 2
-    assert avail[0, :, 1].tolist() == [True, True, True, False, False, False, False]
+    assert avail[0, :, 0].tolist() == [True] * 5 + [False]
+    assert avail[0, :, 1].tolist() == [True, True, True, False, False, False]
+    assert avail[0, :, 2].all()
     back = multicam_sequences[2].cameras["CAM_BACK"]
     np.testing.assert_allclose(item["camera_times"][1, :5].numpy() + item_origin(multicam_sequences[2], 2),
                                back.timestamps[[1, 2, 3, 4, 5]])

@@ -175,13 +175,15 @@ class MultiCameraWindowDataset(Dataset):
 
     Each item is the reference camera's ``window`` consecutive frames ``tau_0..tau_(L-1)`` and,
     for every camera, *its own* frames covering ``[tau_0, tau_(L-1)]`` (from its last frame at or
-    before ``tau_0`` to its first at or after ``tau_(L-1)``, :func:`vobench.clocks.clip_frames`),
-    up to ``window + 2`` frames. Its own pairs are decided by :func:`vobench.clocks.own_pairs` (the
+    before ``tau_0`` to its first at or after ``tau_(L-1)``, :func:`vobench.clocks.clip_frames`):
+    ``L + 1`` frames for a camera as fast as the reference, more where the reference dropped a
+    sweep inside the window; items are padded to the most any window of the dataset needs
+    (:attr:`frames_per_camera`). Its own pairs are decided by :func:`vobench.clocks.own_pairs` (the
     rule inference uses) and labelled with the vehicle motion between *its own* frame times (its
     own ego poses). A camera the sequence lacks has no frame. Frame skips and time reversal are not
     offered here: the reference alignment needs forward time on every clock.
 
-    Items (``P = window + 1`` own pairs at most per camera, padded):
+    Items (``P = frames_per_camera - 1`` own pairs at most per camera, padded):
 
     * ``images`` float32 ``(C, P + 1, 3, H, W)`` (zeros as padding), ``present`` bool ``(C, P + 1)``;
     * ``pair_available`` bool ``(C, P)``, ``camera_labels`` float32 ``(C, P, 6)`` (own motion; 0 pad);
@@ -199,8 +201,8 @@ class MultiCameraWindowDataset(Dataset):
         self.window, self.stride, self.size = int(window), int(stride), (int(size[0]), int(size[1]))
         self.mean, self.std, self.cache = mean, std, cache
         self.max_pair_dt = DEFAULT_MAX_PAIR_DT if max_pair_dt is None else float(max_pair_dt)
-        self.frames_per_camera = self.window + 2
         self.streams, self.skipped, index = [], [], []
+        most = 2
         for seq in sequences:
             ref = _labelled_stream(seq, reference)
             starts = window_starts(len(ref), self.window, self.stride)
@@ -211,7 +213,11 @@ class MultiCameraWindowDataset(Dataset):
             if missing:
                 raise DataError(f"sequence {seq.name}: no camera(s) {', '.join(missing)}; has {', '.join(seq.cameras)}")
             for channel in self.cameras:
-                _labelled_stream(seq, channel)
+                t = _labelled_stream(seq, channel).timestamps
+                # own frames covering each window (clip_frames, vectorised over the window starts)
+                first = np.maximum(np.searchsorted(t, ref.timestamps[starts], side="right") - 1, 0)
+                last = np.minimum(np.searchsorted(t, ref.timestamps[starts + self.window - 1], side="left"), len(t) - 1)
+                most = max(most, int((np.maximum(last, first) - first).max()) + 1)
             sid = len(self.streams)
             self.streams.append((seq, ref))
             index.append(np.stack([np.full(len(starts), sid), starts], axis=1))
@@ -220,6 +226,8 @@ class MultiCameraWindowDataset(Dataset):
             raise DataError(f"no training window: every reference stream is shorter than the window of "
                             f"{self.window} frames (longest: {longest[0]} with {longest[2]} frames)")
         self.index = np.concatenate(index).astype(np.int64)
+        #: frames per camera in every item: the most any window's own frames need
+        self.frames_per_camera = most
 
     def __len__(self) -> int:
         return len(self.index)
