@@ -85,8 +85,8 @@ class McFusionConfig(TrainConfig):
     window: int = 9
     stride: int = 4
     lr: float = 3e-4
-    lr_factor: float = 1.0  # constant rate: patience 8 cannot act in 10 + 10 epochs; the paper preset sets 0.7
-    epochs: int = 10
+    lr_factor: float = 1.0  # constant rate: patience 8 cannot act in 6 + 6 epochs; the paper preset sets 0.7
+    epochs: int = 6
     grad_clip: float = 5.0
     cameras: tuple = NUSCENES_CAMERAS
     reference_camera: str = "CAM_FRONT"
@@ -110,7 +110,7 @@ class McFusionConfig(TrainConfig):
     fusion_sigma_input: str = "sigma"
     lambda_rot: float = 100.0
     camera_dropout: float = 0.1
-    epochs_fusion: int = 10
+    epochs_fusion: int = 6
     finetune_arms: bool = False
     stage: str = "arms"
     arms_checkpoint: str | None = None
