@@ -1463,6 +1463,7 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
                                 camera_covariance_scales={c: v / gm for c, v in cams.items()},
                                 process_noise_scale=chosen.process_noise_scale * k,
                                 initial_covariance_scale=chosen.initial_covariance_scale * k,
+                                min_variance=chosen.min_variance * k,  # part of R: scaled with it
                                 gate_probability=1.0 - tail)
         row = dict(best_row, measurement_covariance_scale=chosen.measurement_covariance_scale,
                    camera_covariance_scales=dict(chosen.camera_covariance_scales),
@@ -1592,7 +1593,7 @@ def consistency_frame(results_dir, method: str = "ekf"):
 
     Returns:
         pandas DataFrame, one row per sequence: sequence, condition, steps, nees_sum, mean_nees,
-        nees_in_step_bounds (steps inside the per-step 95 % chi-square(6) interval), tested,
+        median_nees, nees_steps (the per-step values), nees_in_step_bounds (steps inside the per-step 95 % chi-square(6) interval), tested,
         rejected, rejected_fraction, missing, outside. Empty when none has outputs.
     """
     from pathlib import Path
@@ -1615,6 +1616,8 @@ def consistency_frame(results_dir, method: str = "ekf"):
         rows.append({"sequence": status.get("sequence", seq_dir.name), "condition": status.get("condition"),
                      "steps": c["steps"], "nees_sum": float(v.sum()),
                      "mean_nees": float(v.mean()) if len(v) else float("nan"),
+                     "median_nees": float(np.median(v)) if len(v) else float("nan"),
+                     "nees_steps": v,
                      "nees_in_step_bounds": int(np.sum((v >= lo1) & (v <= hi1))),
                      "tested": c["tested"], "rejected": c["rejected"],
                      "rejected_fraction": c["rejected"] / c["tested"] if c["tested"] else 0.0,
@@ -1627,8 +1630,9 @@ def summarise_consistency(frame, by=("condition",), probability: float = 0.95, d
     its two-sided ``probability`` chi-square bounds for that many steps (:func:`nees_bounds`,
     which assumes independent steps: consecutive posteriors are correlated, so the bounds are
     narrower than the real spread), whether the mean lies inside them and within 3x of ``dof``
-    (``dof / 3 <= mean <= 3 dof``), the fraction of steps inside the per-step interval, and the
-    fraction of tested measurements the gate rejected."""
+    (``dof / 3 <= mean <= 3 dof``), the step-pooled median NEES (a few diverged steps dominate
+    the mean; chi-square(6) has median 5.35), the fraction of steps inside the per-step interval,
+    and the fraction of tested measurements the gate rejected."""
     import pandas as pd
 
     if frame.empty:
@@ -1643,7 +1647,9 @@ def summarise_consistency(frame, by=("condition",), probability: float = 0.95, d
         mean = float(part["nees_sum"].sum() / steps) if steps else float("nan")
         lo, hi = nees_bounds(dof, steps, probability) if steps else (float("nan"), float("nan"))
         tested = int(part["tested"].sum())
+        pooled = np.concatenate(list(part["nees_steps"])) if steps else np.zeros(0)
         rows.append({**dict(zip(by, key)), "sequences": len(part), "steps": steps, "mean_nees": mean,
+                     "median_nees": float(np.median(pooled)) if len(pooled) else float("nan"),
                      "dof": dof, "bound_low": lo, "bound_high": hi, "inside_bounds": bool(lo <= mean <= hi),
                      "within_3x": bool(dof / 3 <= mean <= 3 * dof),
                      "steps_in_step_bounds": float(part["nees_in_step_bounds"].sum() / steps) if steps else float("nan"),

@@ -597,6 +597,7 @@ def test_consistency_table_nees_equals_direct_computation(tmp_path):
         v = np.concatenate(values)
         assert table.loc[cond, "mean_nees"] == pytest.approx(v.mean(), rel=1e-6)
         assert table.loc[cond, "steps"] == len(v)
+        assert table.loc[cond, "median_nees"] == pytest.approx(np.median(v), rel=1e-4)
         lo, hi = ekf.nees_bounds(6, len(v))
         assert table.loc[cond, "bound_low"] == pytest.approx(lo) and table.loc[cond, "bound_high"] == pytest.approx(hi)
     everything = np.concatenate([np.concatenate(v) for v in direct.values()])
