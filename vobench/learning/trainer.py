@@ -359,7 +359,10 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
                 break
             step_in_epoch = 0
             train_loss = sums["loss"] / max(sums["steps"], 1)
-            val = validate(learned, model, val_sequences, ctx.device, config.camera) if (ctx.is_main and val_sequences) else {}
+            # a method may define its own validation record (MC-Fusion's stage 1 scores every camera)
+            run_validation = getattr(learned, "validate", None) or (
+                lambda m, seqs, dev: validate(learned, m, seqs, dev, config.camera))
+            val = run_validation(model, val_sequences, ctx.device) if (ctx.is_main and val_sequences) else {}
             metric = val.get("rpe_trans_rmse", train_loss) if ctx.is_main else None
             metric = ddp_util.broadcast_float(metric, ctx)
             if scheduler is not None:
