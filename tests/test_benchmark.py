@@ -85,8 +85,11 @@ def test_stored_metrics_equal_evo_on_the_saved_files(tiny_benchmark):
             checked += 1
             for camera, cam in stored.get("cameras", {}).items():
                 cam_est = file_interface.read_tum_trajectory_file(str(seq_dir / f"estimate_{camera}.tum"))
+                # each camera against its own ground truth (its ego poses at its own timestamps)
                 r2, e2 = sync.associate_trajectories(
-                    file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum")), cam_est, max_diff=1e-4)
+                    file_interface.read_tum_trajectory_file(str(seq_dir / f"groundtruth_{camera}.tum")), cam_est,
+                    max_diff=1e-4)
+                assert len(e2.timestamps) == cam["n_matched"] == len(cam_est.timestamps)
                 rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.frames)
                 rpe.process_data((r2, e2))
                 assert cam["rpe"]["rmse"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
@@ -104,7 +107,8 @@ def test_mcfusion_outputs_saved_with_the_run(tiny_benchmark):
     config, _ = tiny_benchmark
     seq_dir = next(p.parent for p in sorted((config.results / "mcfusion").glob("*/mcfusion_outputs.npz")))
     pred = McFusionPrediction.load(seq_dir / "mcfusion_outputs.npz")
-    assert pred.mean.shape[1:] == (6, 6) and pred.cov.shape[1:] == (6, 6, 6)
+    # (C, P, ...): six cameras, each over its own frame pairs
+    assert pred.mean.shape[0] == 6 and pred.mean.shape[2] == 6 and pred.cov.shape[0] == 6 and pred.cov.shape[2:] == (6, 6)
     ok = pred.available
     assert np.isfinite(pred.mean[ok]).all() and np.isnan(pred.mean[~ok]).all()
 
