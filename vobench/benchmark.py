@@ -136,7 +136,9 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(
             m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
             workers=config.workers, progress=progress, drop_static=config.drop_static,
-            min_path_length=config.min_path_length).line()})
+            min_path_length=config.min_path_length,
+            # the benchmark owns its results folder: results of an earlier checkpoint/config are redone
+            replace_other_keys=True).line()})
         log(summary["summary"])
     stage("tables", lambda: {"files": [str(p) for p in write_tables(results)]})
     stage("plots", lambda: {"files": len(_plots(results, config.data))})
