@@ -13,6 +13,22 @@ from vobench import tables
 from vobench.data import open_dataset
 
 
+
+def _evo_rpe(seq_dir, alignment: str, relation: str):
+    """evo's delta-1 RPE of a result folder's estimate.tum against its groundtruth.tum (Sim(3)-aligned first
+    for ``alignment == "sim3"``)."""
+    from evo.core import metrics, sync
+    from evo.tools import file_interface
+
+    ref = file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum"))
+    est = file_interface.read_tum_trajectory_file(str(seq_dir / "estimate.tum"))
+    ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
+    if alignment == "sim3":
+        est.align(ref, correct_scale=True)
+    rpe = metrics.RPE(getattr(metrics.PoseRelation, relation), 1.0, metrics.Unit.frames)
+    rpe.process_data((copy.deepcopy(ref), copy.deepcopy(est)))
+    return rpe
+
 def test_every_method_ran_on_the_test_split(tiny_benchmark):
     config, record = tiny_benchmark
     dataset = open_dataset(config.data)
@@ -73,13 +89,7 @@ def test_stored_metrics_equal_evo_on_the_saved_files(tiny_benchmark):
             if not (seq_dir / "metrics.json").is_file():
                 continue
             stored = json.loads((seq_dir / "metrics.json").read_text())
-            ref = file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum"))
-            est = file_interface.read_tum_trajectory_file(str(seq_dir / "estimate.tum"))
-            ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
-            if stored["alignment"] == "sim3":
-                est.align(ref, correct_scale=True)
-            rpe = metrics.RPE(metrics.PoseRelation.translation_part, 1.0, metrics.Unit.frames)
-            rpe.process_data((copy.deepcopy(ref), copy.deepcopy(est)))
+            rpe = _evo_rpe(seq_dir, stored["alignment"], "translation_part")
             assert stored["rpe"]["rmse"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.rmse), rel=1e-9)
             assert stored["rpe"]["max"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.max), rel=1e-9)
             checked += 1
@@ -152,13 +162,7 @@ def test_rotation_table_equals_evo_angle_deg_rpe_on_the_saved_files(tiny_benchma
             if not (seq_dir / "metrics.json").is_file():
                 continue
             stored = json.loads((seq_dir / "metrics.json").read_text())
-            ref = file_interface.read_tum_trajectory_file(str(seq_dir / "groundtruth.tum"))
-            est = file_interface.read_tum_trajectory_file(str(seq_dir / "estimate.tum"))
-            ref, est = sync.associate_trajectories(ref, est, max_diff=1e-4)
-            if stored["alignment"] == "sim3":
-                est.align(ref, correct_scale=True)
-            rpe = metrics.RPE(metrics.PoseRelation.rotation_angle_deg, 1.0, metrics.Unit.frames)
-            rpe.process_data((ref, est))
+            rpe = _evo_rpe(seq_dir, stored["alignment"], "rotation_angle_deg")
             evo_rmse.append(rpe.get_statistic(metrics.StatisticsType.rmse))
             assert stored["rpe_rot"]["rmse"] == pytest.approx(evo_rmse[-1], rel=1e-9, abs=1e-12)
             assert stored["rpe_rot"]["max"] == pytest.approx(rpe.get_statistic(metrics.StatisticsType.max),

@@ -3,6 +3,7 @@ and per-method condition effects (see :mod:`vobench.comparison`, :mod:`vobench.s
 
 from __future__ import annotations
 
+from vobench.cli.table import add_statistics_options
 from vobench.paths import default_results_dir
 
 __all__ = ["add_parser", "run"]
@@ -16,16 +17,10 @@ def add_parser(p):
     p.add_argument("--results", default=None, help=f"results root written by `vobench run` (default: {default_results_dir()})")
     p.add_argument("--metric", default="rpe", choices=["rpe", "ape", "kitti"],
                    help="per-sequence RMSE of rpe (m per frame) / ape (m), or KITTI t_rel (%%)")
-    p.add_argument("--part", default="trans", choices=["trans", "rot"],
-                   help="trans: translation; rot: rotation RPE in deg per frame (--metric rpe only)")
     p.add_argument("--split", default="all", choices=["all", "day", "rain", "night"],
                    help="all: each condition and all together; or one condition")
-    p.add_argument("--format", default="md", choices=["md", "latex", "csv"], help="output format")
-    p.add_argument("--seed", type=int, default=0, help="bootstrap seed")
-    p.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples")
-    p.add_argument("--allow-incomplete", action="store_true",
-                   help="compare although sequences a run.json expects are unfinished or missing (they are listed "
-                        "as unpaired)")
+    add_statistics_options(p, incomplete_help="compare although sequences a run.json expects are unfinished or "
+                           "missing (they are listed as unpaired)")
 
 
 def run(args) -> int:

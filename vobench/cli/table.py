@@ -15,14 +15,19 @@ def add_parser(p):
                    help="rpe: translation RPE, delta 1 frame (m); ape: translation APE (m); kitti: t_rel / r_rel")
     p.add_argument("--aggregate", default="sequence", choices=["sequence", "pooled"],
                    help="sequence: per-sequence statistics averaged (paper); pooled: over all frame pairs")
+    add_statistics_options(p, incomplete_help="print the table although sequences expected by a run.json are "
+                           "unfinished, missing or of another key (refused by default); each counts as NR in its "
+                           "cells and is listed on stderr")
+
+
+def add_statistics_options(p, incomplete_help: str) -> None:
+    """The options ``vobench table`` and ``vobench compare`` share: part, format, bootstrap, incomplete results."""
     p.add_argument("--part", default="trans", choices=["trans", "rot"],
                    help="trans: translation; rot: rotation RPE in deg per frame (evo's angle_deg; --metric rpe only)")
     p.add_argument("--format", default="md", choices=["md", "latex", "csv"], help="output format")
     p.add_argument("--seed", type=int, default=0, help="seed of the bootstrap confidence intervals")
     p.add_argument("--resamples", type=int, default=10_000, help="bootstrap resamples of the confidence intervals")
-    p.add_argument("--allow-incomplete", action="store_true",
-                   help="print the table although sequences expected by a run.json are unfinished, missing or of "
-                        "another key (refused by default); each counts as NR in its cells and is listed on stderr")
+    p.add_argument("--allow-incomplete", action="store_true", help=incomplete_help)
 
 
 def run(args) -> int:

@@ -135,7 +135,12 @@ class McFusionPrediction:
 
     @classmethod
     def load(cls, path) -> "McFusionPrediction":
+        """Read :meth:`save`'s file; one written before the per-camera clocks is refused by name."""
         with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("sequence", "cameras", "timestamps", "vo_estimate", *_ARRAYS) if k not in z.files]
+            if missing:
+                raise DataError(f"{path}: not an MC-Fusion output of this vobench (no {', '.join(missing)}); "
+                                "rerun `vobench run --method mcfusion` to rewrite it")
             return cls(sequence=str(z["sequence"]), cameras=tuple(str(c) for c in z["cameras"]),
                        timestamps=z["timestamps"], vo_estimate=str(z["vo_estimate"]),
                        **{k: z[k] for k in _ARRAYS})
