@@ -24,7 +24,7 @@ from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench.cli import main  # noqa: E402
 from vobench.errors import DataError  # noqa: E402
-from vobench.methods import REGISTRY, MethodSpec  # noqa: E402
+from vobench.methods import REGISTRY  # noqa: E402
 from vobench.runner import LOCK_NAME, STAGING, OutputLock, read_status, run_method  # noqa: E402
 
 MOVING = ["scene-0061", "scene-0103"]  # the fixture's moving scenes (scene-0553 is static)
@@ -47,6 +47,18 @@ def run_sequence(sequence, config, camera=None, checkpoint=None):
     poses = gt.poses.copy()
     poses[:, 0, 3] += config.offset * np.arange(len(gt))
     return MethodResult(Trajectory(poses, gt.timestamps), "complete", "", len(gt), len(gt))
+
+from vobench.method_api import Artifact, ArtifactKind, Method
+
+class Flaky(Method):
+    name = "flaky"
+    config_class = FlakyConfig
+
+    def run(self, sequence, config, context):
+        return run_sequence(sequence, config, camera=context.camera)
+
+class FlakyWithCheckpoint(Flaky):
+    artifacts = (Artifact(ArtifactKind.CHECKPOINT, "flaky/best.pt", "flaky"),)
 '''
 
 
@@ -69,7 +81,11 @@ def ds(pristine, tmp_path):
 def flaky(tmp_path, monkeypatch):
     (tmp_path / "vobench_test_flaky.py").write_text(FLAKY_METHOD)
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(REGISTRY, "flaky", MethodSpec("flaky", "vobench_test_flaky", "FlakyConfig"))
+    import importlib
+
+    importlib.invalidate_caches()
+    module = importlib.import_module("vobench_test_flaky")
+    monkeypatch.setitem(REGISTRY, "flaky", module.Flaky())
     return "flaky"
 
 
@@ -235,8 +251,9 @@ def test_one_writer_per_folder_and_stale_lock_taken_over(ds, tmp_path, capsys):
 def test_concurrent_runs_with_different_configs_never_mix(ds, tmp_path, flaky):
     out = tmp_path / "r"
     script = (f"import sys; sys.path.insert(0, {str(tmp_path)!r})\n"
-              "from vobench.methods import REGISTRY, MethodSpec\n"
-              "REGISTRY['flaky'] = MethodSpec('flaky', 'vobench_test_flaky', 'FlakyConfig')\n"
+              "from vobench.methods import register_method\n"
+              "import vobench_test_flaky\n"
+              "register_method(vobench_test_flaky.Flaky)\n"
               "from vobench.cli import main\n"
               f"sys.exit(main(['run', '--method', 'flaky', '--data', {str(ds)!r}, '--split', 'all', '--only', "
               f"'scene-0061', 'scene-0103', '--out', {str(out)!r}, '--no-progress', '--config', sys.argv[1]]))\n")
@@ -539,8 +556,9 @@ def test_truncated_checkpoint_never_touches_good_results(ds, tmp_path, flaky, mo
 
     from vobench.learning.checkpoint import save_checkpoint
 
-    monkeypatch.setitem(REGISTRY, "flaky", MethodSpec("flaky", "vobench_test_flaky", "FlakyConfig",
-                                                      needs_checkpoint=True))
+    import vobench_test_flaky
+
+    monkeypatch.setitem(REGISTRY, "flaky", vobench_test_flaky.FlakyWithCheckpoint())
     good = tmp_path / "good.pt"
     save_checkpoint(good, {"method": "flaky", "config_json": "{}", "model": {"w": torch.zeros(2)}})
     out = tmp_path / "r"

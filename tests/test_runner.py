@@ -20,7 +20,7 @@ from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench import tables  # noqa: E402
 from vobench.cli import main  # noqa: E402
-from vobench.methods import REGISTRY, MethodSpec  # noqa: E402
+from vobench.methods import REGISTRY  # noqa: E402
 from vobench.errors import ConfigError  # noqa: E402
 from vobench.runner import read_status, run_method  # noqa: E402
 
@@ -57,6 +57,15 @@ def run_sequence(sequence, config, camera=None):
     est = Trajectory.from_relative(rel, gt.timestamps[:], start=gt.poses[0])
     keep = np.arange(len(gt)) != 3  # one dropped frame: pairs then straddle it, as in evo
     return MethodResult(est.subset(keep), "complete", "", len(gt), int(keep.sum()))
+
+from vobench.method_api import Method
+
+class Noisy(Method):
+    name = "noisy"
+    config_class = NoisyConfig
+
+    def run(self, sequence, config, context):
+        return run_sequence(sequence, config, camera=context.camera)
 '''
 
 
@@ -71,7 +80,10 @@ def dataset(tmp_path_factory):
 def noisy_method(tmp_path, monkeypatch):
     (tmp_path / "vobench_test_noisy.py").write_text(TEST_METHOD)
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(REGISTRY, "noisy", MethodSpec("noisy", "vobench_test_noisy", "NoisyConfig"))
+    import importlib
+
+    importlib.invalidate_caches()
+    monkeypatch.setitem(REGISTRY, "noisy", importlib.import_module("vobench_test_noisy").Noisy())
     return "noisy"
 
 
@@ -133,10 +145,8 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
     script = textwrap.dedent(f"""
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
-        from vobench.methods import REGISTRY, MethodSpec
         from vobench.runner import run_method
-        REGISTRY["noisy"] = MethodSpec("noisy", "vobench_test_noisy", "NoisyConfig")
-        run_method("noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False,
+        run_method("vobench_test_noisy:Noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False,
                    drop_static=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)

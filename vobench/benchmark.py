@@ -15,7 +15,7 @@ from pathlib import Path
 
 from vobench import formats, tables
 from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
-from vobench.methods import REGISTRY
+from vobench.methods import available_methods, get_method
 from vobench.provenance import run_record
 
 __all__ = ["BenchmarkConfig", "QUICK", "FULL", "run_benchmark"]
@@ -110,18 +110,19 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
     stage("data", render)
     dataset = open_dataset(config.data)
     record["stages"]["data"]["static_dropped"] = _static_report(dataset, config)
-    methods = [m for m in config.methods if m in REGISTRY]
+    known = available_methods()
+    methods = [get_method(m).name for m in config.methods if m in known or ":" in m]
     for m in config.methods:
-        if m not in REGISTRY:
+        if m not in known and ":" not in m:
             log(f"[benchmark] {m}: not available in this build, skipped")
     fitted: dict = {}
     encoder_weights = None
-    if config.pretrain is not None and any(REGISTRY[m].encoder_weights_field for m in methods):
+    if config.pretrain is not None and any(get_method(m).encoder_weights_field for m in methods):
         info = stage("pretrain encoder", lambda: _pretrain(dataset, config, progress))
         encoder_weights = info["encoder"]
     for method in methods:
-        spec = REGISTRY[method]
-        if spec.load_fit() is not None:
+        spec = get_method(method)
+        if spec.can_fit:
             # e.g. the EKF is tuned on, and runs on, MC-Fusion's per-camera outputs
             upstream = fitted.get(spec.depends_on, {}).get("checkpoint") if spec.depends_on else None
             if spec.depends_on and upstream is None:
@@ -136,7 +137,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(
             m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
             workers=config.workers, progress=progress, drop_static=config.drop_static,
-            min_path_length=config.min_path_length,
+            min_path_length=config.min_path_length, runs_dir=config.runs,
             # the benchmark owns its results folder: results of an earlier checkpoint/config are redone
             replace_other_keys=True).line()})
         log(summary["summary"])
@@ -180,11 +181,11 @@ def _pretrain(dataset, config: BenchmarkConfig, progress: bool) -> dict:
 def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None, encoder_weights=None) -> dict:
     """Train / tune ``method`` into ``runs/<method>``; resume=True continues a killed run and
     returns at once when it already finished."""
-    spec = REGISTRY[method]
+    spec = get_method(method)
     overrides = dict(config.train_overrides.get(method) or {})
     if encoder_weights and spec.encoder_weights_field:
         overrides.setdefault(spec.encoder_weights_field, str(encoder_weights))
-    return spec.load_fit()(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
+    return spec.fit(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
                            Path(config.runs) / method,
                            overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
 
@@ -201,6 +202,7 @@ def write_tables(results) -> list:
     alignments = tables.alignments_of(results)
     static = tables.static_dropped_of(results)
     rows = tables.load_results(results)
+    matching = tables.matching_note(rows)
     written = []
 
     def write(name, text):
@@ -210,14 +212,14 @@ def write_tables(results) -> list:
                                ("kitti", "trans", "kitti")):
         summary = tables.summarise(rows, metric=metric, by="condition", part=part)
         write(f"table2_{stem}.md", tables.format_table(summary, "md", metric=metric, alignments=alignments, part=part,
-                                                       static_dropped=static))
+                                                       static_dropped=static, matching=matching))
         write(f"table2_{stem}.csv", tables.format_table(summary, "csv"))
         if metric == "rpe":
             write(f"table2_{stem}.tex", tables.format_table(summary, "latex", metric=metric, alignments=alignments,
-                                                            part=part, static_dropped=static))
+                                                            part=part, static_dropped=static, matching=matching))
     pooled = tables.summarise(rows, metric="rpe", by="condition", aggregate="pooled")
     write("table2_rpe_pooled.md", tables.format_table(pooled, "md", alignments=alignments, aggregate="pooled",
-                                                      static_dropped=static))
+                                                      static_dropped=static, matching=matching))
     for part, suffix in (("trans", ""), ("rot", "_rot")):
         cams = tables.summarise(rows, metric="rpe", by="camera", part=part)
         if not len(cams):

@@ -1,133 +1,151 @@
-"""The single registry of methods (nerfstudio style: a dataclass config + one entry per method).
+"""The single registry of methods: name -> :class:`vobench.method_api.Method` instance.
 
-A method turns one :class:`vobench.data.Sequence` into a :class:`MethodResult`. Each method
-module defines a config dataclass (fields with defaults, named presets) and a ``run_sequence``
-function; this registry maps the method name to them, so adding a method is one file plus one
-entry in :data:`REGISTRY`.
+Three ways in, all through :func:`register_method` (the built-in methods take the first):
+
+* ``register_method(MyMethod)`` from Python (a notebook, a script, a package's import);
+* an entry point in the ``vobench.methods`` group of an installed distribution, e.g. in its
+  ``pyproject.toml``: ``[project.entry-points."vobench.methods"] mine = "my_pkg.vo:MyMethod"``
+  (the entry point's name must equal the class's ``name``); loaded on the first lookup;
+* ``--method my_pkg.vo:MyMethod`` (any :func:`get_method` call): imported and registered then.
+
+The contract itself (``Method``, ``MethodResult``, ``Status``, ``Alignment``, ...) lives in
+:mod:`vobench.method_api` and is re-exported here.
 """
 
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+import inspect
 
 from vobench.errors import ConfigError
-from vobench.trajectory import Trajectory
+from vobench.method_api import (FINISHED, STATUSES, Alignment, Artifact, ArtifactKind, Method, MethodResult,
+                                RunContext, Status)
 
-__all__ = ["STATUSES", "MethodResult", "MethodSpec", "REGISTRY", "get_method"]
+__all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "register_method", "unregister_method", "get_method",
+           "available_methods", "Method", "MethodResult", "RunContext", "Status", "Alignment", "Artifact",
+           "ArtifactKind", "STATUSES", "FINISHED"]
 
-#: ``complete``: a full estimate; ``NR``: no result by the method's own stated rule (reason given);
-#: ``failed``: the method crashed (the error message is the reason).
-STATUSES = ("complete", "NR", "failed")
+#: the entry-point group plugins declare their methods in
+ENTRY_POINT_GROUP = "vobench.methods"
+
+#: name -> method instance (filled by :func:`register_method`; plugins are added on first lookup)
+REGISTRY: dict[str, Method] = {}
+
+_plugins_loaded = False
 
 
-@dataclass
-class MethodResult:
-    """What a method returns for one sequence.
+def register_method(method, *, replace: bool = False) -> Method:
+    """Register a :class:`Method` subclass (instantiated without arguments) or instance.
 
-    Attributes:
-        estimate: world <- vehicle estimate at (a subset of) the ground-truth frame times; for
-            monocular methods up to scale (the evaluator aligns with Sim(3)). None when NR/failed.
-        status: one of :data:`STATUSES`.
-        reason: why NR/failed (empty when complete).
-        reference_camera: the camera whose frame times the estimate is at (its ego poses are the
-            ground truth); None: the ``camera`` the method was asked for, else the default camera.
-        frames_total: frames of the sequence the method was given.
-        frames_tracked: frames with an estimate.
-        info: method-specific numbers (re-initialisations, inliers, ...), JSON-serialisable.
-        camera_estimates: multi-camera methods only: each camera's own estimate (world <- vehicle)
-            at that camera's own frame times, channel -> Trajectory; the runner scores it against
-            that camera's own ground truth (its ego poses at its timestamps) next to the fused one
-            (the paper's Table I).
+    Returns the registered instance. Raises ConfigError when it is not a Method, has no name or
+    ``config_class``, an unknown alignment, or a name already taken by another class (unless
+    ``replace``); registering the same class again is a no-op.
     """
+    instance = method() if inspect.isclass(method) and issubclass(method, Method) else method
+    if not isinstance(instance, Method):
+        raise ConfigError(f"{method!r} is not a vobench.method_api.Method (subclass it and implement run())")
+    where = f"{type(instance).__module__}.{type(instance).__qualname__}"
+    name = instance.name
+    if not isinstance(name, str) or not name or "/" in name or ":" in name or name.startswith("."):
+        raise ConfigError(f"method {where}: 'name' must be a non-empty folder name without '/' or ':', got {name!r}")
+    if type(instance).run is Method.run:
+        raise ConfigError(f"method {name} ({where}) does not implement run(sequence, config, context)")
+    static = inspect.getattr_static(type(instance), "config_class", None)
+    if static is None:
+        raise ConfigError(f"method {name} ({where}) has no config_class (a dataclass of its settings)")
+    import dataclasses
 
-    estimate: Trajectory | None
-    status: str = "complete"
-    reason: str = ""
-    frames_total: int = 0
-    frames_tracked: int = 0
-    info: dict = field(default_factory=dict)
-    camera_estimates: dict = field(default_factory=dict)
-    reference_camera: str | None = None
-
-    def __post_init__(self):
-        if self.status not in STATUSES:
-            raise ValueError(f"status must be one of {STATUSES}, got {self.status!r}")
-
-
-@dataclass(frozen=True)
-class MethodSpec:
-    """Registry entry: where the config class and the per-sequence function live."""
-
-    name: str
-    module: str
-    config_class: str
-    run_function: str = "run_sequence"
-    #: alignment the evaluator applies before scoring (monocular methods: sim3)
-    alignment: str = "none"
-    needs_checkpoint: bool = False
-    description: str = ""
-    #: ``module:function`` that prepares what the method needs before it can run (training for
-    #: learned methods, tuning for the EKF): ``fit(train_sequences, val_sequences, out_dir, *,
-    #: config=None, overrides=None, resume=False, checkpoint=None, progress=True, **kw) -> dict``
-    #: with ``checkpoint`` and/or ``config`` paths for ``vobench run``. None: nothing to fit.
-    fit_function: str | None = None
-    #: a method whose fitted checkpoint this one consumes as its ``checkpoint`` (EKF: MC-Fusion)
-    depends_on: str | None = None
-    #: the checkpoint stores the method's config (learned methods): run with it unless asked otherwise
-    config_in_checkpoint: bool = False
-    #: config field taking encoder weights to start training from (learned methods): the benchmark
-    #: fills it with its flow-pretrained encoder (:mod:`vobench.learning.flow_pretrain`)
-    encoder_weights_field: str | None = None
-
-    def load(self):
-        """Import the method module: returns ``(config_class, run_function)``."""
-        mod = importlib.import_module(self.module)
-        return getattr(mod, self.config_class), getattr(mod, self.run_function)
-
-    def load_fit(self):
-        """The ``fit`` function, or None for methods with nothing to fit."""
-        if self.fit_function is None:
-            return None
-        module, name = self.fit_function.split(":")
-        return getattr(importlib.import_module(module), name)
+    # a property imports its class on first use (the built-ins: listing methods imports no torch)
+    if not isinstance(static, property) and not (inspect.isclass(static) and dataclasses.is_dataclass(static)):
+        raise ConfigError(f"method {name} ({where}): config_class must be a dataclass, got {static!r}")
+    try:
+        Alignment(instance.alignment)
+    except ValueError:
+        raise ConfigError(f"method {name} ({where}): alignment must be one of "
+                          f"{', '.join(a.value for a in Alignment)}, got {instance.alignment!r}") from None
+    kinds = [a.kind for a in instance.artifacts]
+    if len(kinds) != len(set(kinds)):
+        raise ConfigError(f"method {name} ({where}): at most one artifact of each kind")
+    old = REGISTRY.get(name)
+    if old is not None and type(old) is not type(instance) and not replace:
+        raise ConfigError(f"method name {name!r} is taken by {type(old).__module__}.{type(old).__qualname__}; "
+                          f"choose another name for {where}")
+    REGISTRY[name] = instance
+    return instance
 
 
-REGISTRY: dict[str, MethodSpec] = {
-    "zero-motion": MethodSpec(
-        "zero-motion", "baselines.reference", "ZeroMotionConfig",
-        description="reference: the vehicle never moves (identity poses); every method must beat it",
-    ),
-    "constant-velocity": MethodSpec(
-        "constant-velocity", "baselines.reference", "ConstantVelocityConfig", run_function="run_constant_velocity",
-        description="oracle reference: moves at the ground truth's mean velocity and turn rate",
-    ),
-    "orb": MethodSpec(
-        "orb", "baselines.orb", "OrbConfig", alignment="sim3",
-        description="OpenCV ORB monocular VO (front camera), scale by Sim(3) Umeyama alignment",
-    ),
-    "deepvo": MethodSpec(
-        "deepvo", "baselines.deepvo", "DeepVOConfig", alignment="none", needs_checkpoint=True,
-        fit_function="baselines.deepvo:fit", config_in_checkpoint=True, encoder_weights_field="flownet_weights",
-        description="DeepVO (FlowNet-like CNN + LSTM, one camera); train with `vobench train --method deepvo`",
-    ),
-    "mcfusion": MethodSpec(
-        "mcfusion", "vobench.mcfusion", "McFusionConfig", alignment="none", needs_checkpoint=True,
-        fit_function="vobench.mcfusion.method:fit", config_in_checkpoint=True,
-        encoder_weights_field="pretrained_encoder",
-        description="MC-Fusion: per-camera CNN + BiLSTM + MDN arms fused by a neural module (six cameras); "
-                    "two-stage training (vobench.mcfusion.train_two_stage)",
-    ),
-    "ekf": MethodSpec(
-        "ekf", "baselines.ekf", "EkfConfig", alignment="none", needs_checkpoint=True,
-        fit_function="baselines.ekf:fit", depends_on="mcfusion",
-        description="EKF (filterpy) fusing the six cameras' MC-Fusion MDN means and covariances; "
-                    "--checkpoint is the MC-Fusion checkpoint, --config the tuned EKF config",
-    ),
-}
+def unregister_method(name: str) -> None:
+    """Remove ``name`` from the registry (tests; a user replacing a method)."""
+    REGISTRY.pop(name, None)
 
 
-def get_method(name: str) -> MethodSpec:
+def _load_plugins() -> None:
+    """Register every method of the ``vobench.methods`` entry-point group (once per process)."""
+    global _plugins_loaded
+    if _plugins_loaded:
+        return
+    _plugins_loaded = True
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in REGISTRY:
+            continue
+        try:
+            obj = ep.load()
+        except Exception as exc:  # noqa: BLE001 - a broken plugin is named, never a traceback
+            raise ConfigError(f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) failed to load: "
+                              f"{type(exc).__name__}: {exc}") from None
+        instance = register_method(obj)
+        if instance.name != ep.name:
+            REGISTRY.pop(instance.name, None)
+            raise ConfigError(f"entry point {ep.name} = {ep.value} ({ENTRY_POINT_GROUP}) registers a method named "
+                              f"{instance.name!r}; the entry point's name must be the method's name")
+
+
+def _from_path(spec: str) -> Method:
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        raise ConfigError(f"--method {spec}: module {module_name!r} not found ({exc}); is it on PYTHONPATH?") from None
+    obj = module
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError:
+            raise ConfigError(f"--method {spec}: {module_name} has no {attr!r}") from None
+    return register_method(obj)
+
+
+def get_method(name: str) -> Method:
+    """The registered method ``name``, or the class at ``package.module:Class`` (imported and registered).
+
+    Raises:
+        ConfigError: unknown name (listing the available ones), or a plugin that cannot be loaded.
+    """
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"method must be a name or package.module:Class, got {name!r}")
+    if ":" in name:
+        return _from_path(name)
     if name not in REGISTRY:
-        raise ConfigError(f"unknown method {name!r}; available: {', '.join(REGISTRY)}")
+        _load_plugins()
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown method {name!r}; available: {', '.join(available_methods())} "
+                          "(or package.module:Class for a method outside vobench)")
     return REGISTRY[name]
+
+
+def available_methods() -> list[str]:
+    """Names of every registered method, built-ins first (in benchmark order), then plugins."""
+    _load_plugins()
+    return list(REGISTRY)
+
+
+def _register_builtins() -> None:
+    from vobench.builtin_methods import BUILTIN_METHODS
+
+    for cls in BUILTIN_METHODS:
+        register_method(cls)
+
+
+_register_builtins()

@@ -13,6 +13,7 @@ import numpy as np
 from vobench import formats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
+from vobench.records import read_metrics
 
 __all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
            "plot_calibration", "plot_all"]
@@ -41,10 +42,12 @@ def sequence_results(results_dir, sequence: str) -> dict:
         if status.get("status") == "complete" and (seq_dir / "estimate_aligned.tum").is_file():
             entry["estimate"] = formats.read_tum(seq_dir / "estimate_aligned.tum")
             entry["groundtruth"] = formats.read_tum(seq_dir / "groundtruth.tum")
-            metrics = json.loads((seq_dir / "metrics.json").read_text())
-            entry["rpe_errors"] = np.asarray(metrics["rpe"]["errors"])
-            if "rpe_rot" in metrics:
-                entry["rpe_rot_errors"] = np.asarray(metrics["rpe_rot"]["errors"])
+            metrics = read_metrics(seq_dir / "metrics.json")
+            if metrics.rpe is not None:
+                entry["rpe_errors"] = metrics.rpe.errors
+            if metrics.rpe_rot is not None:
+                entry["rpe_rot_errors"] = metrics.rpe_rot.errors
+            entry["frames_matched"], entry["frames_expected"] = metrics.match.matched, metrics.match.expected
         out[seq_dir.parent.name] = entry
     return out
 

@@ -35,7 +35,6 @@ missing, unfinished or of another key (:func:`vobench.tables.load_results`).
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import os
 import pickle
@@ -49,27 +48,31 @@ from pathlib import Path
 import numpy as np
 
 from vobench import formats
+from vobench.configs import config_to_dict
 from vobench.errors import ConfigError, DataError, VobenchError
-from vobench.configs import config_from_dict, config_to_dict, load_config
-from vobench.methods import MethodResult, MethodSpec, get_method
+from vobench.method_api import FINISHED, Alignment, ArtifactKind, Method, MethodResult, RunContext, Status
+from vobench.methods import get_method
 from vobench.provenance import file_sha256, run_record
+from vobench.records import (ASSOCIATION_TOLERANCE_S, MIN_COVERAGE, CameraMetrics, ErrorStats, FrameMatch,
+                             KittiScores, SequenceMetrics, write_metrics)
 from vobench.trajectory import Trajectory, align, associate
 
 __all__ = [
     "FINISHED",
+    "CoverageError",
     "RunSummary",
     "resolve_config",
+    "resolve_artifacts",
     "score_estimate",
     "process_sequence",
     "run_method",
     "read_status",
+    "write_json",
 ]
 
-#: statuses that count as finished (skipped on a rerun)
-FINISHED = ("complete", "NR")
 
-#: association tolerance between an estimate's stamps and the ground truth's (they are the same frames)
-_STAMP_TOLERANCE = 1e-4
+class CoverageError(VobenchError):
+    """An estimate that matches too few ground-truth frames to be scored as the sequence's result."""
 
 
 @dataclass
@@ -90,6 +93,8 @@ class RunSummary:
     superseded: list = field(default_factory=list)
     #: sequence -> where its earlier finished result of another key went when this attempt failed
     moved_aside: dict = field(default_factory=dict)
+    #: the artifact files the run used: kind -> {"path", "found": True when found under runs/}
+    artifacts: dict = field(default_factory=dict)
 
     def line(self) -> str:
         parts = ", ".join(f"{v} {k}" for k, v in sorted(self.counts.items()))
@@ -99,6 +104,11 @@ class RunSummary:
                      f"{Path(self.superseded[0]).parent}")
         return (f"{self.method}: {len(self.sequences)} sequences ({parts or 'none run'}; {self.skipped} already "
                 f"finished, skipped{kept}) in {self.seconds:.1f} s -> {self.out_dir}")
+
+    def artifact_lines(self) -> list:
+        """One line per artifact file the run used, saying whether it was found under runs/."""
+        return [f"{kind}: {a['path']}" + (" (found under the runs folder)" if a.get("found") else "")
+                for kind, a in self.artifacts.items()]
 
     def failure_lines(self) -> list:
         """One line per failed sequence: its reason, and whether an earlier result was kept."""
@@ -113,67 +123,65 @@ class RunSummary:
         return [f"{name}: failed: {reason}{note(name)}" for name, reason in self.failures]
 
 
-def resolve_config(spec: MethodSpec, config=None):
-    """A method's config from ``None`` (its default), a preset name, a JSON file path (optional
-    ``"base"`` preset), a dict of fields or an instance (see :func:`vobench.configs.load_config`).
-
-    For methods whose checkpoint stores their config, ``None`` stays None: they run with the
-    checkpoint's config (a default config could contradict a checkpoint trained with another preset).
-    """
-    config_class, _ = spec.load()
-    if config is None and spec.config_in_checkpoint:
-        return None
-    if isinstance(config, dict):
-        return config_from_dict(config_class, config, f"{spec.name} config")
-    presets = config_class.presets() if callable(getattr(config_class, "presets", None)) else {}
-    return load_config(config_class, {"default": config_class(), **presets}, config)
+def resolve_config(method: Method | str, config=None):
+    """``method``'s config (:meth:`vobench.method_api.Method.resolve_config`)."""
+    method = get_method(method) if isinstance(method, str) else method
+    return method.resolve_config(config)
 
 
-def _stats(result) -> dict:
-    out = {k: float(v) for k, v in result.stats.items()}
-    out["n"] = int(len(result.errors))
-    return out
-
-
-def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str) -> tuple[dict, Trajectory, Trajectory]:
+def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str,
+                   min_coverage: float | None = MIN_COVERAGE) -> tuple[SequenceMetrics, Trajectory, Trajectory]:
     """Score an estimate against ground truth the way the tables report it.
 
-    The estimate is associated with the ground truth by timestamp (same frames), aligned with
-    ``alignment`` (``sim3`` for monocular methods, else ``none``), then scored with translation
-    RPE (delta 1 frame, evo's default), translation APE and, when the path is long enough, the
-    KITTI segment metric.
+    The estimate is associated with the ground truth by timestamp (same frames, within
+    :data:`vobench.records.ASSOCIATION_TOLERANCE_S`), aligned with ``alignment`` (``sim3`` for
+    monocular methods, ``se3``, else ``none``), then scored with translation RPE (delta 1 frame,
+    evo's default), rotation RPE, translation APE and, when the path is long enough, the KITTI
+    segment metric.
+
+    Args:
+        min_coverage: fewest matched frames, as a fraction of the ground truth's, to score at all
+            (None: no minimum; per-camera estimates are scored with None).
 
     Returns:
-        ``(metrics, groundtruth_matched, estimate_matched)``; ``metrics`` holds the statistics and
-        per-pair error arrays (JSON-ready).
+        ``(metrics, groundtruth_matched, estimate_aligned)``.
+
+    Raises:
+        CoverageError: fewer than ``min_coverage`` of the ground-truth frames matched (the
+            message gives the counts and the tolerance).
     """
     from vobench import evaluate
 
-    gt, est = associate(groundtruth, estimate, max_diff=_STAMP_TOLERANCE)
-    metrics: dict = {"alignment": alignment, "n_matched": len(est), "n_groundtruth": len(groundtruth)}
+    alignment = Alignment(alignment)
+    gt, est = associate(groundtruth, estimate, max_diff=ASSOCIATION_TOLERANCE_S)
+    match = FrameMatch(len(est), len(groundtruth), ASSOCIATION_TOLERANCE_S)
+    if min_coverage is not None and (match.coverage or 0.0) < min_coverage:
+        raise CoverageError(f"the estimate matches {match.matched} of {match.expected} ground-truth frames "
+                            f"({100 * (match.coverage or 0.0):.0f} %) within {ASSOCIATION_TOLERANCE_S:g} s; at least "
+                            f"{100 * min_coverage:.0f} % are needed to score it (are its timestamps the "
+                            "sequence's, at full precision?)")
     # A method without alignment starts at its own origin (identity): APE compares it after
     # evo's --align_origin (first poses coincide); monocular methods keep their Sim(3).
-    ape_alignment = "origin" if alignment == "none" else alignment
+    ape_alignment = "origin" if alignment == Alignment.NONE else str(alignment)
     aligned_ape = align(est, gt, mode=ape_alignment)
-    rpe_est = est if alignment == "none" else aligned_ape.estimate  # RPE of "none" is unaligned
+    rpe_est = est if alignment == Alignment.NONE else aligned_ape.estimate  # RPE of "none" is unaligned
     rpe = evaluate.rpe(gt, rpe_est, relation="trans_part", delta=1, unit="frames")
     rpe_rot = evaluate.rpe(gt, rpe_est, relation="angle_deg", delta=1, unit="frames")
     ape = evaluate.ape(gt, aligned_ape.estimate, relation="trans_part")
-    metrics["rpe"] = {**_stats(rpe), "errors": rpe.errors.tolist(), "unit": "m",
-                      "definition": "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"}
-    metrics["rpe_rot"] = {**_stats(rpe_rot), "errors": rpe_rot.errors.tolist(), "unit": "deg",
-                          "definition": "RPE rotation angle, delta 1 frame"}
-    metrics["ape"] = {**_stats(ape), "errors": ape.errors.tolist(), "unit": "m",
-                      "alignment": ape_alignment,
-                      "definition": f"APE translation part after {ape_alignment} alignment"}
     try:
-        kitti = evaluate.kitti_odometry(gt, aligned_ape.estimate)
-        metrics["kitti"] = {k: float(v) for k, v in kitti.stats.items()}
+        k = evaluate.kitti_odometry(gt, aligned_ape.estimate)
+        kitti = KittiScores(t_rel=float(k.stats["t_rel"]), r_rel=float(k.stats["r_rel"]),
+                            segment_errors={s: float(v) for s, v in k.stats.items() if s not in ("t_rel", "r_rel")})
     except VobenchError as exc:  # path shorter than the shortest KITTI segment
-        metrics["kitti"] = {"unavailable": str(exc)}
-    # the stored aligned estimate (for plots) is the APE one: Sim(3), or the first pose
-    metrics["scale"] = float(aligned_ape.scale)
-    metrics["sim3"] = aligned_ape.sim3.tolist()
+        kitti = KittiScores(unavailable=str(exc))
+    metrics = SequenceMetrics(
+        alignment=alignment, match=match,
+        rpe=ErrorStats.from_result(rpe, "m", "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"),
+        rpe_rot=ErrorStats.from_result(rpe_rot, "deg", "RPE rotation angle, delta 1 frame"),
+        ape=ErrorStats.from_result(ape, "m", f"APE translation part after {ape_alignment} alignment", ape_alignment),
+        kitti=kitti,
+        # the stored aligned estimate (for plots) is the APE one: Sim(3), or the first pose
+        scale=float(aligned_ape.scale), sim3=np.asarray(aligned_ape.sim3, dtype=np.float64))
     return metrics, gt, aligned_ape.estimate
 
 
@@ -186,8 +194,12 @@ def read_status(seq_dir) -> dict | None:
         return None
 
 
-def _write_json(path, obj) -> None:
+def write_json(path, obj) -> None:
+    """Write ``obj`` as indented JSON atomically (numpy values and paths converted)."""
     formats.atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+_write_json = write_json
 
 
 def _json_default(obj):
@@ -200,9 +212,59 @@ def _json_default(obj):
     raise TypeError(f"not JSON-serialisable: {type(obj).__name__}")
 
 
-def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, checkpoint=None,
+def sequence_record(method: Method, sequence, camera, provenance: dict | None = None) -> dict:
+    """The descriptive part of a sequence's ``status.json`` (before its status is known)."""
+    return {
+        "method": method.name, "sequence": sequence.name, "dataset": sequence.dataset,
+        "condition": sequence.condition, "description": sequence.description,
+        "flags": dict(sequence.flags), "camera": camera or sequence.default_camera,
+        "alignment": str(method.alignment), **(provenance or {}),
+    }
+
+
+def write_scored(seq_dir, sequence, result: MethodResult, alignment, status: dict, default_camera: str) -> None:
+    """Write a complete result's files into ``seq_dir`` and its status fields into ``status``:
+    the estimate(s), the matched ground truth, the aligned estimate and the metrics record.
+
+    Shared by the runner and ``vobench score``. Raises CoverageError (the sequence is then
+    ``failed``) when the estimate matches too few ground-truth frames.
+    """
+    seq_dir = Path(seq_dir)
+    if result.estimate is None:
+        raise VobenchError("method reported complete but returned no estimate")
+    formats.write_tum(seq_dir / "estimate.tum", result.estimate)
+    for channel, traj in (result.camera_estimates or {}).items():
+        formats.write_tum(seq_dir / f"estimate_{channel}.tum", traj)
+    status["reference_camera"] = result.reference_camera or default_camera
+    groundtruth = sequence.camera(status["reference_camera"]).ego_poses
+    if groundtruth is None or len(groundtruth) == 0:
+        status["metrics"] = "no ground truth"
+        return
+    metrics, gt_matched, aligned = score_estimate(result.estimate, groundtruth, alignment)
+    cams = {}
+    for channel, traj in (result.camera_estimates or {}).items():
+        # each camera on its own frames against its own ground truth (its ego poses at its own
+        # timestamps), never resampled onto the reference camera's clock
+        cam_truth = sequence.camera(channel).ego_poses
+        if cam_truth is None or len(cam_truth) == 0:
+            continue
+        cam_metrics, cam_gt, _ = score_estimate(traj, cam_truth, alignment, min_coverage=None)
+        formats.write_tum(seq_dir / f"groundtruth_{channel}.tum", cam_gt)
+        cams[channel] = CameraMetrics(cam_metrics.rpe, cam_metrics.rpe_rot, cam_metrics.ape, cam_metrics.match)
+    if cams:
+        from dataclasses import replace
+
+        metrics = replace(metrics, cameras=cams)
+    formats.write_tum(seq_dir / "groundtruth.tum", gt_matched)
+    formats.write_tum(seq_dir / "estimate_aligned.tum", aligned)
+    write_metrics(seq_dir / "metrics.json", metrics)
+    status.update(frames_matched=metrics.match.matched, frames_expected=metrics.match.expected,
+                  association_tolerance_s=ASSOCIATION_TOLERANCE_S)
+
+
+def process_sequence(method: Method, config, sequence, seq_dir, camera=None, checkpoint=None,
                      provenance: dict | None = None) -> dict:
-    """Run ``spec`` on one sequence and write its folder; returns the status record.
+    """Run ``method`` on one sequence and write its folder; returns the status record.
 
     Exceptions inside the method are caught and recorded as ``failed`` (with the traceback in
     ``error.log``); the status file is written last. ``provenance`` (config and checkpoint
@@ -215,12 +277,7 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
     for stale in [*seq_dir.glob("*.tum"), *seq_dir.glob("*.npz"), seq_dir / "metrics.json", seq_dir / "error.log"]:
         stale.unlink(missing_ok=True)
     stream_name = camera or sequence.default_camera
-    status = {
-        "method": spec.name, "sequence": sequence.name, "dataset": sequence.dataset,
-        "condition": sequence.condition, "description": sequence.description,
-        "flags": dict(sequence.flags), "camera": stream_name, "alignment": spec.alignment,
-        **(provenance or {}),
-    }
+    status = sequence_record(method, sequence, camera, provenance)
     start = time.perf_counter()
     try:
         # the checks of `vobench data check` on this sequence's frames, before any number is computed
@@ -230,50 +287,22 @@ def process_sequence(spec: MethodSpec, config, sequence, seq_dir, camera=None, c
         if problems:
             raise DataError(problems[0] + (f" (and {len(problems) - 1} more problem(s) in this sequence's frames)"
                                            if len(problems) > 1 else ""))
-        _, run_fn = spec.load()
-        kwargs = {"camera": camera}
-        if spec.needs_checkpoint:
-            kwargs["checkpoint"] = checkpoint
-        if "output_dir" in inspect.signature(run_fn).parameters:
-            kwargs["output_dir"] = seq_dir  # per-frame outputs (e.g. MC-Fusion's mixtures) saved with the run
-        result: MethodResult = run_fn(sequence, config, **kwargs)
-        status.update(status=result.status, reason=result.reason, frames_total=int(result.frames_total),
-                      frames_tracked=int(result.frames_tracked),
+        context = RunContext(camera=camera, checkpoint=None if checkpoint is None else Path(checkpoint),
+                             output_dir=seq_dir)
+        result = method.run(sequence, config, context)
+        if not isinstance(result, MethodResult):
+            raise VobenchError(f"method {method.name}: run() returned {type(result).__name__}, expected a MethodResult")
+        status.update(status=str(result.status), reason=result.reason, frames_total=result.frames_total,
+                      frames_tracked=result.frames_tracked,
                       fraction_tracked=(result.frames_tracked / result.frames_total) if result.frames_total else 0.0,
                       info=result.info)
-        if result.status == "complete":
-            if result.estimate is None:
-                raise VobenchError("method reported complete but returned no estimate")
-            formats.write_tum(seq_dir / "estimate.tum", result.estimate)
-            for channel, traj in (result.camera_estimates or {}).items():
-                formats.write_tum(seq_dir / f"estimate_{channel}.tum", traj)
-            status["reference_camera"] = result.reference_camera or stream_name
-            gt_stream = sequence.camera(status["reference_camera"])
-            groundtruth = gt_stream.ego_poses
-            if groundtruth is None or len(groundtruth) == 0:
-                status["metrics"] = "no ground truth"
-            else:
-                metrics, gt_matched, aligned = score_estimate(result.estimate, groundtruth, spec.alignment)
-                cams = {}
-                for channel, traj in (result.camera_estimates or {}).items():
-                    # each camera on its own frames against its own ground truth (its ego poses at
-                    # its own timestamps), never resampled onto the reference camera's clock
-                    cam_truth = sequence.camera(channel).ego_poses
-                    if cam_truth is None or len(cam_truth) == 0:
-                        continue
-                    cam_metrics, cam_gt, _ = score_estimate(traj, cam_truth, spec.alignment)
-                    formats.write_tum(seq_dir / f"groundtruth_{channel}.tum", cam_gt)
-                    cams[channel] = {k: cam_metrics[k] for k in ("rpe", "rpe_rot", "ape", "n_matched", "n_groundtruth")}
-                if cams:
-                    metrics["cameras"] = cams
-                formats.write_tum(seq_dir / "groundtruth.tum", gt_matched)
-                formats.write_tum(seq_dir / "estimate_aligned.tum", aligned)
-                _write_json(seq_dir / "metrics.json", metrics)
+        if result.status == Status.COMPLETE:
+            write_scored(seq_dir, sequence, result, method.alignment, status, stream_name)
     except Exception as exc:  # noqa: BLE001 - isolate any failure of one sequence
-        status.update(status="failed", reason=f"{type(exc).__name__}: {exc}")
+        status.update(status=str(Status.FAILED), reason=f"{type(exc).__name__}: {exc}")
         formats.atomic_write_text(seq_dir / "error.log", traceback.format_exc())
     status["runtime_s"] = time.perf_counter() - start
-    _write_json(seq_dir / "status.json", status)
+    write_json(seq_dir / "status.json", status)
     return status
 
 
@@ -466,7 +495,7 @@ def _worker_main(argv) -> int:
     """Entry point of one sequence's worker process: ``python -m vobench.runner --worker PARENT_PID``.
 
     The job comes on stdin (no job file on disk): the parent's ``sys.path`` (so plug-in methods
-    import), then the pickled ``(spec, config, sequence, seq_dir, camera, checkpoint, provenance)``.
+    import), then the pickled ``(method, config, sequence, seq_dir, camera, checkpoint, provenance)``.
     """
     if len(argv) != 2 or argv[0] != "--worker":
         print("usage: python -m vobench.runner --worker PARENT_PID (started by vobench run)", file=sys.stderr)
@@ -474,8 +503,8 @@ def _worker_main(argv) -> int:
     _die_with_parent(int(argv[1]))
     stdin = sys.stdin.buffer
     sys.path[:0] = [p for p in pickle.load(stdin) if p not in sys.path]
-    spec, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(stdin)
-    process_sequence(spec, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance)
+    method, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(stdin)
+    process_sequence(method, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance)
     return 0
 
 
@@ -496,41 +525,74 @@ def _launch(job: tuple, threads: int) -> subprocess.Popen:
 
 
 # ---------------------------------------------------------------------------------- run
-def _check_up_front(spec: MethodSpec, dataset, camera, checkpoint, workers) -> None:
+def _check_up_front(method: Method, dataset, camera, checkpoint, workers) -> None:
     """Problems that would fail every sequence: one error before any worker starts."""
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
     cams = tuple(dataset.camera_names())
     if camera is not None and cams and camera not in cams:
         raise ConfigError(f"camera {camera!r} is not a camera of {dataset.root} (cameras: {', '.join(cams)})")
-    if spec.needs_checkpoint:
-        if checkpoint is None:
-            raise ConfigError(f"method {spec.name} needs --checkpoint (train one with `vobench train --method "
-                              f"{spec.depends_on or spec.name}`)")
+    if checkpoint is not None:
         if not Path(checkpoint).is_file():
             raise ConfigError(f"{checkpoint}: checkpoint file not found")
-        from vobench.learning.checkpoint import load_checkpoint
-
-        blob = load_checkpoint(checkpoint)
-        wanted = {spec.name, spec.depends_on} - {None}
-        if blob.get("method") not in wanted:
-            raise ConfigError(f"{checkpoint}: checkpoint of method {blob.get('method')!r}; {spec.name} needs one of "
-                              f"{' or '.join(sorted(wanted))}")
+        method.check_checkpoint(checkpoint)
 
 
-def run_method(method: str, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
+def resolve_artifacts(method: Method, checkpoint=None, config=None, runs_dir=None) -> tuple:
+    """Fill the checkpoint / config ``method`` needs from ``runs_dir`` when the caller gave none.
+
+    Each of ``method.artifacts`` not given is looked up at ``runs_dir / artifact.path`` (where
+    ``vobench benchmark`` and the train command write it; ``runs_dir`` None: ``$VOBENCH_RUNS`` or
+    ``runs``).
+
+    Returns:
+        ``(checkpoint, config, used)``; ``used``: kind -> ``{"path", "found"}`` for every artifact
+        file the run uses (``found``: taken from ``runs_dir``), for ``run.json`` and the message.
+
+    Raises:
+        ConfigError: a needed artifact is missing; the message names the file and the command
+            that makes it.
+    """
+    from vobench.paths import default_runs_dir
+
+    runs = Path(runs_dir) if runs_dir is not None else default_runs_dir()
+    given = {ArtifactKind.CHECKPOINT: checkpoint, ArtifactKind.CONFIG: config}
+    used = {}
+    for artifact in method.artifacts:
+        value = given[artifact.kind]
+        if value is not None:
+            if artifact.kind == ArtifactKind.CHECKPOINT or (isinstance(value, (str, Path)) and Path(value).is_file()):
+                used[str(artifact.kind)] = {"path": str(value), "found": False}
+            continue
+        if artifact.kind == ArtifactKind.CONFIG and method.config_in_checkpoint:
+            continue  # the checkpoint's config
+        path = runs / artifact.path
+        if not path.is_file():
+            producer = get_method(artifact.producer)
+            option = f"--{artifact.kind}"
+            also = " (or pass --config default to run untuned)" if artifact.kind == ArtifactKind.CONFIG else ""
+            raise ConfigError(f"method {method.name} needs {artifact.description or artifact.kind} {path} (not found): "
+                              f"make it with `{producer.fit_command(runs)}` or `vobench benchmark`, or pass "
+                              f"{option} FILE{also}")
+        given[artifact.kind] = path
+        used[str(artifact.kind)] = {"path": str(path), "found": True}
+    return given[ArtifactKind.CHECKPOINT], given[ArtifactKind.CONFIG], used
+
+
+def run_method(method: str | Method, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
                camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
                progress: bool = True, replace_other_keys: bool = False, drop_static: bool = True,
-               min_path_length: float | None = None) -> RunSummary:
+               min_path_length: float | None = None, runs_dir=None) -> RunSummary:
     """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
 
     Args:
-        method: a name in :data:`vobench.methods.REGISTRY`.
+        method: a registered name, ``package.module:Class``, or a :class:`Method` instance.
         data: dataset folder (nuScenes layout or KITTI).
         out_dir: results root; this method's results go to ``out_dir/<method>/``.
         split: split name (``None``: every sequence).
-        config: None (default config), a preset name, a JSON path, a dict or a config instance.
-        checkpoint: checkpoint file, required by learned methods.
+        config: None (default config; for methods with a fitted config, the one under
+            ``runs_dir``), a preset name, a JSON path, a dict or a config instance.
+        checkpoint: checkpoint file; None: the one under ``runs_dir`` for methods that need one.
         camera: camera to use (single-camera methods); default the sequence's default camera.
         workers: sequences processed concurrently (each in its own process).
         rerun: also redo sequences that already finished, and replace results of another key.
@@ -541,6 +603,7 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
         drop_static: apply the paper's static-scene rule (default): sequences whose ground-truth
             path is shorter than ``min_path_length`` m (None: 10 m) are not run and are listed in
             ``run.json`` (``static_dropped``); see :func:`vobench.data.splits.drop_static`.
+        runs_dir: where fitted artifacts are looked up (:func:`resolve_artifacts`).
 
     Guarantees (see the module docstring): a finished result is skipped only when its key (data
     identity, method, camera, config, checkpoint) is this run's; a result of another key makes
@@ -551,16 +614,18 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
 
     Raises:
         ConfigError / DataError / CheckpointError: before any worker starts, for problems that
-            hold for every sequence (config, checkpoint, camera, workers, split, key conflicts).
+            hold for every sequence (config, missing or wrong-kind artifacts, camera, workers,
+            split, key conflicts).
     """
     from tqdm.auto import tqdm
 
     from vobench.data import open_dataset
 
-    spec = get_method(method)
-    cfg = resolve_config(spec, config)
+    spec = method if isinstance(method, Method) else get_method(method)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
+    checkpoint, config, artifacts = resolve_artifacts(spec, checkpoint, config, runs_dir)
+    cfg = spec.resolve_config(config)
     dataset = open_dataset(data)
     _check_up_front(spec, dataset, camera, checkpoint, workers)
     names = list(dataset.sequence_names(split))
@@ -579,18 +644,18 @@ def run_method(method: str, data, out_dir, split: str | None = "test", config=No
     if not names:
         raise DataError(f"{data}: no sequences in split {split!r}"
                         + (f" ({len(static)} static, path < {min_path_length:g} m, dropped)" if static else ""))
-    method_dir = Path(out_dir) / method
+    method_dir = Path(out_dir) / spec.name
     lock = OutputLock(method_dir).acquire()
     try:
         return _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers,
                            rerun, progress, tqdm, replace_other_keys,
-                           static_dropped=(static, min_path_length if drop_static else None))
+                           static_dropped=(static, min_path_length if drop_static else None), artifacts=artifacts)
     finally:
         lock.release()
 
 
 def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
-                progress, tqdm, replace_other_keys=False, static_dropped=((), None)) -> RunSummary:
+                progress, tqdm, replace_other_keys=False, static_dropped=((), None), artifacts=None) -> RunSummary:
     method = spec.name
     recover_folder(method_dir)
     seed = getattr(cfg, "seed", None)
@@ -661,15 +726,17 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
 
     def write_run_json():
         _write_json(method_dir / "run.json", run_record(
-            method=method, config=config_dict, seed=seed, data=identity["path"],
-            dataset_kind=dataset.kind, split=split, camera=camera, alignment=spec.alignment,
+            method=method, method_class=f"{type(spec).__module__}:{type(spec).__qualname__}",
+            config=config_dict, seed=seed, data=identity["path"],
+            dataset_kind=dataset.kind, split=split, camera=camera, alignment=str(spec.alignment),
             checkpoint=None if checkpoint is None else str(checkpoint), checkpoint_sha256=key["checkpoint_sha256"],
             sequences=expected, conditions=conditions, key=key, data_identity=identity, kept=kept,
             static_dropped=list(static_dropped[0]), min_path_length=static_dropped[1],
+            artifacts=artifacts or {}, association_tolerance_s=ASSOCIATION_TOLERANCE_S, min_coverage=MIN_COVERAGE,
         ))
 
     write_run_json()
-    summary = RunSummary(method, method_dir, names, superseded=superseded)
+    summary = RunSummary(method, method_dir, names, superseded=superseded, artifacts=dict(artifacts or {}))
     for name, status in skipped:
         summary.skipped += 1
         summary.counts[status] = summary.counts.get(status, 0) + 1
@@ -718,7 +785,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
                 except Exception:  # noqa: BLE001 - the load below reports what is wrong
                     condition = "unknown"
                 record = {"method": method, "sequence": name, "condition": condition, "camera": camera,
-                          "alignment": spec.alignment, **provenance}
+                          "alignment": str(spec.alignment), **provenance}
                 try:
                     sequence = dataset.sequence(name)
                 except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run

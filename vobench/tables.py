@@ -33,6 +33,8 @@ import pandas as pd
 from vobench import stats
 from vobench.data.base import CONDITIONS
 from vobench.errors import ConfigError, DataError
+from vobench.method_api import STATUSES, Status
+from vobench.records import MIN_COVERAGE, CameraMetrics, SequenceMetrics, read_metrics
 
 __all__ = [
     "METRICS",
@@ -47,6 +49,7 @@ __all__ = [
     "frame_to_markdown",
     "PARTS",
     "metric_prefix",
+    "matching_note",
 ]
 
 METRICS = ("rpe", "ape", "kitti")
@@ -94,27 +97,20 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
             "method": str(status.get("method", seq_dir.parent.name)),
             "sequence": str(status.get("sequence", seq_dir.name)),
             "condition": status.get("condition") or "unknown",
-            "status": status.get("status", "failed"),
+            "status": status.get("status", Status.FAILED.value),
             "alignment": status.get("alignment", "none"),
         }
-        if base["status"] not in ("complete", "NR", "failed"):
-            raise DataError(f"{status_path}: unknown status {base['status']!r} (expected complete, NR or failed)")
-        metrics = {}
-        if base["status"] == "complete" and (seq_dir / "metrics.json").is_file():
-            metrics = _read_json(seq_dir / "metrics.json", "metrics")
-        elif base["status"] == "complete":
-            base["status"] = "no ground truth"
-        try:
-            if not isinstance(metrics, dict):
-                raise TypeError("expected a JSON object")
-            rows.append({**base, "camera": "", **_flatten(metrics)})
-            cameras = metrics.get("cameras", {})
-            if not isinstance(cameras, dict):
-                raise TypeError("'cameras' is not an object")
-            for channel, cam_metrics in cameras.items():
+        if base["status"] not in STATUSES:
+            raise DataError(f"{status_path}: unknown status {base['status']!r} (expected {', '.join(STATUSES)})")
+        if base["status"] == Status.COMPLETE and (seq_dir / "metrics.json").is_file():
+            record = read_metrics(seq_dir / "metrics.json")
+            rows.append({**base, "camera": "", **_flatten(record)})
+            for channel, cam_metrics in record.cameras.items():
                 rows.append({**base, "camera": channel, **_flatten(cam_metrics)})
-        except (TypeError, ValueError, AttributeError) as exc:
-            raise DataError(f"{seq_dir / 'metrics.json'}: corrupt metrics file ({exc}); rerun that sequence") from None
+        else:
+            if base["status"] == Status.COMPLETE:
+                base["status"] = "no ground truth"
+            rows.append({**base, "camera": ""})
     for run_path in sorted(root.glob("*/run.json")):
         method_dir = run_path.parent
         run = _read_json(run_path, "run record")
@@ -157,31 +153,53 @@ def _read_json(path: Path, what: str) -> dict:
         raise DataError(f"{path}: corrupt {what} file (not UTF-8 text); rerun that sequence") from None
 
 
-def _flatten(metrics: dict) -> dict:
-    if not isinstance(metrics, dict):
-        raise TypeError("a metrics block is not an object")
+def _flatten(record: SequenceMetrics | CameraMetrics) -> dict:
+    """One :func:`load_results` row's metric columns from a record: ``<metric>_<stat>``,
+    ``<metric>_errors``, ``kitti_t_rel`` / ``kitti_r_rel`` (when available) and the frame counts
+    ``frames_matched`` / ``frames_expected``."""
     out = {}
     for key in ("rpe", "rpe_rot", "ape"):
-        block = metrics.get(key)
-        if block:
-            if not isinstance(block, dict):
-                raise TypeError(f"{key!r} is not an object")
+        block = getattr(record, key)
+        if block is not None:
             for stat in _STAT_KEYS:
-                value = block.get(stat)
-                if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))):
-                    raise TypeError(f"{key}.{stat} is not a number")
-                out[f"{key}_{stat}"] = value
-            errors = block.get("errors", [])
-            if not isinstance(errors, list):
-                raise TypeError(f"{key}.errors is not a list of numbers")
-            out[f"{key}_errors"] = np.asarray(errors, dtype=np.float64).reshape(-1)
-    kitti = metrics.get("kitti") or {}
-    if not isinstance(kitti, dict):
-        raise TypeError("'kitti' is not an object")
-    for k in ("t_rel", "r_rel"):
-        if k in kitti:
-            out[f"kitti_{k}"] = float(kitti[k])
+                out[f"{key}_{stat}"] = getattr(block, stat)
+            out[f"{key}_errors"] = block.errors
+    kitti = getattr(record, "kitti", None)
+    if kitti is not None and kitti.t_rel is not None:
+        out["kitti_t_rel"] = kitti.t_rel
+        if kitti.r_rel is not None:
+            out["kitti_r_rel"] = kitti.r_rel
+    out["frames_matched"], out["frames_expected"] = record.match.matched, record.match.expected
     return out
+
+
+def matching_note(rows: pd.DataFrame) -> str | None:
+    """Footnote of how many ground-truth frames the scored estimates matched, per method (from
+    the records' ``n_matched`` / ``n_groundtruth``); None when no row records them."""
+    if rows.empty or "frames_matched" not in rows.columns:
+        return None
+    whole = rows[(rows["camera"] == "") & (rows["status"] == Status.COMPLETE)].dropna(subset=["frames_matched"])
+    if whole.empty:
+        return None
+    parts, full = [], []
+    for method in sorted(whole["method"].unique(), key=_method_key):
+        m = whole[whole["method"] == method]
+        matched, expected = int(m["frames_matched"].sum()), int(m["frames_expected"].sum())
+        short = m[m["frames_matched"] < m["frames_expected"]]
+        if short.empty:
+            full.append(f"{method} ({expected:,})")
+            continue
+        low = short.assign(c=short["frames_matched"] / short["frames_expected"]).sort_values("c").iloc[0]
+        parts.append(f"{method} {matched:,} of {expected:,} ({len(short)} sequence(s) partly, lowest {low['sequence']} "
+                     f"{int(low['frames_matched'])} of {int(low['frames_expected'])})")
+    if full:
+        parts.append("every frame: " + ", ".join(full))
+    return ("Matching: estimate poses matched by timestamp to the ground-truth frames, summed over the sequences: "
+            + "; ".join(parts) + f"; a sequence matching under {MIN_COVERAGE:.0%} of its frames is failed.")
+
+
+def _method_key(m: str):
+    return (_METHOD_ORDER.index(m) if m in _METHOD_ORDER else 99, m)
 
 
 def metric_prefix(metric: str, part: str = "trans") -> str:
@@ -303,8 +321,11 @@ def _fmt_cell(row, metric: str) -> str:
 
 
 def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", alignments: dict | None = None,
-                 aggregate: str = "sequence", part: str = "trans", static_dropped: dict | None = None) -> str:
+                 aggregate: str = "sequence", part: str = "trans", static_dropped: dict | None = None,
+                 matching: str | None = None) -> str:
     """Render :func:`summarise` rows as Markdown (``md``), LaTeX (``latex``) or long-form ``csv``.
+
+    ``matching``: the footnote of matched / expected frames (:func:`matching_note`), or None.
 
     ``static_dropped``: method -> names of the static sequences its run dropped (from
     :func:`static_dropped_of`; None: not stated), for the footnote.
@@ -349,6 +370,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
                      f"({ci['resamples']:,} resamples, seed {ci['seed']}; vobench.stats).")
     notes.append("NR: no result (method's own rule, or failed); NR sequences are excluded and counted.")
     notes.append(_static_note(static_dropped))
+    if matching:
+        notes.append(matching)
     for method, mode in (alignments or {}).items():
         notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")
     if (summary["method"] == "constant-velocity").any():

@@ -4,17 +4,25 @@ from __future__ import annotations
 
 import sys
 
-from vobench.methods import REGISTRY
-from vobench.paths import default_data_dir, default_results_dir
+from vobench.methods import available_methods
+from vobench.paths import default_data_dir, default_results_dir, default_runs_dir
 
 
 def add_parser(p):
-    p.add_argument("--method", required=True, choices=sorted(REGISTRY), help="method to run")
+    p.add_argument("--method", required=True, metavar="METHOD",
+                   help=f"method to run: {', '.join(available_methods())}, or package.module:Class of a method "
+                        "outside vobench (see the README's 'Bring your own method')")
     p.add_argument("--data", default=None,
                    help=f"dataset folder, nuScenes layout or KITTI (default: the embedded default dataset, {default_data_dir()})")
     p.add_argument("--split", default="test", help="split to run ('all' for every sequence)")
-    p.add_argument("--config", default=None, help="config preset name or JSON file (default: the method's default config)")
-    p.add_argument("--checkpoint", default=None, help="checkpoint file (learned methods)")
+    p.add_argument("--config", default=None,
+                   help="config preset name or JSON file (default: the tuned config under --runs for the EKF, the "
+                        "checkpoint's for learned methods, else the method's default config)")
+    p.add_argument("--checkpoint", default=None,
+                   help="checkpoint file (learned methods; the EKF takes MC-Fusion's); default: the one "
+                        "`vobench benchmark` wrote under --runs")
+    p.add_argument("--runs", default=None,
+                   help=f"where fitted checkpoints and tuned configs are looked up (default: {default_runs_dir()})")
     p.add_argument("--camera", default=None, help="camera to use for single-camera methods (default: CAM_FRONT / image_0)")
     p.add_argument("--out", default=None, help=f"results root (default: {default_results_dir()}); writes OUT/<method>/<sequence>/")
     p.add_argument("--workers", type=int, default=1, help="sequences processed in parallel, each in its own process")
@@ -35,8 +43,10 @@ def run(args) -> int:
         args.method, args.data or default_data_dir(), args.out or default_results_dir(),
         split=None if args.split == "all" else args.split, config=args.config, checkpoint=args.checkpoint,
         camera=args.camera, workers=args.workers, rerun=args.rerun, only=args.only, progress=not args.no_progress,
-        drop_static=not args.keep_static,
+        drop_static=not args.keep_static, runs_dir=args.runs,
     )
+    for line in summary.artifact_lines():
+        print(f"vobench run: using {line}")
     print(summary.line())
     for line in summary.failure_lines():
         print(f"vobench run: {line}", file=sys.stderr)

@@ -53,5 +53,7 @@ def run(args) -> int:
               + ", ".join(f"{m}/{n}" for m, n in zip(todo["method"], todo["sequence"])), file=sys.stderr)
     print(tables.format_table(summary, fmt=args.format, metric=args.metric,
                               alignments=tables.alignments_of(root), aggregate=args.aggregate, part=args.part,
-                              static_dropped=tables.static_dropped_of(root)), end="")
+                              static_dropped=tables.static_dropped_of(root),
+                              matching=tables.matching_note(results if args.split == "all"
+                                                            else results[results["condition"] == args.split])), end="")
     return 0

@@ -68,10 +68,9 @@ def run(args) -> int:
     config_name = Path(args.config).stem if args.config else "default"
     out = Path(args.out or Path("runs") / f"{args.method}-{config_name}")
     spec = get_method(args.method)
-    fit = spec.load_fit()
-    if fit is None:
+    if not spec.can_fit:
         raise ConfigError(f"method {args.method} has nothing to train or tune")
-    out_info = fit(train_seqs, val_seqs, out, config=args.config, overrides=_overrides(args) or None,
+    out_info = spec.fit(train_seqs, val_seqs, out, config=args.config, overrides=_overrides(args) or None,
                    resume=args.resume, checkpoint=args.checkpoint, progress=not args.no_progress,
                    workers=args.workers, device=args.device, max_steps=args.max_steps, data_source=str(args.data))
     print(f"vobench train: {args.method} -> " + ", ".join(f"{k} {v}" for k, v in out_info.items() if k in ("checkpoint", "config")))

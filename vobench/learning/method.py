@@ -1,7 +1,8 @@
 """The interface between a learned method and the shared trainer / inference code.
 
-A learned method lives in one module (``baselines.deepvo``, ``baselines.mcfusion``) registered
-in :data:`vobench.methods.REGISTRY`; the trainer finds it through the registry and uses:
+A learned method lives in one module (``baselines.deepvo``, ``vobench.mcfusion``) named by its
+registered method's ``trainer_module`` (:class:`vobench.method_api.Method`); the trainer finds it
+through the registry and uses:
 
 * ``PRESETS``: dict name -> config instance (a :class:`vobench.learning.config.TrainConfig`
   subclass), with at least ``"default"``;
@@ -53,8 +54,10 @@ def method_module(name: str):
     from vobench.methods import get_method
 
     spec = get_method(name)
-    module = importlib.import_module(spec.module)
+    if spec.trainer_module is None:
+        raise ConfigError(f"method {name!r} is not trained by vobench's trainer (it names no trainer_module)")
+    module = importlib.import_module(spec.trainer_module)
     for attr in ("PRESETS", "build_method", "prepare_config"):
         if not hasattr(module, attr):
-            raise ConfigError(f"method {name!r} ({spec.module}) is not trainable: it has no {attr}")
+            raise ConfigError(f"method {name!r} ({spec.trainer_module}) is not trainable: it has no {attr}")
     return module
