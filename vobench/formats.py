@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+from enum import StrEnum, unique
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +27,7 @@ from vobench.errors import FileFormatError, TrajectoryError
 from vobench.trajectory import Trajectory
 
 __all__ = [
+    "TrajectoryFormat",
     "FORMATS",
     "read_tum",
     "write_tum",
@@ -38,7 +40,19 @@ __all__ = [
     "atomic_write_bytes",
 ]
 
-FORMATS = ("tum", "kitti", "euroc")
+@unique
+class TrajectoryFormat(StrEnum):
+    """The trajectory file formats read here."""
+
+    #: ``timestamp tx ty tz qx qy qz qw`` per line (what evo's ``write_tum_trajectory_file`` writes)
+    TUM = "tum"
+    #: 12 values of a row-major 3x4 ``[R | t]`` per line, no timestamps
+    KITTI = "kitti"
+    #: EuRoC csv ``t[ns], px, py, pz, qw, qx, qy, qz, ...``
+    EUROC = "euroc"
+
+
+FORMATS = tuple(f.value for f in TrajectoryFormat)
 
 
 def atomic_write_bytes(path, data: bytes) -> Path:

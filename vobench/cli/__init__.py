@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("vobench.cli.synth", "render the synthetic six-camera driving world in the nuScenes layout"),
     "data": ("vobench.cli.data", "inspect and validate a nuScenes-layout or KITTI dataset folder"),
     "run": ("vobench.cli.run", "run a method over every sequence of a split and store trajectories + metrics"),
+    "score": ("vobench.cli.score", "score estimates made elsewhere (one trajectory file per sequence) as a method"),
     "table": ("vobench.cli.table", "print the per-condition / per-camera tables from stored results"),
     "compare": ("vobench.cli.compare", "paired comparison of methods over the same sequences (bootstrap CI, Wilcoxon)"),
     "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion)"),
