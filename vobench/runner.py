@@ -49,7 +49,7 @@ import numpy as np
 
 from vobench import formats
 from vobench.configs import config_to_dict
-from vobench.errors import ConfigError, DataError, VobenchError
+from vobench.errors import AssociationError, ConfigError, DataError, VobenchError
 from vobench.method_api import FINISHED, Alignment, ArtifactKind, Method, MethodResult, RunContext, Status
 from vobench.methods import get_method
 from vobench.provenance import file_sha256, run_record
@@ -153,8 +153,13 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
     from vobench import evaluate
 
     alignment = Alignment(alignment)
-    gt, est = associate(groundtruth, estimate, max_diff=ASSOCIATION_TOLERANCE_S)
-    match = FrameMatch(len(est), len(groundtruth), ASSOCIATION_TOLERANCE_S)
+    try:
+        gt, est = associate(groundtruth, estimate, max_diff=ASSOCIATION_TOLERANCE_S)
+        match = FrameMatch(len(est), len(groundtruth), ASSOCIATION_TOLERANCE_S)
+    except AssociationError:
+        if min_coverage is None or len(estimate) == 0 or len(groundtruth) == 0:
+            raise
+        match = FrameMatch(0, len(groundtruth), ASSOCIATION_TOLERANCE_S)  # no stamp within the tolerance
     if min_coverage is not None and (match.coverage or 0.0) < min_coverage:
         raise CoverageError(f"the estimate matches {match.matched} of {match.expected} ground-truth frames "
                             f"({100 * (match.coverage or 0.0):.0f} %) within {ASSOCIATION_TOLERANCE_S:g} s; at least "
