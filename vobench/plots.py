@@ -13,6 +13,7 @@ import numpy as np
 from vobench import formats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
+from vobench.method_api import Status
 from vobench.records import read_metrics
 
 __all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
@@ -39,7 +40,7 @@ def sequence_results(results_dir, sequence: str) -> dict:
             continue
         status = json.loads(status_path.read_text())
         entry = {"status": status.get("status"), "condition": status.get("condition"), "reason": status.get("reason", "")}
-        if status.get("status") == "complete" and (seq_dir / "estimate_aligned.tum").is_file():
+        if status.get("status") == Status.COMPLETE and (seq_dir / "estimate_aligned.tum").is_file():
             entry["estimate"] = formats.read_tum(seq_dir / "estimate_aligned.tum")
             entry["groundtruth"] = formats.read_tum(seq_dir / "groundtruth.tum")
             metrics = read_metrics(seq_dir / "metrics.json")

@@ -8,13 +8,21 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/groundtruth.tum   the ground truth it is scored against (same frames)
     OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times (multi-camera methods only)
     OUT/<method>/<sequence>/groundtruth_<CAM>.tum  that camera's own ground truth (its ego poses at its timestamps)
-    OUT/<method>/<sequence>/metrics.json      RPE / APE / KITTI statistics and per-pair errors
-    OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked
+    OUT/<method>/<sequence>/metrics.json      the score record (:mod:`vobench.records`): matched / expected
+                                              frames, RPE / APE / KITTI statistics and per-pair errors
+    OUT/<method>/<sequence>/status.json       complete | NR | failed, reason, runtime, frames tracked / matched
                                               (written last: its presence marks the sequence finished)
 
     OUT/<method>/.lock                        held (flock, owner's pid) while a run writes the folder
     OUT/<method>/.staging/<sequence>/         an attempt being written (swapped in when finished)
     OUT/<method>/.superseded/<sequence>/      results of an older vobench moved out of the way
+
+The method is any :class:`vobench.method_api.Method` (a registered name, ``package.module:Class`` or
+an instance); the runner calls ``method.run(sequence, config, context)`` and knows nothing else
+about it. Artifacts it needs (checkpoint, tuned config) are found under ``runs/`` when not given
+(:func:`resolve_artifacts`, recorded in ``run.json``). An estimate matching fewer than
+:data:`vobench.records.MIN_COVERAGE` of its ground-truth frames (within
+:data:`vobench.records.ASSOCIATION_TOLERANCE_S`) makes the sequence ``failed``, never complete.
 
 Each sequence runs in its own worker process (a fresh interpreter that gets its job on stdin and
 dies with its parent), so a crash (even a segfault) of one sequence is recorded as ``failed`` and
@@ -316,7 +324,7 @@ def _write_failed(seq_dir, record: dict, reason: str, log: str | None = None) ->
     seq_dir.mkdir(parents=True, exist_ok=True)
     if log:
         formats.atomic_write_text(seq_dir / "error.log", log)
-    status = {**record, "status": "failed", "reason": reason, "runtime_s": None}
+    status = {**record, "status": str(Status.FAILED), "reason": reason, "runtime_s": None}
     _write_json(seq_dir / "status.json", status)
     return status
 
@@ -757,13 +765,13 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
         attempt, final = staging / name, method_dir / name
         earlier = read_status(final)
         earlier_finished = earlier is not None and earlier.get("status") in FINISHED
-        if st["status"] == "failed" and earlier_finished and key_difference(earlier.get("key"), key) is None:
+        if st["status"] == Status.FAILED and earlier_finished and key_difference(earlier.get("key"), key) is None:
             # a finished result of this very key stays: the folder still holds what run.json says
             _rmtree(attempt)
             kept[name] = {"reason": st.get("reason"), "kept_status": earlier.get("status")}
             summary.kept.append((name, st.get("reason")))
             write_run_json()
-        elif st["status"] == "failed" and earlier_finished:
+        elif st["status"] == Status.FAILED and earlier_finished:
             # a finished result of another key (or of an older vobench) is not this run's: it is
             # moved aside, never deleted, and the failure takes its place
             summary.moved_aside[name] = _set_aside(method_dir, name)
@@ -772,7 +780,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
             _swap_in(attempt, final)
             if kept.pop(name, None) is not None:
                 write_run_json()
-        if st["status"] == "failed":
+        if st["status"] == Status.FAILED:
             summary.failures.append((name, st.get("reason")))
         summary.counts[st["status"]] = summary.counts.get(st["status"], 0) + 1
         bar.update(1)

@@ -44,8 +44,8 @@ def checkpoint(seqs, tmp_path_factory):
 def test_registry_and_presets():
     spec = get_method("deepvo")
     assert spec.needs_checkpoint and spec.alignment == "none"
-    config_class, run = spec.load()
-    assert config_class is deepvo.DeepVOConfig and run is deepvo.run_sequence
+    assert spec.config_class is deepvo.DeepVOConfig and spec.presets() == deepvo.PRESETS
+    assert spec.resolve_config("paper") == deepvo.PRESETS["paper"] and spec.resolve_config(None) is None
     paper = deepvo.PRESETS["paper"]
     assert paper.image_size == (184, 608) and paper.lstm_hidden == 1000 and paper.lstm_layers == 2
     assert paper.optimizer == "adagrad" and paper.lr == 5e-4 and paper.batch_size == 8

@@ -318,8 +318,8 @@ def test_config_validation_and_registry():
         OrbConfig(ransac_method="MAGIC")
     with pytest.raises(ConfigError):
         OrbConfig(ransac_prob=1.5)
-    config_class, run = get_method("orb").load()
-    assert config_class is OrbConfig and run is run_sequence
+    orb = get_method("orb")
+    assert orb.config_class is OrbConfig and orb.resolve_config(None) == OrbConfig() and orb.alignment == "sim3"
     assert config_from_dict(OrbConfig, {"size": [128, 384]}).size == (128, 384)
 
 

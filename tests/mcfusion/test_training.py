@@ -36,8 +36,8 @@ def trained(multicam_sequences, tmp_path_factory):
 def test_registry_entry():
     spec = get_method("mcfusion")
     assert spec.needs_checkpoint and spec.alignment == "none"
-    config_class, run = spec.load()
-    assert config_class is McFusionConfig and run is run_sequence
+    assert spec.config_class is McFusionConfig and spec.presets() == McFusionConfig.presets()
+    assert spec.config_in_checkpoint and spec.artifacts[0].path == "mcfusion/fusion/best.pt"
 
 
 def test_own_clocks_mark_gaps(multicam_sequences):

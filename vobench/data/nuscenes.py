@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from vobench import geometry
+from vobench.cameras import NUSCENES_CAMERAS
 from vobench.data.base import CameraStream, Dataset, Sequence, read_image_size
 from vobench.data.conditions import condition_from_description
 from vobench.data.splits import OFFICIAL_SPLITS, check_disjoint, official_split_of, read_split_file
@@ -75,7 +76,7 @@ __all__ = [
 ]
 
 #: The six nuScenes cameras, clockwise from the front (the order streams are listed in).
-CAMERA_CHANNELS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
+CAMERA_CHANNELS = NUSCENES_CAMERAS
 #: Tables the reader needs.
 REQUIRED_TABLES = ("scene", "sample", "sample_data", "ego_pose", "calibrated_sensor", "sensor")
 #: Optional split file name inside the version folder.

@@ -8,13 +8,11 @@ from __future__ import annotations
 import typing
 from dataclasses import dataclass
 
+from vobench.cameras import NUSCENES_CAMERAS  # the fusion input order
 from vobench.errors import ConfigError
 from vobench.learning.config import TrainConfig
 
 __all__ = ["NUSCENES_CAMERAS", "McFusionConfig"]
-
-#: nuScenes camera channels in the dataset's order (the fusion input order).
-NUSCENES_CAMERAS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,19 @@
+"""One camera tuple: every module that names the rig's cameras takes them from vobench.cameras."""
+
+from vobench.cameras import NUSCENES_CAMERAS
+
+
+def test_the_readers_and_mcfusion_share_the_one_tuple():
+    from vobench.data import nuscenes
+    from vobench.mcfusion import config
+
+    assert nuscenes.CAMERA_CHANNELS is NUSCENES_CAMERAS and config.NUSCENES_CAMERAS is NUSCENES_CAMERAS
+    assert config.McFusionConfig().cameras == NUSCENES_CAMERAS
+    assert len(set(NUSCENES_CAMERAS)) == 6 and NUSCENES_CAMERAS[0] == "CAM_FRONT"
+
+
+def test_the_renderer_draws_the_same_rig():
+    from vobench.synth import render
+
+    # render.CHANNELS is still its own copy (that module is being split up elsewhere): equal, in order
+    assert tuple(render.CHANNELS) == NUSCENES_CAMERAS
