@@ -11,8 +11,14 @@ import numpy as np
 import pytest
 
 from vobench.errors import DataError
-from vobench.records import (ASSOCIATION_TOLERANCE_S, MIN_COVERAGE, SCHEMA_VERSION, FrameMatch, read_metrics,
-                             write_metrics)
+from vobench.records import (
+    ASSOCIATION_TOLERANCE_S,
+    MIN_COVERAGE,
+    SCHEMA_VERSION,
+    FrameMatch,
+    read_metrics,
+    write_metrics,
+)
 from vobench.runner import CoverageError, score_estimate
 from vobench.trajectory import Trajectory
 

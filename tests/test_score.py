@@ -102,6 +102,12 @@ def test_evo_written_files_score_as_evo_scores_them_and_table_like_any_method(da
     rc, text, _ = cli(["table", "--results", out], capsys)
     row = next(line for line in text.splitlines() if line.startswith("| external |"))
     assert rc == 0 and f"{np.mean(rmses):.3f}" in row.split("|")[-2] and "external: SE(3) alignment" in text
+    # compared like any method, pair by pair with a method run by vobench on the same sequences
+    assert cli(["run", "--method", "zero-motion", "--data", dataset, "--split", "all", "--out", out,
+                "--no-progress", "--workers", "2"], capsys)[0] == 0
+    rc, text, err = cli(["compare", "external", "zero-motion", "--results", out], capsys)
+    assert rc == 0, err
+    assert "external" in text and "zero-motion" in text and "2/0/0" in text.replace(" ", "")
     # keyed by the files: the same files are skipped, a changed file is another key
     rc, text, _ = cli(score_args(dataset, estimates, out, "--align", "se3"), capsys)
     assert rc == 0 and "2 already finished, skipped" in text
@@ -119,7 +125,8 @@ def test_kitti_files_take_the_reference_camera_frames(dataset, tmp_path, capsys)
     for fmt, folder in (("tum", estimates), ("kitti", kitti)):
         assert cli(score_args(dataset, folder, tmp_path / fmt / "r", "--format", fmt), capsys)[0] == 0
     for name in MOVING:
-        a, b = (json.loads((tmp_path / f / "r" / "external" / name / "metrics.json").read_text()) for f in ("tum", "kitti"))
+        a, b = (json.loads((tmp_path / f / "r" / "external" / name / "metrics.json").read_text())
+                for f in ("tum", "kitti"))
         assert a["rpe"]["rmse"] == pytest.approx(b["rpe"]["rmse"], rel=1e-9)
         assert a["rpe"]["rmse"] == pytest.approx(evo_rpe(tmp_path / "kitti" / "r" / "external" / name, False), rel=1e-9)
 
@@ -141,7 +148,8 @@ def test_wrong_names_missing_sequences_and_unreadable_files_listed_one_line_each
     rc, _, err = cli(score_args(dataset, estimates, out), capsys)
     lines = err.strip().splitlines()
     assert rc == 2 and len(lines) == 2 and "unreadable as tum" in lines[1] and "scene-0103.tum" in lines[1]
-    rc, _, err = cli(score_args(dataset, estimates, out)[:2] + ["orb"] + score_args(dataset, estimates, out)[3:], capsys)
+    args = score_args(dataset, estimates, out)
+    rc, _, err = cli(args[:2] + ["orb"] + args[3:], capsys)
     assert rc == 2 and "names a registered method" in err
 
 
@@ -156,7 +164,8 @@ def test_millisecond_rounded_stamps_score_the_same_or_fail_with_the_count(datase
             status = json.loads((out / "external" / name / "status.json").read_text())
             if status["status"] == "complete":  # every frame still matched: the same scores
                 assert status["frames_matched"] == 13
-                a, b = (json.loads((o / "external" / name / "metrics.json").read_text()) for o in (tmp_path / "r_full", out))
+                a, b = (json.loads((o / "external" / name / "metrics.json").read_text())
+                        for o in (tmp_path / "r_full", out))
                 assert a["rpe"]["rmse"] == b["rpe"]["rmse"]
             else:  # refused with the count, never complete on the frames that happened to match
                 assert rc == 1 and status["status"] == "failed" and "of 13 ground-truth frames" in status["reason"]

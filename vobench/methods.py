@@ -18,8 +18,17 @@ import importlib
 import inspect
 
 from vobench.errors import ConfigError
-from vobench.method_api import (FINISHED, STATUSES, Alignment, Artifact, ArtifactKind, Method, MethodResult,
-                                RunContext, Status)
+from vobench.method_api import (
+    FINISHED,
+    STATUSES,
+    Alignment,
+    Artifact,
+    ArtifactKind,
+    Method,
+    MethodResult,
+    RunContext,
+    Status,
+)
 
 __all__ = ["ENTRY_POINT_GROUP", "REGISTRY", "register_method", "unregister_method", "get_method",
            "available_methods", "Method", "MethodResult", "RunContext", "Status", "Alignment", "Artifact",

@@ -155,7 +155,8 @@ class KittiScores:
         segments = block.get("segment_errors", {k: block[k] for k in STAT_KEYS if k in block})
         return cls(t_rel=_number(block["t_rel"], f"{where}.t_rel", optional=False),
                    r_rel=_number(block.get("r_rel"), f"{where}.r_rel"),
-                   segment_errors={k: _number(v, f"{where}.segment_errors.{k}") for k, v in _obj(segments, where).items()})
+                   segment_errors={k: _number(v, f"{where}.segment_errors.{k}")
+                                   for k, v in _obj(segments, where).items()})
 
 
 @dataclass(frozen=True)

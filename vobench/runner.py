@@ -61,8 +61,16 @@ from vobench.errors import AssociationError, ConfigError, DataError, VobenchErro
 from vobench.method_api import FINISHED, Alignment, ArtifactKind, Method, MethodResult, RunContext, Status
 from vobench.methods import get_method
 from vobench.provenance import file_sha256, run_record
-from vobench.records import (ASSOCIATION_TOLERANCE_S, MIN_COVERAGE, CameraMetrics, ErrorStats, FrameMatch,
-                             KittiScores, SequenceMetrics, write_metrics)
+from vobench.records import (
+    ASSOCIATION_TOLERANCE_S,
+    MIN_COVERAGE,
+    CameraMetrics,
+    ErrorStats,
+    FrameMatch,
+    KittiScores,
+    SequenceMetrics,
+    write_metrics,
+)
 from vobench.trajectory import Trajectory, align, associate
 
 __all__ = [
@@ -189,7 +197,8 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
         kitti = KittiScores(unavailable=str(exc))
     metrics = SequenceMetrics(
         alignment=alignment, match=match,
-        rpe=ErrorStats.from_result(rpe, "m", "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"),
+        rpe=ErrorStats.from_result(rpe, "m",
+                                   "RPE translation part, delta 1 frame, pairs from the estimate (evo default)"),
         rpe_rot=ErrorStats.from_result(rpe_rot, "deg", "RPE rotation angle, delta 1 frame"),
         ape=ErrorStats.from_result(ape, "m", f"APE translation part after {ape_alignment} alignment", ape_alignment),
         kitti=kitti,
@@ -390,7 +399,7 @@ class OutputLock:
         self.path = self.folder / LOCK_NAME
         self.fd = None
 
-    def acquire(self) -> "OutputLock":
+    def acquire(self) -> OutputLock:
         import fcntl
 
         self.folder.mkdir(parents=True, exist_ok=True)

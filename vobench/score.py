@@ -141,7 +141,8 @@ def score_estimates(method: str, estimates_dir, data, out_dir, split: str | None
     files (one line each) before anything is written; ConfigError as :func:`vobench.runner.run_method`.
     """
     from vobench.data import open_dataset
-    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH, drop_static as drop
+    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
+    from vobench.data.splits import drop_static as drop
     from vobench.errors import ConfigError
     from vobench.methods import REGISTRY
     from vobench.provenance import file_sha256
