@@ -54,6 +54,7 @@ def run(args) -> int:
     print(tables.format_table(summary, fmt=args.format, metric=args.metric,
                               alignments=tables.alignments_of(root), aggregate=args.aggregate, part=args.part,
                               static_dropped=tables.static_dropped_of(root),
-                              matching=tables.matching_note(results if args.split == "all"
-                                                            else results[results["condition"] == args.split])), end="")
+                              matching=None if args.by == "camera" else tables.matching_note(
+                                  results if args.split == "all" else results[results["condition"] == args.split])),
+          end="")
     return 0
