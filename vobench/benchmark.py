@@ -247,7 +247,7 @@ def write_tables(results) -> list:
             table = summarise_calibration(frame, by=by)
             written.append(formats.atomic_write_text(out / f"{name}.md", tables.frame_to_markdown(table)))
             written.append(formats.atomic_write_text(out / f"{name}.csv", table.to_csv(index=False, float_format="%.6g")))
-    from baselines.ekf import consistency_frame, summarise_consistency
+    from vobench.consistency import consistency_frame, summarise_consistency
 
     frame = consistency_frame(results)  # EKF NEES vs chi-square bounds, rejected fraction (test split)
     if len(frame):

@@ -51,12 +51,25 @@ __all__ = [
     "poses_from_translation_euler_rpy",
     "poses_to_translation_euler_rpy",
     "SO3_TOLERANCE",
+    "euler_rate_matrix",
+    "se3_left_jacobian_inverse",
+    "pose6_to_matrix",
+    "relative_pose_to_twist",
+    "twist_to_relative_pose",
+    "relative_pose_to_twist_jacobian",
+    "relative_pose_cov_to_twist_cov",
+    "twist_cov_to_relative_pose_cov",
+    "relative_poses_to_twists",
 ]
 
 #: Tolerance of :func:`is_so3` (same as evo's ``lie_algebra.is_so3``).
 SO3_TOLERANCE = 1e-6
 
 _SMALL_ANGLE = 1e-6
+# below these angles (rad) the coefficients of se3_left_jacobian_inverse use their Taylor series
+# (kept apart from _SMALL_ANGLE: unchanged from the EKF where they were introduced, so no number moves)
+_JL_INV_SERIES_ANGLE = 1e-3
+_COEFF_SERIES_ANGLE = 0.05
 
 
 def as_poses(poses, name: str = "poses") -> np.ndarray:
@@ -331,3 +344,124 @@ def poses_to_translation_euler_rpy(poses):
     """Split poses ``(..., 4, 4)`` into translations ``(..., 3)`` and ``(roll, pitch, yaw)`` ``(..., 3)``."""
     poses = np.asarray(poses, dtype=np.float64)
     return poses[..., :3, 3].copy(), matrix_to_euler_rpy(poses[..., :3, :3])
+
+
+# ---------------------------------------------------------------- Jacobians and relative-pose twists
+# A "pose6" is a relative pose as a vector (t_x, t_y, t_z [m], roll, pitch, yaw [rad]) with
+# R = Rz(yaw) Ry(pitch) Rx(roll): the parameterisation of MC-Fusion's MDN Gaussians.
+def euler_rate_matrix(rpy: np.ndarray) -> np.ndarray:
+    """``E (..., 3, 3)`` with ``w_body = E @ d(rpy)/dt`` for ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    roll, pitch = rpy[..., 0], rpy[..., 1]
+    sr, cr, sp, cp = np.sin(roll), np.cos(roll), np.sin(pitch), np.cos(pitch)
+    out = np.zeros(rpy.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1.0
+    out[..., 0, 2] = -sp
+    out[..., 1, 1] = cr
+    out[..., 1, 2] = sr * cp
+    out[..., 2, 1] = -sr
+    out[..., 2, 2] = cr * cp
+    return out
+
+
+def _even_series(theta, small, exact, coeffs):
+    """``exact(theta)`` away from 0, the even Taylor series ``sum c_k theta^(2k)`` where ``small``."""
+    th = np.where(small, 1.0, theta)
+    t2 = theta * theta
+    approx = np.zeros_like(theta)
+    for c in reversed(coeffs):
+        approx = approx * t2 + c
+    return np.where(small, approx, exact(th))
+
+
+def se3_left_jacobian_inverse(twists: np.ndarray) -> np.ndarray:
+    """Inverse left Jacobian ``(..., 6, 6)`` of SE(3) for twists ``(v, w)`` (Barfoot, eq. 7.85-7.86).
+
+    ``J^-1 = [[Jl^-1(w), -Jl^-1(w) Q(v, w) Jl^-1(w)], [0, Jl^-1(w)]]``; the coefficients of
+    ``Q`` and ``Jl^-1`` switch to their Taylor series near zero rotation, where the closed forms
+    lose all precision (rotations are ~1e-3 rad per frame).
+    """
+    v, w = twists[..., :3], twists[..., 3:]
+    theta = np.linalg.norm(w, axis=-1)
+    small = theta < _COEFF_SERIES_ANGLE
+    c1 = _even_series(theta, small, lambda t: (t - np.sin(t)) / t**3, (1 / 6, -1 / 120, 1 / 5040, -1 / 362880))
+    c2 = _even_series(theta, small, lambda t: (t * t - 4.0 * np.sin(0.5 * t) ** 2) / (2.0 * t**4),
+                 (1 / 24, -1 / 720, 1 / 40320))
+    c3 = _even_series(theta, small, lambda t: (2.0 * t - 3.0 * np.sin(t) + t * np.cos(t)) / (2.0 * t**5),
+                 (1 / 120, -1 / 2520, 1 / 120960))
+    # Jl^-1(w) = I - W/2 + c W^2, c = (1 - (th/2) cot(th/2)) / th^2
+    ci = _even_series(theta, theta < _JL_INV_SERIES_ANGLE,
+                 lambda t: (1.0 - 0.5 * t / np.tan(0.5 * t)) / t**2, (1 / 12, 1 / 720, 1 / 30240))
+    W, V = skew(w), skew(v)
+    WW = W @ W
+    WV, VW = W @ V, V @ W
+    WVW = WV @ W
+    q = (0.5 * V + c1[..., None, None] * (WV + VW + WVW)
+         + c2[..., None, None] * (WW @ V + VW @ W - 3.0 * WVW)
+         + c3[..., None, None] * (WVW @ W + W @ WVW))
+    jl_inv = np.eye(3) - 0.5 * W + ci[..., None, None] * WW
+    out = np.zeros(twists.shape[:-1] + (6, 6))
+    out[..., :3, :3] = jl_inv
+    out[..., 3:, 3:] = jl_inv
+    out[..., :3, 3:] = -jl_inv @ q @ jl_inv
+    return out
+
+
+def pose6_to_matrix(pose6: np.ndarray) -> np.ndarray:
+    """Poses ``(..., 4, 4)`` of pose6 vectors ``(..., 6)``."""
+    return poses_from_translation_euler_rpy(pose6[..., :3], pose6[..., 3:])
+
+
+def relative_pose_to_twist(pose6, dt) -> np.ndarray:
+    """Body twists ``(..., 6)`` ``(v [m/s], w [rad/s])`` of relative poses ``(..., 6)``.
+
+    ``pose6 = (t [m], roll, pitch, yaw [rad])`` over ``dt`` seconds (broadcast ``(...)``):
+    ``se3_log(T(pose6)) / dt``, the constant twist that moves the vehicle by that pose in ``dt``.
+    """
+    pose6 = np.asarray(pose6, dtype=np.float64)
+    dt = np.asarray(dt, dtype=np.float64)
+    return se3_log(pose6_to_matrix(pose6)) / dt[..., None]
+
+
+def twist_to_relative_pose(twists, dt) -> np.ndarray:
+    """Inverse of :func:`relative_pose_to_twist`: ``(t, rpy)`` ``(..., 6)`` of ``se3_exp(dt twist)``."""
+    twists = np.asarray(twists, dtype=np.float64)
+    dt = np.asarray(dt, dtype=np.float64)
+    t, rpy = poses_to_translation_euler_rpy(se3_exp(twists * dt[..., None]))
+    return np.concatenate([t, rpy], axis=-1)
+
+
+def relative_pose_to_twist_jacobian(pose6, dt) -> np.ndarray:
+    """``d twist / d pose6`` ``(..., 6, 6)`` of :func:`relative_pose_to_twist` (analytic).
+
+    With ``T = T(y)`` and the right perturbation ``T(y + dy) = T exp(d)``,
+    ``d = (R^T dt, E(rpy) drpy)`` and ``log(T exp(d)) = log(T) + Jr^-1(log T) d``, so
+    ``J = (1/dt) Jr^-1(xi) blockdiag(R^T, E)`` with ``Jr^-1(xi) = Jl^-1(-xi)``.
+    """
+    pose6 = np.asarray(pose6, dtype=np.float64)
+    dt = np.asarray(dt, dtype=np.float64)
+    poses = pose6_to_matrix(pose6)
+    xi = se3_log(poses)
+    jr_inv = se3_left_jacobian_inverse(-xi)
+    block = np.zeros(pose6.shape[:-1] + (6, 6))
+    block[..., :3, :3] = np.swapaxes(poses[..., :3, :3], -1, -2)
+    block[..., 3:, 3:] = euler_rate_matrix(pose6[..., 3:])
+    return (jr_inv @ block) / dt[..., None, None]
+
+
+def relative_pose_cov_to_twist_cov(pose6, covariances, dt) -> np.ndarray:
+    """Covariances ``(..., 6, 6)`` of relative poses mapped to twist space: ``J C J^T`` (first order)."""
+    jac = relative_pose_to_twist_jacobian(pose6, dt)
+    return jac @ np.asarray(covariances, dtype=np.float64) @ np.swapaxes(jac, -1, -2)
+
+
+def twist_cov_to_relative_pose_cov(twists, covariances, dt) -> np.ndarray:
+    """Inverse mapping: twist covariances ``(..., 6, 6)`` to ``(t, rpy)`` covariances, ``G C G^T``
+    with ``G = J^-1`` evaluated at ``twist_to_relative_pose(twists, dt)``."""
+    pose6 = twist_to_relative_pose(twists, dt)
+    g = np.linalg.inv(relative_pose_to_twist_jacobian(pose6, dt))
+    return g @ np.asarray(covariances, dtype=np.float64) @ np.swapaxes(g, -1, -2)
+
+
+def relative_poses_to_twists(relative, dt) -> np.ndarray:
+    """Twists ``(T, 6)`` of relative poses ``(T, 4, 4)`` (e.g. ground truth) over steps ``dt (T,)``."""
+    return se3_log(np.asarray(relative, dtype=np.float64)) / np.asarray(dt, dtype=np.float64)[..., None]

@@ -9,8 +9,12 @@ import pytest
 from scipy.stats import chi2
 
 from baselines import ekf
+from baselines.ekf.filter import _sym_inv_sqrt
+from baselines.ekf.measurements import _prepare
 from vobench import geometry
 from vobench.errors import ConfigError, DataError, MetricError
+from vobench.learning.metrics import consecutive_rpe
+from vobench.trajectory import Trajectory
 
 P0 = np.array([1.0, 0.25, 0.25, 0.01, 0.01, 0.04])
 MEAN0 = np.array([8.0, 0.0, 0.0, 0.0, 0.0, 0.02])
@@ -86,7 +90,7 @@ class TestConversions:
         r0 = geometry.euler_rpy_to_matrix(rpy)
         r1 = geometry.euler_rpy_to_matrix(rpy + h * rate)
         w_body = geometry.so3_log(r0.T @ r1) / h
-        np.testing.assert_allclose(ekf._euler_rate_matrix(rpy) @ rate, w_body, atol=1e-6)
+        np.testing.assert_allclose(geometry.euler_rate_matrix(rpy) @ rate, w_body, atol=1e-6)
 
 
 # ---------------------------------------------------------------- helpers
@@ -217,7 +221,7 @@ def test_missing_cameras_tolerated():
 def test_fusion_beats_best_single_camera():
     m, poses, tw = _stream(10, 400)
     rel = geometry.consecutive_relative_poses(poses)
-    rmse = lambda r: float(np.sqrt(np.mean(ekf.rpe_per_frame(r, rel)[0] ** 2)))  # noqa: E731
+    rmse = lambda r: consecutive_rpe(Trajectory.from_relative(rel), Trajectory.from_relative(r))["rpe_trans_rmse"]  # noqa: E731
     fused = rmse(ekf.fuse(m).relative_poses)
     single_ekf = [rmse(ekf.fuse(m.select([c])).relative_poses) for c in m.channels]
     raw = [rmse(geometry.poses_from_translation_euler_rpy(m.means[:, c, :3], m.means[:, c, 3:]))
@@ -382,17 +386,25 @@ def test_run_sequence_starts_at_identity_without_reading_ground_truth():
     assert result.estimate.name == "ekf:seq"
 
 
-def test_rpe_per_frame_equals_direct_composition():
+def test_consecutive_rpe_of_fused_motions_equals_direct_composition():
+    """The frame-to-frame RPE the EKF is judged by (consecutive_rpe, which replaced the EKF's own
+    rpe_per_frame) against an independent reference: inv(true) @ estimated per step."""
     m, poses, _ = _stream(32, 120)
     rel = geometry.consecutive_relative_poses(poses)
     est = ekf.fuse(m).relative_poses
-    trans, rot = ekf.rpe_per_frame(est, rel)
-    err = geometry.compose(geometry.inverse(rel), est)  # independent reference: inv(true) @ estimated
-    assert trans.shape == rot.shape == (120,)
-    np.testing.assert_allclose(trans, np.linalg.norm(err[:, :3, 3], axis=1), rtol=0, atol=1e-9)
-    np.testing.assert_allclose(rot, geometry.rotation_angle(err[:, :3, :3]), rtol=0, atol=1e-9)
-    with pytest.raises(MetricError, match="same number of poses"):
-        ekf.rpe_per_frame(est[:-1], rel)
+    got = consecutive_rpe(Trajectory.from_relative(rel), Trajectory.from_relative(est))
+    err = geometry.compose(geometry.inverse(rel), est)
+    assert got["pairs"] == 120
+    assert got["rpe_trans_rmse"] == pytest.approx(np.sqrt(np.mean(np.sum(err[:, :3, 3] ** 2, axis=1))), rel=1e-9)
+    assert got["rpe_rot_rmse"] == pytest.approx(
+        np.degrees(np.sqrt(np.mean(geometry.rotation_angle(err[:, :3, :3]) ** 2))), rel=1e-9)
+    # the deprecated per-frame function kept for old imports gives the same numbers
+    with pytest.warns(DeprecationWarning):
+        trans, rot = ekf.rpe_per_frame(est, rel)
+    assert np.sqrt(np.mean(trans ** 2)) == pytest.approx(got["rpe_trans_rmse"], rel=1e-12)
+    assert np.degrees(np.sqrt(np.mean(rot ** 2))) == pytest.approx(got["rpe_rot_rmse"], rel=1e-12)
+    with pytest.raises(MetricError, match="differ in length"):
+        consecutive_rpe(Trajectory.from_relative(rel), Trajectory.from_relative(est[:-1]))
 
 
 # ---------------------------------------------------------------- cameras on their own clocks
@@ -512,11 +524,11 @@ def test_joint_update_equals_the_stacked_measurement_update():
     m, _, _ = _stream(51, 3, camera_correlation=0.5)
     cfg = ekf.EkfConfig(correlation_model="joint", correlation=0.5, gate_probability=None, process_noise_scale=1.0)
     res = ekf.fuse(m, cfg)
-    prep = ekf._prepare(m)
+    prep = _prepare(m)
     # step 0 by hand: prior N(0, P0) + Q dt, the stacked H = [I; ...; I]
     p = np.diag(np.asarray(cfg.initial_covariance)) + m.dt[0] * np.diag(cfg.process_noise)
     r = prep.r[0] + cfg.min_variance * np.eye(6)
-    roots = [np.linalg.inv(ekf._sym_inv_sqrt(ri)) for ri in r]
+    roots = [np.linalg.inv(_sym_inv_sqrt(ri)) for ri in r]
     big = np.block([[(1.0 if i == j else 0.5) * roots[i] @ roots[j] for j in range(6)] for i in range(6)])
     h = np.tile(np.eye(6), (6, 1))
     s = h @ p @ h.T + big

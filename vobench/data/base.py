@@ -322,14 +322,14 @@ class Dataset:
 
         ``validate`` (default: :attr:`checks_frames`, on for the nuScenes and KITTI readers):
         each sequence's frames get the checks of ``vobench data check``
-        (:func:`vobench.data.check.validate_sequence`: missing, truncated or wrongly sized images)
+        (:func:`vobench.data.images.validate_sequence`: missing, truncated or wrongly sized images)
         before it is yielded, so training never computes a number from corrupt input; its
         records are checked by :meth:`sequence` itself.
 
         Raises:
             DataError: a sequence with a problem (names the file and record).
         """
-        from vobench.data.check import validate_sequence
+        from vobench.data.images import validate_sequence
         from vobench.data.splits import is_static
 
         for name in self.sequence_names(split):

@@ -52,6 +52,7 @@ from vobench.mcfusion.calibration import calibration_report
 from vobench.mcfusion.config import McFusionConfig
 from vobench.mcfusion.mdn import MixtureParams
 from vobench.mcfusion.model import McFusionNet
+from vobench.measurements import CameraMeasurements
 from vobench.methods import MethodResult
 
 __all__ = ["METHOD", "McFusionPrediction", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
@@ -117,10 +118,9 @@ class McFusionPrediction:
                                       name=f"{self.sequence} {camera}")
 
     def to_ekf_measurements(self, split: str | None = None):
-        """The moment-matched Gaussians as :class:`baselines.ekf.CameraMeasurements`, each with
-        its own camera's time span; the EKF outputs on the reference frame times."""
-        from baselines.ekf import CameraMeasurements
-
+        """The moment-matched Gaussians as :class:`vobench.measurements.CameraMeasurements` (the EKF
+        baseline's input), each with its own camera's time span; the EKF outputs on the reference
+        frame times."""
         return CameraMeasurements(self.timestamps, self.mean.swapaxes(0, 1), self.cov.swapaxes(0, 1),
                                   tuple(self.cameras), self.sequence, split,
                                   camera_timestamps=self.camera_timestamps.T)
