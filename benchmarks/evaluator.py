@@ -1,19 +1,35 @@
-"""Speed of vobench's evaluator against evo 1.38.1, in the same process.
+"""Speed of vobench's evaluator against evo 1.38.1, side by side (evo is a benchmark-only dependency).
 
-Times, on synthetic drives of 10k, 100k and 1M poses (already matched, equal length):
-  * RPE, translation part, delta 1 frame (evo: ``metrics.RPE().process_data``);
-  * APE, translation part, after Sim(3) alignment (evo: ``traj.align(correct_scale=True)`` + ``metrics.APE``);
-and the loading of a 100k-pose TUM file (vobench ``read_tum`` vs evo ``read_tum_trajectory_file``,
-also with evo's lazily built pose matrices). Results of both are checked to agree before timing counts.
+Three measurements, each printed with its ratio evo / vobench next to the issue-19 goal:
 
-    python benchmarks/evaluator.py                # evo measured at every size (1M takes minutes)
-    python benchmarks/evaluator.py --evo-max 100000   # evo at 1M extrapolated linearly, marked "extrap."
+* **in-process**, on synthetic drives of 10k, 100k (and 1M) poses, already matched, equal length:
+  RPE translation part, delta 1 frame (evo: ``metrics.RPE().process_data``) and APE translation
+  part after Sim(3) alignment (evo: ``traj.align(correct_scale=True)`` + ``metrics.APE``); results
+  of both checked to agree before a timing counts. Goals: RPE >= 100x, APE-Sim(3) >= 30x.
+* **command line** on two 100k-pose TUM files: ``vobench eval REF EST`` against ``evo_rpe tum REF
+  EST`` (and ``--metric ape --align sim3`` against ``evo_ape tum REF EST -as``), each a fresh
+  process, so interpreter start, imports, parsing and scoring all count. Goal: >= 10x.
+* **file loading** of one 100k-pose TUM file (vobench ``read_tum`` vs evo ``read_tum_trajectory_file``).
+
+Each timing is reported as wall seconds *and* CPU seconds (user + sys of the process or child):
+on a shared machine wall time includes waiting for a core, CPU time does not, so the CPU ratio is
+the one to compare between runs; on an idle machine the two agree. vobench is timed as the best
+of ``--repeat`` runs, evo as the best of ``--evo-repeat`` (fewer: it is slow). Reference figures of
+issue 19 (before the import/parse work): CLI 1.2 s vs evo 5.2 s (4.4x), RPE 63-80x, APE-Sim(3) 10-17x.
+
+    python benchmarks/evaluator.py                       # 10k, 100k, 1M in-process (evo at 1M: minutes)
+    python benchmarks/evaluator.py --sizes 10000 100000  # what benchmarks/history.md quotes
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import os
+import resource
+import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,6 +40,9 @@ from scipy.spatial.transform import Rotation
 from vobench import evaluate as ev
 from vobench.formats import read_tum, write_tum
 from vobench.trajectory import Trajectory
+
+#: issue 19's goals (evo / vobench)
+GOALS = {"rpe": 100.0, "ape": 30.0, "cli": 10.0}
 
 
 def drive(n: int, seed: int):
@@ -42,77 +61,139 @@ def drive(n: int, seed: int):
 
 
 def timed(fn, repeat=1):
-    best, out = np.inf, None
+    """``(best wall s, best CPU s, result)`` over ``repeat`` calls."""
+    wall, cpu, out = np.inf, np.inf, None
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = fn()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
+        cpu = min(cpu, time.process_time() - c0)
+        wall = min(wall, time.perf_counter() - t0)
+    return wall, cpu, out
+
+
+def timed_command(cmd, repeat=1, env=None):
+    """``(best wall s, best CPU s of the child)`` of a command run ``repeat`` times (stdout dropped)."""
+    wall, cpu = np.inf, np.inf
+    for _ in range(repeat):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+        wall = min(wall, time.perf_counter() - t0)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpu = min(cpu, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    return wall, cpu
+
+
+def _ratio(evo, ours, goal=None):
+    r = evo / ours
+    return f"{r:6.1f}x" + ("" if goal is None else (" ok" if r >= goal else " <goal"))
+
+
+def in_process(sizes, evo_max, repeat, evo_repeat):
+    from evo.core import metrics
+    from evo.core.trajectory import PoseTrajectory3D
+
+    print("in-process, seconds wall / CPU (ratio = evo / vobench; goals RPE >= "
+          f"{GOALS['rpe']:g}x, APE-Sim3 >= {GOALS['ape']:g}x)")
+    print(f"{'poses':>9} | {'RPE vob':>15} {'RPE evo':>13} {'wall':>10} {'CPU':>10} | "
+          f"{'APE vob':>15} {'APE evo':>13} {'wall':>10} {'CPU':>10} | evo timing")
+    last = {}
+    for n in sizes:
+        ref, est = drive(n, seed=n % 97)
+        reps = repeat if n <= 100_000 else 1
+        w_rpe, c_rpe, ours_rpe = timed(lambda: ev.rpe(ref, est), reps)
+        w_ape, c_ape, ours_ape = timed(lambda: ev.evaluate(ref, est, "ape", align="sim3"), reps)
+        if n <= evo_max:
+            r_evo = PoseTrajectory3D(poses_se3=list(np.array(ref.poses)), timestamps=np.array(ref.timestamps))
+            e_evo = PoseTrajectory3D(poses_se3=list(np.array(est.poses)), timestamps=np.array(est.timestamps))
+            m = metrics.RPE()
+            we_rpe, ce_rpe, _ = timed(lambda: m.process_data((r_evo, e_evo)), evo_repeat)
+            assert np.allclose(m.error, ours_rpe.errors, rtol=1e-9, atol=1e-9)
+
+            def evo_ape():
+                e2 = copy.deepcopy(e_evo)  # align() works in place; the copy is part of each run
+                e2.align(r_evo, correct_scale=True)
+                a = metrics.APE()
+                a.process_data((r_evo, e2))
+                return a
+
+            we_ape, ce_ape, a = timed(evo_ape, evo_repeat)
+            assert np.allclose(a.error, ours_ape.errors, rtol=1e-9, atol=1e-9)
+            last = {"n": n, "rpe": (we_rpe, ce_rpe), "ape": (we_ape, ce_ape)}
+            note = "measured"
+        else:
+            k = n / last["n"]
+            (we_rpe, ce_rpe), (we_ape, ce_ape) = [(w * k, c * k) for w, c in (last["rpe"], last["ape"])]
+            note = f"extrap. x{k:g} from {last['n']}"
+        print(f"{n:>9} | {w_rpe:7.4f}/{c_rpe:7.4f} {we_rpe:6.2f}/{ce_rpe:6.2f} {_ratio(we_rpe, w_rpe):>10} "
+              f"{_ratio(ce_rpe, c_rpe, GOALS['rpe']):>10} | {w_ape:7.4f}/{c_ape:7.4f} {we_ape:6.2f}/{ce_ape:6.2f} "
+              f"{_ratio(we_ape, w_ape):>10} {_ratio(ce_ape, c_ape, GOALS['ape']):>10} | {note}", flush=True)
+
+
+def command_line(n, repeat, evo_repeat):
+    vob = shutil.which("vobench") or None
+    evo_rpe, evo_ape = shutil.which("evo_rpe"), shutil.which("evo_ape")
+    if not (vob and evo_rpe and evo_ape):
+        print("\ncommand line: skipped (vobench / evo_rpe / evo_ape not on PATH)")
+        return
+    env = dict(os.environ)
+    with tempfile.TemporaryDirectory() as tmp:
+        ref, est = drive(n, seed=1)
+        rp, ep = str(write_tum(Path(tmp) / "ref.tum", ref)), str(write_tum(Path(tmp) / "est.tum", est))
+        print(f"\ncommand line, two {n}-pose TUM files, fresh process each, seconds wall / CPU "
+              f"(goal >= {GOALS['cli']:g}x; issue 19 before: 1.2 s vs 5.2 s, 4.4x)")
+        for label, ours, theirs in (
+                ("RPE", [vob, "eval", rp, ep], [evo_rpe, "tum", rp, ep]),
+                ("APE Sim(3)", [vob, "eval", rp, ep, "--metric", "ape", "--align", "sim3"],
+                 [evo_ape, "tum", rp, ep, "-as"])):
+            w, c = timed_command(ours, repeat, env)
+            we, ce = timed_command(theirs, evo_repeat, env)
+            print(f"  {label:<10} vobench {w:6.3f} / {c:6.3f}   evo {we:6.2f} / {ce:6.2f}   "
+                  f"wall {_ratio(we, w, GOALS['cli'])}   CPU {_ratio(ce, c, GOALS['cli'])}", flush=True)
+
+
+def file_loading(n, repeat):
+    from evo.tools import file_interface
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ref, _ = drive(n, seed=1)
+        path = write_tum(Path(tmp) / "traj.txt", ref)
+        w, c, traj = timed(lambda: read_tum(path), repeat)
+        we, ce, evo_traj = timed(lambda: file_interface.read_tum_trajectory_file(str(path)), repeat)
+        wp, cp, _ = timed(lambda: file_interface.read_tum_trajectory_file(str(path)).poses_se3)
+        assert np.allclose(np.array(evo_traj.poses_se3), traj.poses, atol=1e-12)
+        size_mb = path.stat().st_size / 1e6
+    print(f"\nTUM load, {n} poses ({size_mb:.1f} MB written by vobench), seconds wall / CPU:")
+    print(f"  vobench read_tum (poses + validation)      {w:6.3f} / {c:6.3f}")
+    print(f"  evo read_tum_trajectory_file               {we:6.3f} / {ce:6.3f}   CPU ratio {ce / c:5.1f}x")
+    print(f"  evo read + poses_se3 (matrices built)      {wp:6.3f} / {cp:6.3f}   CPU ratio {cp / c:5.1f}x")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
     parser.add_argument("--evo-max", type=int, default=1_000_000,
-                        help="largest size evo is timed at; larger sizes are extrapolated linearly (marked)")
-    parser.add_argument("--tum-poses", type=int, default=100_000)
+                        help="largest size evo is timed at in-process; larger sizes are extrapolated linearly (marked)")
+    parser.add_argument("--tum-poses", type=int, default=100_000, help="poses of the command-line and loading files")
+    parser.add_argument("--repeat", type=int, default=5, help="vobench runs per timing (best counts)")
+    parser.add_argument("--evo-repeat", type=int, default=2, help="evo runs per timing (best counts)")
+    parser.add_argument("--skip", nargs="*", default=[], choices=["in-process", "cli", "load"])
     args = parser.parse_args()
+    try:
+        import evo  # noqa: F401
+    except ImportError:
+        sys.exit("evo is not installed: pip install evo (a benchmark-only dependency); compare with the "
+                 "reference figures in benchmarks/history.md instead")
+    import platform
 
-    from evo.core import metrics
-    from evo.core.trajectory import PoseTrajectory3D
-    from evo.tools import file_interface
-
-    rows = []
-    last_evo = {}
-    for n in args.sizes:
-        ref, est = drive(n, seed=n % 97)
-        t_rpe, ours_rpe = timed(lambda: ev.rpe(ref, est), repeat=3 if n <= 100_000 else 1)
-        t_ape, ours_ape = timed(lambda: ev.evaluate(ref, est, "ape", align="sim3"), repeat=3 if n <= 100_000 else 1)
-        t_pipe, _ = timed(lambda: ev.evaluate(ref, est, "rpe"))  # incl. association by timestamps
-        if n <= args.evo_max:
-            r_evo = PoseTrajectory3D(poses_se3=list(np.array(ref.poses)), timestamps=np.array(ref.timestamps))
-            e_evo = PoseTrajectory3D(poses_se3=list(np.array(est.poses)), timestamps=np.array(est.timestamps))
-            m = metrics.RPE()
-            te_rpe, _ = timed(lambda: m.process_data((r_evo, e_evo)))
-            assert np.allclose(m.error, ours_rpe.errors, rtol=1e-9, atol=1e-9)
-            e2 = copy.deepcopy(e_evo)
-
-            def evo_ape():
-                e2.align(r_evo, correct_scale=True)
-                a = metrics.APE()
-                a.process_data((r_evo, e2))
-                return a
-
-            te_ape, a = timed(evo_ape)
-            assert np.allclose(a.error, ours_ape.errors, rtol=1e-9, atol=1e-9)
-            last_evo = {"n": n, "rpe": te_rpe, "ape": te_ape}
-            note = "measured"
-        else:
-            scale = n / last_evo["n"]
-            te_rpe, te_ape = last_evo["rpe"] * scale, last_evo["ape"] * scale
-            note = f"extrap. x{scale:g} from {last_evo['n']}"
-        rows.append((n, t_rpe, te_rpe, t_ape, te_ape, t_pipe, note))
-        print(f"  done {n} poses", flush=True)
-
-    print("\nvobench vs evo 1.38.1, same process, seconds (ratio = evo / vobench)")
-    print(f"{'poses':>9} | {'RPE vob':>8} {'RPE evo':>8} {'ratio':>7} | {'APE-Sim3 vob':>12} {'evo':>8} {'ratio':>7} "
-          f"| {'pipeline*':>9} | evo timing")
-    for n, a, b, c, d, p, note in rows:
-        print(f"{n:>9} | {a:8.3f} {b:8.2f} {b / a:6.0f}x | {c:12.3f} {d:8.2f} {d / c:6.0f}x | {p:9.3f} | {note}")
-    print("* pipeline = vobench evaluate(): timestamp association + RPE (evo equivalent not timed)")
-
-    with tempfile.TemporaryDirectory() as tmp:
-        ref, _ = drive(args.tum_poses, seed=1)
-        path = write_tum(Path(tmp) / "traj.txt", ref)
-        t_ours, traj = timed(lambda: read_tum(path), repeat=3)
-        t_evo, evo_traj = timed(lambda: file_interface.read_tum_trajectory_file(str(path)), repeat=3)
-        t_evo_poses, _ = timed(lambda: file_interface.read_tum_trajectory_file(str(path)).poses_se3)
-        assert np.allclose(np.array(evo_traj.poses_se3), traj.poses, atol=1e-12)
-        size_mb = path.stat().st_size / 1e6
-    print(f"\nTUM load, {args.tum_poses} poses ({size_mb:.1f} MB written by vobench):")
-    print(f"  vobench read_tum (poses + validation)      {t_ours:7.3f} s")
-    print(f"  evo read_tum_trajectory_file               {t_evo:7.3f} s   ratio {t_evo / t_ours:5.1f}x")
-    print(f"  evo read + poses_se3 (matrices built)      {t_evo_poses:7.3f} s   ratio {t_evo_poses / t_ours:5.1f}x")
+    print(f"python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, "
+          f"load average {os.getloadavg()[0]:.1f}\n")
+    if "in-process" not in args.skip:
+        in_process(args.sizes, args.evo_max, args.repeat, args.evo_repeat)
+    if "cli" not in args.skip:
+        command_line(args.tum_poses, args.repeat, args.evo_repeat)
+    if "load" not in args.skip:
+        file_loading(args.tum_poses, args.repeat)
 
 
 if __name__ == "__main__":

@@ -144,3 +144,49 @@ def test_euroc_and_generic_errors(tmp_path):
         read_trajectory(tmp_path / "x.txt", "bag")
     with pytest.raises(Exception, match="need timestamps"):
         write_trajectory(tmp_path / "x.txt", Trajectory(np.tile(np.eye(4), (2, 1, 1))), "tum")
+
+
+def test_fast_and_line_by_line_parsing_agree_exactly(tmp_path, traj):
+    """A plain file takes the loadtxt path, the same file with a comment the line-by-line path:
+    identical arrays, for evo's %.18e and for short hand-written numbers."""
+    from vobench.formats import _parse_fast
+
+    plain = write_tum(tmp_path / "plain.tum", traj).read_text()
+    rows = "0 1 2 3 0 0 0 1\n0.5 -1.25e-3 +2.5 .5 0.1 0.2 0.3 0.9\n1e1 5. 7 -0 0 0 1 1"
+    for i, text in enumerate((plain, rows)):
+        fast, slow = tmp_path / f"fast{i}.tum", tmp_path / f"slow{i}.tum"
+        fast.write_text(text)
+        slow.write_text("# header\n" + text)
+        assert _parse_fast(fast.read_bytes(), 8) is not None
+        assert _parse_fast(slow.read_bytes(), 8) is None
+        a, b = read_tum(fast), read_tum(slow)
+        np.testing.assert_array_equal(a.poses, b.poses)
+        np.testing.assert_array_equal(a.timestamps, b.timestamps)
+
+
+@pytest.mark.parametrize("text", [GOOD + "2.0  1 0 0 0 0 0 1\n", GOOD + "2.0 1 0 0 0 0 0 1 \n", " " + GOOD,
+                                  GOOD + "\n" + GOOD, "1.0\t0 0 0 0 0 0 1\n", GOOD + "2.0 1 0 0 0 0 1\n",
+                                  GOOD + "2.0 1 0 0 0 0 0 1 5\n", GOOD + "2.0 nan 0 0 0 0 0 1\n",
+                                  "1.0 0 0 0 0 0 0 1\r\n", "\ufeff" + GOOD, "1.0 0 0 0 0 0 0 1e\n",
+                                  "1.0 0 0 0 0 0 0 0x1\n", "1.0 0 0 0 0 0 1-2 1\n", ""])
+def test_fast_parse_declines_every_malformed_file(text):
+    """The loadtxt path answers None (the line-by-line path then names the line) on any file
+    that the strict rule refuses or whose line numbers it would shift."""
+    from vobench.formats import _parse_fast
+
+    assert _parse_fast(text.encode("utf-8"), 8) is None
+
+
+def test_eval_path_imports_neither_pandas_nor_scipy_spatial(tmp_path, traj):
+    """`vobench eval` on TUM files (RPE, translation part) imports no pandas / scipy.spatial:
+    those imports cost as long as scoring 100k poses (benchmarks/evaluator.py)."""
+    import subprocess
+    import sys
+
+    ref, est = write_tum(tmp_path / "ref.tum", traj), write_tum(tmp_path / "est.tum", traj)
+    code = ("import sys; from vobench.cli import main; rc = main(['eval', sys.argv[1], sys.argv[2], '--json']); "
+            "bad = [m for m in ('pandas', 'scipy.spatial', 'torch') if m in sys.modules]; "
+            "print('IMPORTED', bad); sys.exit(rc or bool(bad))")
+    out = subprocess.run([sys.executable, "-c", code, str(ref), str(est)], capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "IMPORTED []" in out.stdout

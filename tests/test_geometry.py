@@ -148,3 +148,12 @@ def test_as_poses_rejects_bad_input():
     bad[1, 0, 3] = np.nan
     with pytest.raises(GeometryError, match="pose 1"):
         g.as_poses(bad)
+
+
+def test_quaternion_to_matrix_is_bit_identical_to_scipy():
+    """quat_xyzw_to_matrix is scipy's from_quat().as_matrix() written out in numpy (so the TUM
+    reader needs no scipy.spatial): the same float operations, so the same bits, also for
+    quaternions far from unit norm."""
+    q = RNG.normal(size=(20_000, 4)) * RNG.uniform(1e-3, 1e3, size=(20_000, 1))
+    unit = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    np.testing.assert_array_equal(g.quat_xyzw_to_matrix(q), Rotation.from_quat(unit).as_matrix())

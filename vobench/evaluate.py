@@ -60,7 +60,6 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vobench import geometry
 from vobench.errors import AssociationError, GeometryError, MetricError
@@ -264,6 +263,8 @@ def _angles(rotations) -> np.ndarray:
     if not ok.all():
         bad = int(np.flatnonzero(~ok)[0])
         raise GeometryError(f"rotation error {bad} is not a valid SO(3) matrix (numerically broken input)")
+    from scipy.spatial.transform import Rotation  # lazily: see vobench.geometry
+
     return _norms(Rotation.from_matrix(rotations).as_rotvec())
 
 
@@ -363,6 +364,8 @@ def _angle_all_pairs(poses, delta_rad: float, tol_rad: float, chunk: int = 2_000
     """evo's ``filter_pairs_by_angle(all_pairs=True)``: every ``j > i`` with the direct angle of
     ``R_i^T R_j`` (scipy quaternion product, as evo) within ``[delta - tol, delta + tol]``.
     O(N^2) like evo, done in vectorised blocks of about ``chunk`` pairs."""
+    from scipy.spatial.transform import Rotation
+
     n = poses.shape[0]
     rot = Rotation.from_matrix(poses[:, :3, :3])
     lower, upper = delta_rad - tol_rad, delta_rad + tol_rad

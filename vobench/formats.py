@@ -66,15 +66,20 @@ def atomic_write_text(path, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def _read_lines(path):
-    """Data lines as ``(line_number, text)``, skipping ``#`` comments and a UTF-8 BOM (as evo)."""
+def _read_bytes(path) -> bytes:
     path = Path(path)
     try:
-        raw = path.read_bytes()
+        return path.read_bytes()
     except FileNotFoundError:
         raise FileFormatError(path, None, "file not found") from None
     except OSError as exc:
         raise FileFormatError(path, None, f"cannot read file ({exc.strerror})") from None
+
+
+def _read_lines(path, raw: bytes | None = None):
+    """Data lines as ``(line_number, text)``, skipping ``#`` comments and a UTF-8 BOM (as evo)."""
+    path = Path(path)
+    raw = _read_bytes(path) if raw is None else raw
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
@@ -84,34 +89,52 @@ def _read_lines(path):
     return [lines[k - 1] for k in numbers], numbers
 
 
-def _parse_fast(lines, sep: str, n_fields: int):
-    """pandas' C parser on the data lines; ``None`` (use the line-by-line checks) on any doubt.
+#: the bytes a file may hold to take the fast path: digits, signs, decimal points, exponent marks,
+#: the single-space separator and ``\n`` (no comment, tab, carriage return, letter of nan/inf)
+_PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 
-    Accepted only if it yields exactly ``len(lines) x n_fields`` finite floats, so every line had
-    exactly ``n_fields`` fields (a missing field becomes NaN, an extra one raises, a double or
-    trailing space adds an empty field), which is the strict rule evo applies.
+
+def _parse_fast(raw: bytes, n_fields: int):
+    """numpy's C ``loadtxt`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
+
+    Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
+    space: only :data:`_PLAIN_NUMERIC_BYTES`, no empty line, ``loadtxt`` (``delimiter=" "``) raises
+    on no field (an empty field is an error, rows must not be ragged) and every value is finite. Any
+    such file parses to the same float64 values as the line-by-line path (both round correctly);
+    a file with comments, a BOM, CRLF endings or any error goes the line-by-line way, which names
+    the line. No pandas: importing it would cost more than the parse saves.
     """
+    # an empty line would shift the line numbers (loadtxt skips it); every other malformation --
+    # a doubled, leading or trailing space (an empty field), a ragged row, a token that is not a
+    # number -- makes loadtxt raise
+    if not raw or raw[:1] == b"\n" or b"\n\n" in raw:
+        return None
+    if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
+        return None
     import io
 
-    import pandas as pd
-
     try:
-        frame = pd.read_csv(io.StringIO("\n".join(lines)), sep=sep, header=None, dtype=np.float64,
-                            engine="c", skip_blank_lines=False, na_filter=True, quoting=3)
-    except Exception:  # any parse problem: the slow path names the line
+        data = np.loadtxt(io.BytesIO(raw), dtype=np.float64, delimiter=" ", comments=None, ndmin=2)
+    except ValueError:  # a token that is not a number: the slow path names the line
         return None
-    data = frame.to_numpy(dtype=np.float64)
-    if data.shape != (len(lines), n_fields) or not np.all(np.isfinite(data)):
+    if data.shape[1] != n_fields or not np.all(np.isfinite(data)):
         return None
-    return np.ascontiguousarray(data)
+    return data
+
+
+def _read_table(path, sep: str, n_fields: int, exact: bool, what: str):
+    """``(data (n, n_fields) float64, line numbers)`` of a trajectory file's data lines."""
+    raw = _read_bytes(path)
+    if exact and sep == " ":
+        fast = _parse_fast(raw, n_fields)
+        if fast is not None:
+            return fast, range(1, len(fast) + 1)
+    lines, numbers = _read_lines(path, raw)
+    return _parse_table(path, lines, numbers, sep, n_fields, exact, what), numbers
 
 
 def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, what: str) -> np.ndarray:
     """Parse ``lines`` into a float64 ``(n, n_fields)`` array; on any problem name the first bad line."""
-    if exact and lines:
-        fast = _parse_fast(lines, sep, n_fields)
-        if fast is not None:
-            return fast
     if sep == " ":
         counts = [line.count(" ") + 1 for line in lines]
     else:
@@ -187,8 +210,7 @@ def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
 
 def read_tum(path, name: str | None = None) -> Trajectory:
     """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**)."""
-    lines, numbers = _read_lines(path)
-    data = _parse_table(path, lines, numbers, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
+    data, numbers = _read_table(path, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
     _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
@@ -199,8 +221,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
 
 def read_kitti(path, name: str | None = None) -> Trajectory:
     """Read a KITTI pose file (12 values per line: row-major 3x4 ``[R | t]``); no timestamps."""
-    lines, numbers = _read_lines(path)
-    data = _parse_table(path, lines, numbers, " ", 12, True, "12 values of a row-major 3x4 pose")
+    data, numbers = _read_table(path, " ", 12, True, "12 values of a row-major 3x4 pose")
     _check_range(path, numbers, data, list(range(12)), "pose entry")
     poses = np.zeros((len(data), 4, 4))
     poses[:, :3, :] = data.reshape(-1, 3, 4)
@@ -210,8 +231,7 @@ def read_kitti(path, name: str | None = None) -> Trajectory:
 
 def read_euroc(path, name: str | None = None) -> Trajectory:
     """Read a EuRoC ground-truth csv (``t[ns], px, py, pz, qw, qx, qy, qz, ...``)."""
-    lines, numbers = _read_lines(path)
-    data = _parse_table(path, lines, numbers, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
+    data, numbers = _read_table(path, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
     _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])

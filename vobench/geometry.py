@@ -13,12 +13,15 @@ Conventions (used everywhere in vobench):
   map (not the "translation + rotvec" shortcut); ``adjoint`` uses the same ordering.
 * Euler angles are ``(roll, pitch, yaw)`` in rad with ``R = Rz(yaw) @ Ry(pitch) @ Rx(roll)``
   (extrinsic x-y-z, scipy ``"xyz"``; equivalently intrinsic Z-Y'-X'').
+
+scipy's ``Rotation`` is imported inside the functions that use it: importing ``scipy.spatial``
+costs about as long as ``vobench eval`` on 100k poses takes without it, and that path (reading TUM
+quaternions, RPE of the translation part) needs none of it.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from vobench.errors import GeometryError
 
@@ -175,6 +178,8 @@ def skew(v) -> np.ndarray:
 
 def so3_exp(rotvec) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from rotation vectors ``(..., 3)`` (rad)."""
+    from scipy.spatial.transform import Rotation
+
     rotvec = np.asarray(rotvec, dtype=np.float64)
     flat = Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix()
     return flat.reshape(rotvec.shape[:-1] + (3, 3))
@@ -182,6 +187,8 @@ def so3_exp(rotvec) -> np.ndarray:
 
 def so3_log(rotations) -> np.ndarray:
     """Rotation vectors ``(..., 3)`` (rad, norm in [0, pi]) of rotation matrices ``(..., 3, 3)``."""
+    from scipy.spatial.transform import Rotation
+
     rotations = np.asarray(rotations, dtype=np.float64)
     flat = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_rotvec()
     return flat.reshape(rotations.shape[:-2] + (3,))
@@ -287,8 +294,24 @@ def _normalised_quats(q, name: str) -> np.ndarray:
 def quat_xyzw_to_matrix(q) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` in x,y,z,w order (normalised first)."""
     q = _normalised_quats(q, "quaternion (x, y, z, w)")
-    flat = Rotation.from_quat(q.reshape(-1, 4)).as_matrix()
-    return flat.reshape(q.shape[:-1] + (3, 3))
+    # scipy's Rotation.from_quat(q).as_matrix() written out in numpy, the same operations in the
+    # same order (bit-identical, tested): no scipy.spatial import on the file-reading path
+    x, y, z, w = (q[..., k] for k in range(4))
+    norm = np.sqrt(x * x + y * y + z * z + w * w)   # from_quat normalises again
+    x, y, z, w = x / norm, y / norm, z / norm, w / norm
+    x2, y2, z2, w2 = x * x, y * y, z * z, w * w
+    xy, zw, xz, yw, yz, xw = x * y, z * w, x * z, y * w, y * z, x * w
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = x2 - y2 - z2 + w2
+    out[..., 1, 0] = 2 * (xy + zw)
+    out[..., 2, 0] = 2 * (xz - yw)
+    out[..., 0, 1] = 2 * (xy - zw)
+    out[..., 1, 1] = - x2 + y2 - z2 + w2
+    out[..., 2, 1] = 2 * (yz + xw)
+    out[..., 0, 2] = 2 * (xz + yw)
+    out[..., 1, 2] = 2 * (yz - xw)
+    out[..., 2, 2] = - x2 - y2 + z2 + w2
+    return out
 
 
 def quat_wxyz_to_matrix(q) -> np.ndarray:
@@ -299,6 +322,8 @@ def quat_wxyz_to_matrix(q) -> np.ndarray:
 
 def matrix_to_quat_xyzw(rotations) -> np.ndarray:
     """Unit quaternions ``(..., 4)`` in x,y,z,w order with ``w >= 0``, from matrices ``(..., 3, 3)``."""
+    from scipy.spatial.transform import Rotation
+
     rotations = np.asarray(rotations, dtype=np.float64)
     q = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_quat(canonical=True)
     return q.reshape(rotations.shape[:-2] + (4,))
@@ -311,6 +336,8 @@ def matrix_to_quat_wxyz(rotations) -> np.ndarray:
 
 def euler_rpy_to_matrix(rpy) -> np.ndarray:
     """Matrices ``(..., 3, 3)`` from ``(roll, pitch, yaw)`` (rad): ``R = Rz(yaw) Ry(pitch) Rx(roll)``."""
+    from scipy.spatial.transform import Rotation
+
     rpy = np.asarray(rpy, dtype=np.float64)
     flat = Rotation.from_euler("xyz", rpy.reshape(-1, 3)).as_matrix()
     return flat.reshape(rpy.shape[:-1] + (3, 3))
@@ -319,6 +346,8 @@ def euler_rpy_to_matrix(rpy) -> np.ndarray:
 def matrix_to_euler_rpy(rotations) -> np.ndarray:
     """``(roll, pitch, yaw)`` (rad, pitch in [-pi/2, pi/2]) of matrices ``(..., 3, 3)``; inverse of
     :func:`euler_rpy_to_matrix` away from the pitch = +-pi/2 singularity."""
+    from scipy.spatial.transform import Rotation
+
     rotations = np.asarray(rotations, dtype=np.float64)
     flat = Rotation.from_matrix(rotations.reshape(-1, 3, 3)).as_euler("xyz")
     return flat.reshape(rotations.shape[:-2] + (3,))
