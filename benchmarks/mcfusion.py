@@ -1,6 +1,6 @@
 """MC-Fusion inference speed: milliseconds per six-camera frame at batch 1 on this CPU.
 
-One "frame" is one causal streaming step (:class:`vobench.mcfusion.model.McFusionStream`): the
+One "frame" is one causal streaming step (:class:`vobench.mcfusion.stream.McFusionStream`): the
 six cameras' new image pairs through their encoders, each camera's BiLSTM over its last 5
 features, the six MDN heads (``step``), the re-expression of the six mixtures over the reference
 interval (:meth:`McFusionNet.align_to_reference`, here of cameras firing together) and one fusion
@@ -28,7 +28,8 @@ import time
 import torch
 
 from vobench.mcfusion.config import McFusionConfig
-from vobench.mcfusion.model import McFusionNet, McFusionStream
+from vobench.mcfusion.model import McFusionNet
+from vobench.mcfusion.stream import McFusionStream
 
 
 def time_config(name: str, steps: int, warmup: int = 5, fold_batchnorm: bool = True, batched: bool = True) -> dict:

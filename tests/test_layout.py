@@ -34,7 +34,13 @@ def _imports(name: str, path: Path, known: dict) -> list:
     tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
     is_pkg = path.name == "__init__.py"
     out = []
+    # a module-level __getattr__ holds lazy aliases of names that moved elsewhere (old import paths
+    # kept working): resolved only when the old name is used, so not a dependency of the code
+    shims = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == "__getattr__"]
+    skip = {id(x) for shim in shims for x in ast.walk(shim)}
     for node in ast.walk(tree):
+        if id(node) in skip:
+            continue
         if isinstance(node, ast.Import):
             targets = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):

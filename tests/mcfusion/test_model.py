@@ -13,7 +13,8 @@ import torch
 from vobench.errors import ConfigError
 from vobench.mcfusion.config import McFusionConfig
 from vobench.mcfusion.mdn import MixtureParams, moment_match
-from vobench.mcfusion.model import McFusionNet, McFusionStream, fusion_loss, window_lengths
+from vobench.mcfusion.model import McFusionNet, fusion_loss, window_lengths
+from vobench.mcfusion.stream import McFusionStream
 
 H, W = 16, 24
 

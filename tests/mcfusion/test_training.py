@@ -154,7 +154,7 @@ def test_two_stage_training_and_inference(trained, multicam_sequences, tmp_path)
 def test_inference_matches_streaming(trained, multicam_sequences):
     """The offline sequence pass and the frame-by-frame stream give the same fused poses."""
     from vobench.learning.windows import normalise_images
-    from vobench.mcfusion.model import McFusionStream
+    from vobench.mcfusion.stream import McFusionStream
 
     _, _, second = trained
     net, cfg, _ = load_model(second.best_checkpoint)

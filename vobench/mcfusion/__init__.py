@@ -2,7 +2,8 @@
 fused by an uncertainty-aware neural module.
 
 * :mod:`~vobench.mcfusion.mdn`: MDN head, log-space NLL, moment matching, target standardisation.
-* :mod:`~vobench.mcfusion.model`: per-camera arms, fusion module, missing-camera masking, streaming.
+* :mod:`~vobench.mcfusion.model`: per-camera arms, fusion module, missing-camera masking.
+* :mod:`~vobench.mcfusion.stream`: causal frame-by-frame inference (hand-written LSTM cells).
 * :mod:`~vobench.mcfusion.config`: :class:`McFusionConfig` and its ``paper`` / ``default`` presets.
 * :mod:`~vobench.mcfusion.method`: the shared trainer's interface and the two-stage training.
 * :mod:`~vobench.mcfusion.inference`: ``run_sequence`` and the saved per-step outputs.
