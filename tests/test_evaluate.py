@@ -172,6 +172,21 @@ def test_alignment_n_to_align_matches_evo(drive, align):
     assert ours.alignment.n_aligned == 25
 
 
+@pytest.mark.parametrize("align", ["se3", "sim3", "scale", "origin"])
+def test_result_alignment_is_the_trajectory_alignment(drive, align):
+    """One alignment type: the result carries vobench.trajectory.Alignment, whose estimate is the
+    trajectory the metric ran on (APE recomputed from it by hand) and n_aligned all matched poses."""
+    from vobench.trajectory import Alignment
+
+    ref, est = drive
+    res = ev.evaluate(ref, est.scale(1.3), "ape", align=align)
+    assert isinstance(res.alignment, Alignment) and ev.AlignmentInfo is Alignment
+    assert res.alignment.mode == align and res.alignment.n_aligned == res.n_matched == len(ref)
+    np.testing.assert_allclose(res.errors, np.linalg.norm(res.alignment.estimate.positions - ref.positions, axis=1),
+                               rtol=1e-13)
+    assert ev.evaluate(ref, est, "ape").alignment is None
+
+
 def test_rpe_with_sim3_alignment_matches_evo(drive):
     ref, est = drive
     est = est.scale(2.5)

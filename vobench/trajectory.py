@@ -294,13 +294,15 @@ def umeyama(source, target, with_scale: bool):
 
 @dataclass(frozen=True)
 class Alignment:
-    """Result of :func:`align`: the aligned estimate and the applied similarity."""
+    """Result of :func:`align`: the aligned estimate and the applied similarity
+    ``p' = scale * rotation @ p + translation`` (also what :attr:`vobench.evaluate.EvaluationResult.alignment` holds)."""
 
     estimate: Trajectory
     mode: str
     rotation: np.ndarray  # (3, 3)
     translation: np.ndarray  # (3,) m
     scale: float
+    n_aligned: int = 0  # poses the fit used (all matched poses unless n_to_align was given; 0 for "none")
 
     @property
     def sim3(self) -> np.ndarray:
@@ -334,17 +336,17 @@ def align(est: Trajectory, ref: Trajectory, mode: str = "sim3", n_to_align: int 
         raise AlignmentError("cannot align an empty trajectory")
     if mode == "origin":
         t = geometry.compose(ref.poses[0], geometry.inverse(est.poses[0]))
-        return Alignment(est.transform(t), mode, t[:3, :3].copy(), t[:3, 3].copy(), 1.0)
+        return Alignment(est.transform(t), mode, t[:3, :3].copy(), t[:3, 3].copy(), 1.0, len(est))
     n = len(est) if n_to_align is None or n_to_align < 0 else int(n_to_align)
     if n > len(est):
         raise AlignmentError(f"n_to_align={n} exceeds the {len(est)} associated poses")
     r, t, c = umeyama(est.positions[:n], ref.positions[:n], with_scale=mode in ("sim3", "scale"))
     if mode == "scale":
-        return Alignment(est.scale(c), mode, np.eye(3), np.zeros(3), c)
+        return Alignment(est.scale(c), mode, np.eye(3), np.zeros(3), c, n)
     # evo: scale the translations by c, then left-multiply by the SE(3) [R | t] (same operation
     # order, so the aligned poses are bit-identical to evo's).
     poses = np.array(est.poses)
     poses[:, :3, 3] *= c
     poses = np.matmul(geometry.make_poses(r, t), poses)
     # R @ R_k is a rotation up to rounding: no re-validation (1M poses: ~0.3 s saved).
-    return Alignment(Trajectory._unchecked(poses, est.timestamps, est.frame, est.name), mode, r, t, c)
+    return Alignment(Trajectory._unchecked(poses, est.timestamps, est.frame, est.name), mode, r, t, c, n)
