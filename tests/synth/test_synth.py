@@ -201,7 +201,7 @@ def test_bad_arguments(tmp_path):
 
 
 def test_value_noise_is_the_smoothstep_blend_of_lattice_hashes():
-    from vobench.synth.render import _hash, _value_noise
+    from vobench.synth.textures import _hash, _value_noise
 
     rng = np.random.default_rng(0)
     x, y = rng.uniform(-700, 700, (2, 5000)).astype(np.float32)
