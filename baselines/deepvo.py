@@ -71,11 +71,8 @@ class DeepVOConfig(TrainConfig):
             LSTM forget-gate bias 1 either way.
         zero_head: start the Linear head at zero (the first prediction is zero motion). With
             ``init`` the head's first outputs are large (a first loss of ~29 at 64x192, almost all
-            of it rotation), whose gradients reach a pretrained encoder before it is used.
-            Measured on the 24-scene data with the flow-pretrained encoder and the default's
-            dropout: kaiming head + Adam 1e-3 stayed at 0.52-0.56 m validation RPE over 4 epochs
-            (predicting the mean motion: 0.40 m); zero head + Adam 3e-4 reached 0.28 m in 200 steps
-            (the two changes were measured together).
+            of it rotation), whose gradients reach a pretrained encoder before it is used (the
+            measurement behind the choice: ``benchmarks/history.md``).
         flownet_weights: optional path of encoder weights loaded strictly at the start of
             training: FlowNet's (``encoder_width = 1``), or those of ``vobench pretrain`` (DIS-flow
             pretraining at any width; what the default benchmark uses).

@@ -10,8 +10,9 @@ import sys
 
 import numpy as np
 
+from vobench.synth.render import radiance, shadow_map, trace
 from vobench.synth.scene import make_scene, render_image
-from vobench.synth.render import shadow_map, trace, radiance
+
 out = {}
 for i, cond in enumerate(("day", "rain", "night")):
     sc = make_scene(7, i, cond, 12, (96, 160))

@@ -56,8 +56,8 @@ class EkfConfig:
             ``KalmanFilter.update(z, R)``. ``True``: the same maths (Joseph form, ``H = [I | 0]``)
             done in place with preallocated arrays, reusing the gate's ``S^-1`` (filterpy's update
             allocates ~20 arrays and re-inverts ``S``); the results agree to rounding (tested) and
-            it is ~1.4-1.9x faster (``benchmarks/ekf.py``). filterpy's update already meets the
-            2,000 frames/s target, so it stays the default.
+            it is faster (``benchmarks/ekf.py``; figures in ``benchmarks/history.md``). filterpy's
+            update already meets the 2,000 frames/s target, so it stays the default.
         correlation_model: one of :data:`CORRELATION_MODELS` (module docstring, *Correlated
             cameras*): ``independent`` (sequential updates, the paper's EKF), ``joint`` (one update
             per output step with cross-covariances ``rho_ij R_i^1/2 R_j^1/2``) or

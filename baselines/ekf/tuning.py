@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.metadata
 import json
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -18,6 +19,8 @@ from vobench.errors import ConfigError, DataError
 from vobench.geometry import relative_poses_to_twists
 from vobench.measurements import CameraMeasurements
 from vobench.trajectory import Trajectory
+
+log = logging.getLogger(__name__)
 
 __all__ = ["CORRELATION_OPTIONS", "estimate_camera_correlation", "TuneSpec", "TuneResult", "evaluate_config", "tune"]
 
@@ -531,9 +534,9 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
     result = TuneResult(chosen, table, spec, [{"name": s.name, "split": s.split, "steps": s.n_steps} for s in streams],
                         search=search, correlation=correlation, best=best_row)
     if progress:
-        print(f"ekf tune: {len(table)} configs x {len(streams)} streams in {best_row['seconds']:.0f} s; best "
-              f"{point['correlation']} meas_scale={chosen.measurement_covariance_scale:.3g} "
-              f"process_noise_scale={chosen.process_noise_scale:.3g} gate={chosen.gate_probability:.6g} "
-              f"{spec.objective}={best_row[spec.objective]:.4f} (trans {best_row['rpe_translation_rmse']:.4f} m, "
-              f"rot {best_row['rpe_rotation_rmse_deg']:.4f} deg, NEES {best_row['mean_nees']:.2f})")
+        log.info("ekf tune: %d configs x %d streams in %.0f s; best %s meas_scale=%.3g process_noise_scale=%.3g "
+                 "gate=%.6g %s=%.4f (trans %.4f m, rot %.4f deg, NEES %.2f)", len(table), len(streams),
+                 best_row["seconds"], point["correlation"], chosen.measurement_covariance_scale,
+                 chosen.process_noise_scale, chosen.gate_probability, spec.objective, best_row[spec.objective],
+                 best_row["rpe_translation_rmse"], best_row["rpe_rotation_rmse_deg"], best_row["mean_nees"])
     return result

@@ -15,14 +15,8 @@ class OrbConfig:
     ``reference_width`` pixels wide and scaled by ``max(W / reference_width, min_pixel_scale)``.
 
     The tracking defaults (``klt_window`` 15, ``max_features`` 1500, ``fb_threshold_px`` 1) were
-    chosen on the **val** split of the default synthetic data only (12 scenes; ``python
-    benchmarks/orb_synthetic.py --split val --orb JSON``), by the fewest NR and then the lowest
-    RMS over sequences of the Sim(3) translation RPE: 0.458 m, no NR, against 0.552 m and 1 NR for
-    the previous defaults (11, 3000, 2), which had been chosen with the test split in view. The
-    grid (klt_window 7/11/15/21 x max_features 1500/3000 x fb_threshold_px 1/2, plus three points
-    around the choice) and every val figure are in ``benchmarks/orb_val_choice.md``; neighbouring
-    settings differ by a few centimetres on 12 sequences, which this split does not resolve.
-    Large windows drift with the patch under forward motion (21x21: 0.54-0.61 m on val).
+    chosen on the **val** split of the default synthetic data only (``benchmarks/orb_val_choice.md``;
+    how, and what they replaced: ``benchmarks/history.md``).
 
     Attributes:
         size: processing size ``(H, W)``; None = the camera's native resolution.
@@ -40,11 +34,8 @@ class OrbConfig:
         min_pixel_scale: floor of the pixel-threshold scale (KLT precision does not shrink below
             a fraction of a pixel at low resolution).
         ransac_method: ``"RANSAC"`` or an OpenCV USAC variant (``"USAC_MAGSAC"``, ...). Default
-            MAGSAC++ (not re-chosen on val): with the former tracking defaults (11, 3000, 2), on
-            the real KITTI 06 excerpt translation RPE
-            0.0084 m against 0.0396 m for plain RANSAC and 0.0086 m for USAC_ACCURATE (APE after
-            Sim(3) 0.015 / 0.140 / 0.018 m); on the 42 synthetic training scenes 0.387 m (1 NR)
-            against 0.482 m (3 NR) and 0.411 m (3 NR).
+            MAGSAC++ (not re-chosen on val; the comparison with RANSAC and USAC_ACCURATE is in
+            ``benchmarks/history.md``).
         ransac_prob: RANSAC confidence.
         ransac_threshold_px: RANSAC epipolar distance threshold.
         max_reprojection_px: max reprojection error of a triangulated point (both views).

@@ -41,7 +41,7 @@ class McFusionConfig(TrainConfig):
         encoder_dropout: dropout after each conv layer except the last (DeepVO: 0.2).
         encoder_last_dropout: dropout after the last conv layer (DeepVO: 0.5). The default's
             lighter dropout (0 and 0.2) and Adam 3e-4 (paper: 1e-3) are for fine-tuning the
-            flow-pretrained encoder; with DeepVO's values DeepVO did not learn on the default data.
+            flow-pretrained encoder (why: ``benchmarks/history.md``).
         pretrained_encoder: encoder weights to start from: FlowNet's (paper), those of
             ``vobench pretrain`` (DIS-flow pretraining; the default benchmark's), or None.
         share_encoder: one encoder for all cameras (each camera keeps its own BiLSTM and MDN).

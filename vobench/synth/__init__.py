@@ -14,6 +14,7 @@ Modules: :mod:`.route` (vehicle motion), :mod:`.world` (procedural city), :mod:`
 
 from __future__ import annotations
 
+import logging
 import multiprocessing as mp
 import shutil
 from pathlib import Path
@@ -161,5 +162,5 @@ def generate(out_dir, scenes: int = DEFAULTS["scenes"], frames: int = DEFAULTS["
     writer.write_tables(root, [records[i] for i in range(scenes)], splits, manifest, scene_objs)
     n_img = sum(len(r["sample_data"]) for r in records.values())
     if progress:
-        print(f"vobench synth: {scenes} scenes, {n_img} images ({h}x{w}) -> {root}")
+        logging.getLogger(__name__).info("vobench synth: %d scenes, %d images (%dx%d) -> %s", scenes, n_img, h, w, root)
     return root
