@@ -135,3 +135,34 @@ def test_no_import_cycle():
     cycles = _cycles(pruned)
     detail = ["  " + " <-> ".join(c) for c in cycles]
     assert not cycles, "import cycles:\n" + "\n".join(detail)
+
+
+#: every public module-level name of the modules split by issue 19, as they were before the split:
+#: code written against the old paths keeps working (the packages and facades re-export them)
+OLD_PUBLIC_NAMES = {
+    "baselines.ekf": "CORRELATION_MODELS CORRELATION_OPTIONS CameraMeasurements EkfConfig FusedResult "
+                     "ROBOT_LOCALIZATION_ACCEL_PROCESS_NOISE ROBOT_LOCALIZATION_PROCESS_NOISE STATE_MODELS TuneResult "
+                     "TuneSpec consistency_frame estimate_camera_correlation evaluate_config fit fuse load_config "
+                     "mcfusion_measurements nees nees_bounds relative_pose_cov_to_twist_cov relative_pose_to_twist "
+                     "relative_pose_to_twist_jacobian relative_poses_to_twists rpe_per_frame run_sequence save_outputs "
+                     "simulate_stream summarise_consistency tune tune_on_sequences twist_cov_to_relative_pose_cov "
+                     "twist_to_relative_pose",
+    "baselines.orb": "KltOrbTracker MonoVO OrbConfig TwoViewResult camera_to_vehicle run_sequence track_frames "
+                     "two_view_geometry",
+    "vobench.evaluate": "AlignmentInfo DeltaUnit EvaluationResult KITTI_LENGTHS METRICS PoseRelation STATISTICS ape "
+                        "evaluate kitti_odometry pair_indices relative_errors rpe statistics",
+    "vobench.synth.render": "CHANNELS CameraModel FIRE_OFFSETS_US SurfaceHits box_pulse camera_rig fbm radiance "
+                            "shadow_map trace",
+    "vobench.mcfusion.model": "CameraArm FusionModule McFusionNet McFusionOutput McFusionStream build_encoder "
+                              "fusion_loss window_lengths xavier_init zero_missing",
+    "vobench.mcfusion.inference": "METHOD McFusionPrediction RUNTIME_FIELDS load_model own_clock_labels predict "
+                                  "run_sequence sequence_clocks",
+}
+
+
+def test_names_of_the_split_modules_stay_importable_from_their_old_paths():
+    import importlib
+
+    missing = [f"{mod}.{name}" for mod, names in OLD_PUBLIC_NAMES.items()
+               for name in names.split() if not hasattr(importlib.import_module(mod), name)]
+    assert not missing, "no longer importable: " + ", ".join(missing)
