@@ -48,7 +48,7 @@ from vobench.learning.config import TrainConfig
 from vobench.learning.encoder import DEFAULT_DROPOUT, FlowNetEncoder, load_flownet_weights
 from vobench.learning.labels import ROTATION, TRANSLATION, trajectory_from_labels
 from vobench.learning.windows import WindowDataset, image_statistics, normalise_images
-from vobench.methods import MethodResult
+from vobench.method_api import MethodResult
 
 __all__ = ["DeepVOConfig", "PRESETS", "DeepVONet", "DeepVOMethod", "build_method", "prepare_config",
            "load_model", "predict_sequence", "run_sequence", "deepvo_loss"]
@@ -301,7 +301,7 @@ def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None,
     """
     from vobench.learning.trainer import train
 
-    result = train(METHOD, train_sequences, val_sequences, out_dir, config=config, overrides=overrides,
+    result = train(__name__, train_sequences, val_sequences, out_dir, config=config, overrides=overrides,
                    resume=resume, progress=progress, **train_kwargs)
     return {"checkpoint": str(result.best_checkpoint), "epochs": result.epochs_done,
             "best_metric": result.best_metric, "best_epoch": result.best_epoch}

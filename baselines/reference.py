@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from vobench import geometry
-from vobench.methods import MethodResult
+from vobench.method_api import MethodResult
 from vobench.trajectory import Trajectory
 
 __all__ = ["ZeroMotionConfig", "run_sequence", "ConstantVelocityConfig", "run_constant_velocity"]

@@ -13,8 +13,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("vobench", "baselines")
-#: the one vobench module allowed to name baselines: the registry of the built-in methods
-REGISTRY = "vobench.methods"
+#: the vobench modules allowed to name baselines: the registry and its built-in method classes
+#: (which import their baseline lazily, when a method first runs)
+REGISTRY = ("vobench.methods", "vobench.builtin_methods")
 
 
 def _module_name(path: Path) -> str:
@@ -76,7 +77,7 @@ def test_import_parser_resolves_a_known_dependency():
 
 def test_vobench_does_not_import_baselines_except_the_registry():
     offending = [f"{name} line {line} imports {target}"
-                 for name, edges in _graph().items() if name.startswith("vobench") and name != REGISTRY
+                 for name, edges in _graph().items() if name.startswith("vobench") and name not in REGISTRY
                  for target, line in edges if target.split(".")[0] == "baselines"]
     assert not offending, "vobench must not depend on baselines:\n" + "\n".join(offending)
 

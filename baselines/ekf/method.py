@@ -33,7 +33,7 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
     Raises:
         ConfigError: no ``measurements`` given (MC-Fusion outputs are required), unknown camera.
     """
-    from vobench.methods import MethodResult
+    from vobench.method_api import MethodResult
 
     config = config or EkfConfig()
     if measurements is None:

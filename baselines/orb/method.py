@@ -11,7 +11,7 @@ from baselines.orb.backend import track_frames
 from baselines.orb.config import OrbConfig
 from vobench import geometry
 from vobench.errors import DataError
-from vobench.methods import MethodResult
+from vobench.method_api import MethodResult
 from vobench.trajectory import Trajectory
 
 __all__ = ["run_sequence", "camera_to_vehicle"]

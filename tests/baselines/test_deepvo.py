@@ -37,7 +37,7 @@ def seqs(tmp_path_factory):
 @pytest.fixture(scope="module")
 def checkpoint(seqs, tmp_path_factory):
     out = tmp_path_factory.mktemp("deepvo_run")
-    train("deepvo", seqs[:1], seqs[1:], out, config=TINY, progress=False)
+    train("baselines.deepvo", seqs[:1], seqs[1:], out, config=TINY, progress=False)
     return out / "best.pt"
 
 

@@ -48,7 +48,7 @@ def _train_worker(rank, world, port, config, sequences, out_dir):
     from vobench.learning.trainer import train
 
     _env(rank, world, port)
-    result = train("deepvo", sequences[:2], sequences[2:], out_dir, config=config, progress=False)
+    result = train("baselines.deepvo", sequences[:2], sequences[2:], out_dir, config=config, progress=False)
     torch.save(result.config.image_mean, os.path.join(out_dir, f"mean{rank}.pt"))
     torch.save({"steps": result.global_step, "state": result.model.state_dict()}, os.path.join(out_dir, f"params{rank}.pt"))
 

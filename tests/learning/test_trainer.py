@@ -16,7 +16,7 @@ def _params(path):
 
 
 def test_loss_decreases_on_a_tiny_set(tiny_sequences, tiny_config, tmp_path):
-    result = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "run",
+    result = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "run",
                    config=tiny_config(epochs=6, lr=3e-3), progress=False)
     losses = [h["train_loss"] for h in result.history]
     assert len(losses) == 6
@@ -36,11 +36,11 @@ def test_loss_decreases_on_a_tiny_set(tiny_sequences, tiny_config, tmp_path):
 
 def test_resume_mid_epoch_matches_an_uninterrupted_run(tiny_sequences, tiny_config, tmp_path):
     config = tiny_config(epochs=2)  # dropout on, shuffled windows: RNG state must be restored
-    train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "full", config=config, progress=False)
-    stopped = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", config=config,
+    train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "full", config=config, progress=False)
+    stopped = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", config=config,
                     progress=False, max_steps=3)  # killed in the middle of epoch 1
     assert stopped.stopped and stopped.global_step == 3
-    resumed = train("deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", resume=True, progress=False)
+    resumed = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", resume=True, progress=False)
     assert resumed.epochs_done == 2
     full, cut = _params(tmp_path / "full" / "last.pt"), _params(tmp_path / "cut" / "last.pt")
     assert full.keys() == cut.keys()
@@ -53,14 +53,14 @@ def test_resume_mid_epoch_matches_an_uninterrupted_run(tiny_sequences, tiny_conf
 
 def test_existing_run_and_incompatible_resume(tiny_sequences, tiny_config, tmp_path):
     config = tiny_config(epochs=1)
-    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
+    train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
     with pytest.raises(ConfigError, match="already holds a run"):
-        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, progress=False)
     with pytest.raises(CheckpointError, match=r"lstm_hidden \(saved 32, requested 64\)"):
-        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(lstm_hidden=64),
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(lstm_hidden=64),
               resume=True, progress=False)
     # more epochs is a legitimate resume
-    more = train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, overrides={"epochs": 2},
+    more = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=config, overrides={"epochs": 2},
                  resume=True, progress=False)
     assert more.epochs_done == 2
 
@@ -70,37 +70,37 @@ def test_training_on_the_test_split_is_refused(tiny_sequences, tiny_config, tmp_
 
     on_test = replace(tiny_sequences[1], split="test")
     with pytest.raises(ConfigError, match=f"training sequence\\(s\\) {on_test.name} belong to the test split"):
-        train("deepvo", [tiny_sequences[0], on_test], [], tmp_path / "run", config=tiny_config(epochs=1),
+        train("baselines.deepvo", [tiny_sequences[0], on_test], [], tmp_path / "run", config=tiny_config(epochs=1),
               progress=False)
     assert not (tmp_path / "run").exists()
     # validating on a test sequence stays the caller's choice
-    result = train("deepvo", tiny_sequences[:1], [on_test], tmp_path / "run", config=tiny_config(epochs=1),
+    result = train("baselines.deepvo", tiny_sequences[:1], [on_test], tmp_path / "run", config=tiny_config(epochs=1),
                    progress=False)
     assert result.epochs_done == 1 and "val_rpe_trans_rmse" in result.history[0]
 
 
 def test_resume_without_config_checks_the_overrides(tiny_sequences, tiny_config, tmp_path):
-    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
+    train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
     with pytest.raises(CheckpointError, match=r"lstm_hidden \(saved 32, requested 64\)"):
-        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"lstm_hidden": 64},
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"lstm_hidden": 64},
               resume=True, progress=False)
-    more = train("deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"epochs": 2},
+    more = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", overrides={"epochs": 2},
                  resume=True, progress=False)
     assert more.epochs_done == 2
 
 
 def test_checkpoint_of_another_method_is_refused(tiny_sequences, tiny_config, tmp_path):
-    train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
+    train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(epochs=1), progress=False)
     blob = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
     blob["method"] = "mcfusion"
     torch.save(blob, tmp_path / "run" / "last.pt")
     with pytest.raises(CheckpointError, match="of method 'mcfusion', expected 'deepvo'"):
-        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", resume=True, progress=False)
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", resume=True, progress=False)
 
 
 def test_window_longer_than_the_data(tiny_sequences, tiny_config, tmp_path):
     with pytest.raises(DataError, match="shorter than the window of 25 frames"):
-        train("deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(window=25), progress=False)
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(window=25), progress=False)
 
 
 def test_nan_loss_stops_naming_the_step_and_keeps_the_checkpoint(tiny_sequences, tiny_config, tmp_path, monkeypatch):
@@ -114,7 +114,7 @@ def test_nan_loss_stops_naming_the_step_and_keeps_the_checkpoint(tiny_sequences,
 
     monkeypatch.setattr(deepvo.DeepVOMethod, "loss", flaky_loss)
     with pytest.raises(TrainingError, match=r"non-finite loss .* epoch 1, step 4 \(global step 4\).*left untouched"):
-        train("deepvo", tiny_sequences[:2], [], tmp_path / "run", config=tiny_config(checkpoint_every=1),
+        train("baselines.deepvo", tiny_sequences[:2], [], tmp_path / "run", config=tiny_config(checkpoint_every=1),
               progress=False)
     blob = load_checkpoint(tmp_path / "run" / "last.pt", "deepvo")
     assert blob["global_step"] == 3 and blob["step_in_epoch"] == 3
@@ -147,12 +147,12 @@ def test_every_preset_schedule_acts_within_its_epochs_or_is_off():
 
 
 def test_schedule_off_keeps_the_rate_and_an_active_one_lowers_it(tiny_sequences, tiny_config, tmp_path):
-    off = train("deepvo", tiny_sequences[:1], [], tmp_path / "off", config=tiny_config(epochs=2, lr_factor=1.0),
+    off = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "off", config=tiny_config(epochs=2, lr_factor=1.0),
                 progress=False)
     assert [h["lr"] for h in off.history] == [1e-3, 1e-3]
     assert load_checkpoint(tmp_path / "off" / "last.pt", "deepvo")["scheduler"] is None
     # a learning rate so high that the loss cannot improve on epoch 1: patience 0 halves it at once
-    on = train("deepvo", tiny_sequences[:1], [], tmp_path / "on",
+    on = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "on",
                config=tiny_config(epochs=3, lr=1e3, lr_factor=0.5, lr_patience=0, grad_clip=0.0), progress=False)
     losses = [h["train_loss"] for h in on.history]
     rates = [h["lr"] for h in on.history]

@@ -1,9 +1,10 @@
 """The interface between a learned method and the shared trainer / inference code.
 
 A learned method lives in one module (``baselines.deepvo``, ``vobench.mcfusion``) named by its
-registered method's ``trainer_module`` (:class:`vobench.method_api.Method`); the trainer finds it
-through the registry and uses:
+registered method's ``trainer_module`` (:class:`vobench.method_api.Method`); the trainer is given
+that module (or its import path) and uses:
 
+* ``METHOD``: the registry name (stored in checkpoints);
 * ``PRESETS``: dict name -> config instance (a :class:`vobench.learning.config.TrainConfig`
   subclass), with at least ``"default"``;
 * ``build_method(config, pretrained=True) -> LearnedMethod``: the model and its loss
@@ -48,16 +49,28 @@ class LearnedMethod(Protocol):
         mode, no grad: the caller arranges both)."""
 
 
-def method_module(name: str):
-    """The module of a learned method registered as ``name`` (raises ConfigError if unknown)."""
-    from vobench.errors import ConfigError
-    from vobench.methods import get_method
+def method_module(method):
+    """The module of a learned method: ``method`` is that module or its import path (the
+    registered method's ``trainer_module``, e.g. ``baselines.deepvo``, ``vobench.mcfusion``).
 
-    spec = get_method(name)
-    if spec.trainer_module is None:
-        raise ConfigError(f"method {name!r} is not trained by vobench's trainer (it names no trainer_module)")
-    module = importlib.import_module(spec.trainer_module)
-    for attr in ("PRESETS", "build_method", "prepare_config"):
+    The trainer takes the module rather than a registry name so that the learning code never
+    depends on the registry (whose built-in methods depend on the trainer).
+
+    Raises ConfigError when it cannot be imported or lacks ``METHOD``, ``PRESETS``,
+    ``build_method`` or ``prepare_config``.
+    """
+    from vobench.errors import ConfigError
+
+    if isinstance(method, str):
+        try:
+            module = importlib.import_module(method)
+        except ImportError as exc:
+            raise ConfigError(f"learned-method module {method!r} cannot be imported ({exc}); pass the "
+                              f"registered method's trainer_module (vobench.methods.get_method(name).trainer_module)"
+                              ) from exc
+    else:
+        module = method
+    for attr in ("METHOD", "PRESETS", "build_method", "prepare_config"):
         if not hasattr(module, attr):
-            raise ConfigError(f"method {name!r} ({spec.trainer_module}) is not trainable: it has no {attr}")
+            raise ConfigError(f"{module.__name__} is not a learned-method module: it has no {attr}")
     return module

@@ -67,8 +67,9 @@ class TrainResult:
         return self.out_dir / "best.pt"
 
 
-def resolve_config(method: str, spec=None, overrides: dict | None = None):
-    """The config of ``method`` from a preset name / JSON path / instance, plus overrides."""
+def resolve_config(method, spec=None, overrides: dict | None = None):
+    """The config of ``method`` (a learned-method module or its import path,
+    :func:`vobench.learning.method.method_module`) from a preset name / JSON path / instance, plus overrides."""
     module = method_module(method)
     cls = type(module.PRESETS["default"])
     return load_config(cls, module.PRESETS, spec, overrides)
@@ -165,13 +166,15 @@ def _gather_rng(ctx) -> list:
     return out
 
 
-def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, overrides: dict | None = None,
+def train(method, train_sequences, val_sequences, out_dir, *, config=None, overrides: dict | None = None,
           resume: bool = False, workers: int = 0, device: str | None = None, max_steps: int | None = None,
           progress: bool = True, data_source: str | None = None) -> TrainResult:
-    """Train ``method`` (a registry name) and write checkpoints into ``out_dir``.
+    """Train ``method`` and write checkpoints into ``out_dir``.
 
     Args:
-        method: registered learned method (``deepvo``, ``mcfusion``).
+        method: the learned method's module or its import path (the registered method's
+            ``trainer_module``: ``baselines.deepvo``, ``vobench.mcfusion``); its ``METHOD`` name is
+            stored in the checkpoints.
         train_sequences, val_sequences: :class:`vobench.data.Sequence` lists (val may be empty:
             then the mean training loss selects the best checkpoint).
         out_dir: run folder (``last.pt``, ``best.pt``, ``history.json``, ``run.json``).
@@ -207,6 +210,7 @@ def train(method: str, train_sequences, val_sequences, out_dir, *, config=None, 
             raise ConfigError(f"training sequence(s) {', '.join(on_test)} belong to the test split; "
                               f"train on train (or val) sequences only")
         module = method_module(method)
+        method = module.METHOD
         cls = type(module.PRESETS["default"])
         ckpt = None
         if last_path.exists() and not resume:

@@ -53,7 +53,7 @@ from vobench.mcfusion.config import McFusionConfig
 from vobench.mcfusion.mdn import MixtureParams
 from vobench.mcfusion.model import McFusionNet
 from vobench.measurements import CameraMeasurements
-from vobench.methods import MethodResult
+from vobench.method_api import MethodResult
 
 __all__ = ["METHOD", "McFusionPrediction", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
 

@@ -176,12 +176,12 @@ def train_two_stage(train_sequences, val_sequences, out_dir, config=None, overri
     from vobench.learning.trainer import train
 
     out_dir = Path(out_dir)
-    first = train(METHOD, train_sequences, val_sequences, out_dir / "arms", config=config,
+    first = train("vobench.mcfusion", train_sequences, val_sequences, out_dir / "arms", config=config,
                   overrides={**(overrides or {}), "stage": "arms"}, resume=resume, **train_kwargs)
     if first.stopped:
         return first, None
     stage1 = first.config
-    second = train(METHOD, train_sequences, val_sequences, out_dir / "fusion", config=stage1,
+    second = train("vobench.mcfusion", train_sequences, val_sequences, out_dir / "fusion", config=stage1,
                    overrides={"stage": "fusion", "epochs": stage1.epochs_fusion,
                               "arms_checkpoint": str(first.best_checkpoint)},
                    resume=resume, **train_kwargs)
