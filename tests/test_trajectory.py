@@ -9,7 +9,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from vobench.errors import AlignmentError, AssociationError, TrajectoryError
-from vobench.trajectory import Trajectory, align, associate, associate_indices, umeyama
+from vobench.trajectory import ASSOCIATION_TOLERANCE_S, Trajectory, align, associate, associate_indices, umeyama
 
 sync = pytest.importorskip("evo.core.sync")
 from evo.core import geometry as evo_geometry  # noqa: E402
@@ -77,10 +77,11 @@ def test_associate_matches_evo(seed, offset):
     ref = Trajectory(np.tile(np.eye(4), (len(ref_t), 1, 1)), ref_t)
     est = Trajectory(np.tile(np.eye(4), (len(est_t), 1, 1)), est_t)
     r_sync, e_sync = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=0.01, offset_2=offset)
-    ref_idx, est_idx = associate_indices(ref, est, 0.01, offset)
+    # jitter 0.02 s against frames 0.05 s apart: some stamps are ambiguous; evo picks the nearest
+    ref_idx, est_idx = associate_indices(ref, est, 0.01, offset, allow_ambiguous=True)
     np.testing.assert_array_equal(ref_t[ref_idx], r_sync.timestamps)
     np.testing.assert_array_equal(est_t[est_idx], e_sync.timestamps)
-    ref_m, est_m = associate(ref, est, 0.01, offset)
+    ref_m, est_m = associate(ref, est, 0.01, offset, allow_ambiguous=True)
     np.testing.assert_array_equal(est_m.timestamps, e_sync.timestamps)
 
 
@@ -88,7 +89,8 @@ def test_associate_ties_and_repeated_matches_equal_evo():
     ref_t = np.array([0.0, 0.01, 0.02, 0.03, 0.04])
     est_t = np.array([0.005, 0.015, 0.0151])  # exactly half-way: tie -> earlier stamp
     stamps_short, stamps_long = sync.matching_time_indices(est_t, ref_t, 0.01)
-    ref_idx, est_idx = associate_indices(Trajectory(_poses(5), ref_t), Trajectory(_poses(3), est_t), 0.01)
+    ref_idx, est_idx = associate_indices(Trajectory(_poses(5), ref_t), Trajectory(_poses(3), est_t), 0.01,
+                                         allow_ambiguous=True)
     assert est_idx.tolist() == stamps_short and ref_idx.tolist() == stamps_long
 
 
@@ -96,7 +98,7 @@ def test_associate_one_pose_matched_twice_as_evo():
     ref = Trajectory(_poses(5), np.array([0.0, 1.0, 2.0, 3.0, 4.0]))
     est = Trajectory(_poses(3), np.array([-0.004, 0.004, 2.5]))
     r_sync, e_sync = sync.associate_trajectories(to_evo(ref), to_evo(est), max_diff=0.01)
-    ref_m, est_m = associate(ref, est)
+    ref_m, est_m = associate(ref, est, allow_ambiguous=True)
     assert ref_m.timestamps.tolist() == r_sync.timestamps.tolist() == [0.0, 0.0]
     np.testing.assert_array_equal(est_m.timestamps, e_sync.timestamps)
 
@@ -107,6 +109,48 @@ def test_associate_errors():
         associate(a, a.replace(timestamps=np.arange(5.0) + 100))
     with pytest.raises(AssociationError, match="needs timestamps"):
         associate(a, a.replace(timestamps=None))
+
+
+def _sensor_stamps(rate_hz: float, n: int, seed: int, t0: float = 1_532_402_927.647951) -> np.ndarray:
+    """Stamps of a real-like sensor: nuScenes-size absolute times (s), period 1/rate with 5 % jitter."""
+    rng = np.random.default_rng(seed)
+    return t0 + np.cumsum(np.full(n, 1.0 / rate_hz) * (1 + rng.uniform(-0.05, 0.05, n)))
+
+
+@pytest.mark.parametrize("rate_hz", [10.0, 12.0, 20.0])  # KITTI cameras, nuScenes cameras, a 20 Hz lidar
+@pytest.mark.parametrize("est_short", [False, True])
+def test_millisecond_rounded_stamps_match_every_frame(rate_hz, est_short):
+    """TUM files written with 3 decimals (<= 0.5 ms off) match frame k to frame k, every frame."""
+    stamps = _sensor_stamps(rate_hz, 300, seed=int(rate_hz))
+    ref = Trajectory(_poses(300), stamps)
+    est = Trajectory(_poses(300), np.round(stamps, 3))
+    if est_short:
+        est = est.subset(np.arange(0, 300, 3))
+    ref_idx, est_idx = associate_indices(ref, est)
+    expected = np.arange(0, 300, 3) if est_short else np.arange(300)
+    np.testing.assert_array_equal(ref_idx, expected)
+    np.testing.assert_array_equal(est_idx, np.arange(len(est)))
+    # the tolerance is far from both bounds: rounding error below it, half the spacing above it
+    assert np.max(np.abs(np.round(stamps, 3) - stamps)) < ASSOCIATION_TOLERANCE_S / 10
+    assert ASSOCIATION_TOLERANCE_S < 0.5 * np.min(np.diff(stamps)) / 2
+
+
+def test_ambiguous_association_refused_with_counts():
+    ref = Trajectory(_poses(5), np.array([0.0, 0.015, 0.03, 0.045, 0.06]))  # frames 15 ms apart
+    est = Trajectory(_poses(3), np.array([0.007, 0.03, 0.052]))
+    with pytest.raises(AssociationError, match=r"ambiguous association within max_diff=0.01 s: 2 of 3 matched "
+                                               r"estimate poses lie within it of two reference poses.*0.015 s"):
+        associate_indices(ref, est)
+    ref_idx, _ = associate_indices(ref, est, allow_ambiguous=True)  # evo's nearest stamp
+    assert ref_idx.tolist() == [0, 2, 3]
+    assert associate_indices(ref, est, 0.005)[0].tolist() == [2]  # below half the spacing: unique
+
+
+def test_one_frame_matched_by_two_poses_refused():
+    ref = Trajectory(_poses(5), np.array([0.0, 1.0, 2.0, 3.0, 4.0]))
+    est = Trajectory(_poses(3), np.array([-0.004, 0.004, 2.5]))
+    with pytest.raises(AssociationError, match="1 reference poses are matched by more than one estimate pose"):
+        associate(ref, est)
 
 
 # ---------------------------------------------------------------------- alignment

@@ -64,7 +64,8 @@ from scipy.spatial.transform import Rotation
 
 from vobench import geometry
 from vobench.errors import AssociationError, GeometryError, MetricError
-from vobench.trajectory import ALIGN_MODES, Trajectory, _take, align as align_trajectory, associate_indices, sim3_matrix
+from vobench.trajectory import (ALIGN_MODES, ASSOCIATION_TOLERANCE_S, Trajectory, _take, align as align_trajectory,
+                                associate_indices, sim3_matrix)
 
 __all__ = [
     "PoseRelation",
@@ -665,9 +666,9 @@ def kitti_odometry(ref: Trajectory, est: Trajectory, lengths=KITTI_LENGTHS, step
 
 
 # ---------------------------------------------------------------------- pipeline
-def _match(ref: Trajectory, est: Trajectory, t_max_diff: float, t_offset: float):
+def _match(ref: Trajectory, est: Trajectory, t_max_diff: float, t_offset: float, allow_ambiguous: bool = False):
     if ref.has_timestamps and est.has_timestamps:
-        return associate_indices(ref, est, t_max_diff, t_offset)
+        return associate_indices(ref, est, t_max_diff, t_offset, allow_ambiguous=allow_ambiguous)
     if len(ref) != len(est):
         missing = " and ".join(n for n, t in (("reference", ref), ("estimate", est)) if not t.has_timestamps)
         raise AssociationError(
@@ -680,20 +681,21 @@ def _match(ref: Trajectory, est: Trajectory, t_max_diff: float, t_offset: float)
 
 def evaluate(ref: Trajectory, est: Trajectory, metric: str = "rpe", relation="trans_part", delta: float = 1,
              unit="frames", all_pairs: bool = False, pairs_from_reference: bool = False, align: str = "none",
-             n_to_align: int = -1, t_max_diff: float = 0.01, t_offset: float = 0.0,
-             rel_delta_tol: float = 0.1) -> EvaluationResult:
+             n_to_align: int = -1, t_max_diff: float = ASSOCIATION_TOLERANCE_S, t_offset: float = 0.0,
+             rel_delta_tol: float = 0.1, allow_ambiguous: bool = False) -> EvaluationResult:
     """The evo CLI pipeline (``evo_rpe`` / ``evo_ape``, nearest-time association) plus KITTI.
 
     1. Association: when both trajectories have timestamps, :func:`vobench.trajectory.associate`
-       with ``t_max_diff`` (s) and ``t_offset`` (s, ``est_t + offset ~ ref_t``); otherwise by index,
-       which needs equal pose counts.
+       with ``t_max_diff`` (s, default :data:`vobench.trajectory.ASSOCIATION_TOLERANCE_S`) and
+       ``t_offset`` (s, ``est_t + offset ~ ref_t``), refusing an ambiguous match unless
+       ``allow_ambiguous`` (evo's nearest-stamp choice); otherwise by index, which needs equal counts.
     2. Alignment of the estimate to the reference: ``none``, ``se3`` (evo ``-a``), ``sim3``
        (``-as``), ``scale`` (``-s``), ``origin`` (``--align_origin``), fitted on the first
        ``n_to_align`` matched poses (all when -1).
     3. The metric (``rpe``, ``ape`` or ``kitti``) with its parameters.
 
     Raises:
-        AssociationError: nothing matches, or unequal counts without timestamps.
+        AssociationError: nothing matches, an ambiguous match, or unequal counts without timestamps.
         AlignmentError: too few / degenerate poses for the alignment.
         MetricError: unknown metric/relation/unit, empty pair list.
     """
@@ -703,7 +705,7 @@ def evaluate(ref: Trajectory, est: Trajectory, metric: str = "rpe", relation="tr
     unit = DeltaUnit.parse(unit)
     if align not in ALIGN_MODES:
         raise MetricError(f"unknown alignment {align!r}; expected one of {', '.join(ALIGN_MODES)}")
-    ref_idx, est_idx = _match(ref, est, t_max_diff, t_offset)
+    ref_idx, est_idx = _match(ref, est, t_max_diff, t_offset, allow_ambiguous)
     ref_m, est_m = _take(ref, ref_idx), _take(est, est_idx)
     aligned = align_trajectory(est_m, ref_m, align, n_to_align)
     info = None

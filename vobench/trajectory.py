@@ -23,6 +23,8 @@ __all__ = [
     "Trajectory",
     "associate",
     "associate_indices",
+    "ASSOCIATION_TOLERANCE_S",
+    "MIN_COVERAGE",
     "umeyama",
     "Alignment",
     "align",
@@ -182,14 +184,36 @@ class Trajectory:
 
 
 # ---------------------------------------------------------------------- association
-def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: float = 0.0):
+#: The one timestamp tolerance (s) for associating an estimate with its ground truth, used by
+#: ``vobench eval`` (its ``--t-max-diff`` default), ``vobench run`` and any scoring of outside
+#: estimates. Why 10 ms: it is evo's default (``--t_max_diff``), so ``vobench eval`` equals
+#: ``evo_rpe`` out of the box; it is 20x the worst error of millisecond-rounded stamps (TUM files
+#: written with 3 decimals: <= 0.5 ms), so such files match every frame; and it is below half the
+#: frame spacing of every stream the benchmark reads (nuScenes cameras 12 Hz: 83 ms, KITTI 10 Hz:
+#: 100 ms, a 20 Hz lidar: 50 ms -> half is 25 ms), so a stamp can never be within it of two
+#: frames there. Streams whose frames are closer than 2 x tolerance are refused as ambiguous
+#: (:func:`associate_indices`), never silently matched to the nearer frame.
+ASSOCIATION_TOLERANCE_S = 0.01
+
+#: A scored estimate must match at least this fraction of its ground-truth poses; below it the
+#: score would describe a subset (``vobench eval`` refuses it unless ``--min-coverage`` is lowered).
+MIN_COVERAGE = 0.9
+
+
+def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TOLERANCE_S,
+                      offset: float = 0.0, *, allow_ambiguous: bool = False):
     """Indices of the poses :func:`associate` keeps: ``(ref_idx (M,), est_idx (M,))``, int64.
 
     ``ref_idx[m]`` and ``est_idx[m]`` are matched (``est_t + offset ~ ref_t`` within ``max_diff`` s),
     in the order of the driving (shorter) trajectory; see :func:`associate`.
 
+    Unless ``allow_ambiguous`` (evo's behaviour), an ambiguous association is refused: a stamp of
+    the driving trajectory with two stamps of the other within ``max_diff``, or a pose of the
+    longer trajectory matched more than once (two estimate poses on one frame).
+
     Raises:
-        AssociationError: a trajectory has no timestamps, is empty, or nothing matches.
+        AssociationError: a trajectory has no timestamps, is empty, nothing matches, or the
+            association is ambiguous (with the counts and the smallest frame spacing).
     """
     if ref.timestamps is None or est.timestamps is None:
         raise AssociationError("association by time needs timestamps on both trajectories")
@@ -220,18 +244,42 @@ def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, 
             f"reference spans [{ref.timestamps[0]:.6f}, {ref.timestamps[-1]:.6f}] s, estimate spans "
             f"[{est.timestamps[0]:.6f}, {est.timestamps[-1]:.6f}] s"
         )
+    if not allow_ambiguous:
+        _refuse_ambiguous(matched & (ub <= max_diff) & (lb <= max_diff), long_idx, short, long, max_diff,
+                          ("estimate", "reference") if est_is_short else ("reference", "estimate"))
     if est_is_short:
         return long_idx, short_idx
     return short_idx, long_idx
 
 
-def associate(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: float = 0.0):
+def _refuse_ambiguous(two_candidates, long_idx, short, long, max_diff: float, names) -> None:
+    """Raise AssociationError when a matched stamp had two candidates or a pose was matched twice."""
+    n_two = int(np.count_nonzero(two_candidates))
+    _, counts = np.unique(long_idx, return_counts=True)
+    n_reused = int(np.count_nonzero(counts > 1))
+    if n_two == 0 and n_reused == 0:
+        return
+    short_name, long_name = names
+    spacing = min((float(np.min(np.diff(t))) for t in (short, long) if len(t) > 1), default=float("nan"))
+    raise AssociationError(
+        f"ambiguous association within max_diff={max_diff:g} s: {n_two} of {len(long_idx)} matched "
+        f"{short_name} poses lie within it of two {long_name} poses, {n_reused} {long_name} poses are matched "
+        f"by more than one {short_name} pose; the smallest frame spacing is {spacing:.6g} s, so frames closer "
+        f"than 2 x max_diff cannot be told apart: use a max_diff below half the frame spacing "
+        f"(vobench eval: --t-max-diff; --allow-ambiguous takes evo's nearest-stamp choice)"
+    )
+
+
+def associate(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TOLERANCE_S, offset: float = 0.0,
+              *, allow_ambiguous: bool = False):
     """Match poses by nearest timestamp, exactly as evo's ``sync.associate_trajectories`` (nearest_time).
 
     The trajectory with fewer poses drives (the estimate when counts are equal). For each of its
     stamps ``s`` the nearest stamp of the other one is searched in ``est + offset`` time (i.e.
     ``est_t + offset ~ ref_t``); a match needs ``|diff| <= max_diff``; on a tie the earlier stamp
     wins; a pose of the longer trajectory may be matched more than once; unmatched poses are dropped.
+    Those ties and repeats are refused as ambiguous unless ``allow_ambiguous`` (see
+    :func:`associate_indices`; ``max_diff`` defaults to :data:`ASSOCIATION_TOLERANCE_S`).
 
     Returns:
         ``(ref_matched, est_matched)``: new trajectories of equal length. Their timestamps are the
@@ -240,9 +288,9 @@ def associate(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: 
         :func:`associate_indices` gives the kept indices.
 
     Raises:
-        AssociationError: a trajectory has no timestamps, or nothing matches.
+        AssociationError: a trajectory has no timestamps, nothing matches, or it is ambiguous.
     """
-    ref_idx, est_idx = associate_indices(ref, est, max_diff, offset)
+    ref_idx, est_idx = associate_indices(ref, est, max_diff, offset, allow_ambiguous=allow_ambiguous)
     return _take(ref, ref_idx), _take(est, est_idx)
 
 

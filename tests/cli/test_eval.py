@@ -142,3 +142,42 @@ def test_subprocess_error_exit_code(tmp_path):
     assert proc.stderr.strip().splitlines() == [f"vobench eval: error: {est}:2: field 8 is not a number ('x'); "
                                                 "expected timestamp tx ty tz qx qy qz qw"]
     assert proc.stdout == ""
+
+
+def _write_tum_decimals(path, traj, decimals: int):
+    q = traj.quat_wxyz
+    np.savetxt(path, np.column_stack([np.round(traj.timestamps, decimals), traj.positions, q[:, 1:], q[:, :1]]),
+               fmt=[f"%.{decimals}f"] + ["%.9f"] * 7)
+    return path
+
+
+@pytest.mark.parametrize("metric", ["rpe", "ape"])
+def test_millisecond_timestamps_score_as_full_precision(trajgen, capsys, tmp_path, metric):
+    """An estimate written with 3-decimal stamps at nuScenes times (12 Hz, ~1.5e9 s) scores exactly
+    as the full-precision one, on every frame (the issue: 8 of 29 frames matched, RPE 0.130 vs 0.077)."""
+    ref = trajgen.random_walk(29, seed=3, dt=1 / 12, t0=1_532_402_927.647951)
+    est = trajgen.perturbed(ref, seed=6, drift=0.002)
+    ref_path = write_tum(tmp_path / "ref.txt", ref)
+    full = _json(capsys, [str(ref_path), str(write_tum(tmp_path / "full.txt", est)), "--metric", metric])
+    ms = _json(capsys, [str(ref_path), str(_write_tum_decimals(tmp_path / "ms.txt", est, 3)), "--metric", metric])
+    assert full["n_matched"] == ms["n_matched"] == 29 and ms["coverage"] == 1.0
+    for name in ev.STATISTICS:
+        assert ms[name] == pytest.approx(full[name], rel=1e-6, abs=1e-9)
+
+
+def test_low_coverage_refused_with_counts(trajgen, capsys, tmp_path):
+    ref = trajgen.random_walk(30, seed=3)
+    est = trajgen.perturbed(ref, seed=6)
+    half = est.replace(timestamps=est.timestamps + np.where(np.arange(30) % 2, 0.03, 0.0))  # every other pose off
+    ref_path, est_path = write_tum(tmp_path / "ref.txt", ref), write_tum(tmp_path / "est.txt", half)
+    assert main(["eval", str(ref_path), str(est_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "matched 15 of 30 reference poses (50.0%" in err and "--min-coverage" in err and len(err.splitlines()) == 1
+    out = _json(capsys, [str(ref_path), str(est_path), "--min-coverage", "0"])
+    assert out["n_matched"] == 15 and out["coverage"] == 0.5
+
+
+def test_table_states_matched_counts(capsys, files):
+    ref_path, est_path = files
+    assert main(["eval", str(ref_path), str(est_path)]) == 0
+    assert "120 matched poses of 120 reference / 120 estimate poses (100.0% of the reference)" in capsys.readouterr().out

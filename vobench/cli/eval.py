@@ -1,13 +1,22 @@
 """``vobench eval REF EST``: score an estimated trajectory against a reference, as evo_rpe / evo_ape do.
 
-Defaults equal evo's (relation trans_part, delta 1 frame, no alignment, t_max_diff 0.01 s).
+Defaults equal evo's (relation trans_part, delta 1 frame, no alignment, t_max_diff 0.01 s =
+:data:`vobench.trajectory.ASSOCIATION_TOLERANCE_S`, the tolerance every vobench scoring uses).
 ``--json`` prints one JSON object on stdout with evo's statistic names.
+
+Matching is never silent: the output states how many reference poses were matched; an
+estimate matching fewer than ``--min-coverage`` of them (default
+:data:`vobench.trajectory.MIN_COVERAGE`) is refused, because its score would describe a subset
+(e.g. stamps written with too few decimals, or a wrong clock offset); an ambiguous match (frames
+closer than twice the tolerance) is refused unless ``--allow-ambiguous``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+
+from vobench.trajectory import ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
 
 __all__ = ["add_parser", "run"]
 
@@ -48,15 +57,22 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                              "positions times the Sim(3) scale), origin (evo --align_origin)")
     parser.add_argument("--n-to-align", type=int, default=-1,
                         help="fit the alignment on the first N matched poses only (-1: all; evo's --n_to_align)")
-    parser.add_argument("--t-max-diff", type=float, default=0.01,
-                        help="maximum timestamp difference in s for associating poses (evo's --t_max_diff)")
+    parser.add_argument("--t-max-diff", type=float, default=ASSOCIATION_TOLERANCE_S,
+                        help="maximum timestamp difference in s for associating poses (evo's --t_max_diff; "
+                             "vobench's one association tolerance)")
     parser.add_argument("--t-offset", type=float, default=0.0,
                         help="time offset in s added to the estimate's stamps for association (evo's --t_offset)")
+    parser.add_argument("--allow-ambiguous", action="store_true",
+                        help="match a stamp with two frames within --t-max-diff to the nearer one, and one frame "
+                             "with several poses, as evo does (refused by default)")
+    parser.add_argument("--min-coverage", type=float, default=MIN_COVERAGE, metavar="FRACTION",
+                        help="refuse to score when fewer than this fraction of the reference poses are matched "
+                             "(0: score whatever matches, as evo)")
     parser.add_argument("--json", action="store_true",
                         help="print one JSON object (rmse, mean, median, std, min, max, sse, counts, scale)")
 
 
-def _format_table(res, ref_name: str, est_name: str) -> str:
+def _format_table(res, ref_name: str, est_name: str, n_ref: int, n_est: int) -> str:
     from vobench.evaluate import STATISTICS
 
     head = res.metric.upper()
@@ -67,7 +83,8 @@ def _format_table(res, ref_name: str, est_name: str) -> str:
         head += f", delta {s['delta']:g} {s['delta_unit']}, {'all' if s['all_pairs'] else 'consecutive'} pairs"
     lines = [head, f"  reference {ref_name}", f"  estimate  {est_name}"]
     count = {"rpe": "pairs", "ape": "values", "kitti": "segments"}[res.metric]
-    lines.append(f"  {res.n_matched} matched poses, {res.n_pairs} {count}")
+    lines.append(f"  {res.n_matched} matched poses of {n_ref} reference / {n_est} estimate poses "
+                 f"({res.n_matched / max(n_ref, 1):.1%} of the reference), {res.n_pairs} {count}")
     if res.alignment is not None:
         al = res.alignment
         lines.append(f"  alignment {al.mode}" + (f", scale {al.scale:.6f}" if al.mode in ("sim3", "scale") else ""))
@@ -83,18 +100,27 @@ def run(args: argparse.Namespace) -> int:
     from vobench.evaluate import evaluate
     from vobench.formats import read_trajectory
 
-    if args.n_to_align != -1 and args.n_to_align < 1:
-        from vobench.errors import ConfigError
+    from vobench.errors import AssociationError, ConfigError
 
+    if args.n_to_align != -1 and args.n_to_align < 1:
         raise ConfigError(f"--n-to-align must be -1 (all poses) or a number of poses >= 1, got {args.n_to_align}")
+    if not 0.0 <= args.min_coverage <= 1.0:
+        raise ConfigError(f"--min-coverage must be a fraction in [0, 1], got {args.min_coverage}")
     ref = read_trajectory(args.ref, args.ref_format)
     est = read_trajectory(args.est, args.est_format)
     res = evaluate(ref, est, metric=args.metric, relation=args.relation, delta=args.delta, unit=args.unit,
                    all_pairs=args.all_pairs, pairs_from_reference=args.pairs_from_reference, align=args.align,
                    n_to_align=args.n_to_align, t_max_diff=args.t_max_diff, t_offset=args.t_offset,
-                   rel_delta_tol=args.delta_tol)
+                   rel_delta_tol=args.delta_tol, allow_ambiguous=args.allow_ambiguous)
+    coverage = res.n_matched / max(len(ref), 1)
+    if coverage < args.min_coverage:
+        raise AssociationError(
+            f"{args.est}: matched {res.n_matched} of {len(ref)} reference poses ({coverage:.1%}; the estimate has "
+            f"{len(est)}) within --t-max-diff {args.t_max_diff:g} s, below --min-coverage {args.min_coverage:g}: the "
+            f"score would describe a subset. Check the stamps (decimals written, clock offset: --t-offset) or pass "
+            f"--min-coverage 0 to score the matched poses only")
     if args.json:
-        print(json.dumps(res.to_dict()))
+        print(json.dumps({**res.to_dict(), "n_reference": len(ref), "n_estimate": len(est), "coverage": coverage}))
     else:
-        print(_format_table(res, args.ref, args.est))
+        print(_format_table(res, args.ref, args.est, len(ref), len(est)))
     return 0
