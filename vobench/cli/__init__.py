@@ -10,9 +10,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 
-__all__ = ["main", "build_parser", "SUBCOMMANDS"]
+__all__ = ["main", "build_parser", "SUBCOMMANDS", "EXAMPLES", "HelpFormatter", "states_default"]
 
 #: subcommand name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -22,18 +23,62 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("vobench.cli.run", "run a method over every sequence of a split and store trajectories + metrics"),
     "table": ("vobench.cli.table", "print the per-condition / per-camera tables from stored results"),
     "compare": ("vobench.cli.compare", "paired comparison of methods over the same sequences (bootstrap CI, Wilcoxon)"),
-    "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion)"),
+    "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion) or tune the EKF (ekf)"),
     "pretrain": ("vobench.cli.pretrain", "pretrain the learned methods' encoder on OpenCV DIS optical flow"),
     "plot": ("vobench.cli.plot", "draw trajectories, error over time and per-condition box plots"),
     "benchmark": ("vobench.cli.benchmark", "the whole study on the embedded default data: render, train, run, tables, plots"),
 }
 
 
+#: subcommand -> one example command line, shown as the subcommand's help epilog
+EXAMPLES: dict[str, str] = {
+    "eval": "vobench eval results/orb/scene-0055/groundtruth.tum results/orb/scene-0055/estimate.tum --align sim3",
+    "synth": "vobench synth --out data/small --scenes 12 --frames 40",
+    "data": "vobench data list data/default",
+    "run": "vobench run --method ekf",
+    "table": "vobench table --split night",
+    "compare": "vobench compare mcfusion ekf --conditions",
+    "train": "vobench train --method mcfusion --data data/default",
+    "pretrain": "vobench pretrain --data data/default",
+    "plot": "vobench plot --out /tmp/vobench-figures",
+    "benchmark": "vobench benchmark --quick",
+}
+
+# A hand-written statement of an option's default ("default: ...", "defaults to ...").
+_STATES_DEFAULT = re.compile(r"\bdefaults?\b\s*(?::|is\b|to\b)", re.IGNORECASE)
+
+
+def states_default(help_text: str) -> int:
+    """How many times ``help_text`` states a default (the check that each is stated once)."""
+    return len(_STATES_DEFAULT.findall(help_text or ""))
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Each option's default stated once: ``(default: X)`` is appended unless the help text
+    already states it by hand, and never for an unset default (None, False, an empty list),
+    which says nothing. Description and epilog keep their line breaks (the example line)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "%(default)" in text or states_default(text) or action.default is argparse.SUPPRESS:
+            return text
+        if action.default is None or action.default is False or action.default == []:
+            return text
+        if action.option_strings or action.nargs in (argparse.OPTIONAL, argparse.ZERO_OR_MORE):
+            return text + " (default: %(default)s)"
+        return text
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    from vobench import __version__
+
     parser = argparse.ArgumentParser(
         prog="vobench",
         description="Benchmark classical against learned visual odometry on multi-camera driving data.",
+        epilog="examples:\n" + "\n".join(f"  {line}" for line in EXAMPLES.values()),
+        formatter_class=HelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"vobench {__version__}")
     parser.add_argument("--debug", action="store_true", help="show full tracebacks on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in SUBCOMMANDS.items():
@@ -46,8 +91,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             if exc.name != module:
                 raise
             continue  # subcommand not available in this build
-        mod.add_parser(sub.add_parser(name, help=help_text, description=help_text,
-                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter))
+        epilog = f"example:\n  {EXAMPLES[name]}" if name in EXAMPLES else None
+        mod.add_parser(sub.add_parser(name, help=help_text, description=help_text, epilog=epilog,
+                                      formatter_class=HelpFormatter))
     return parser
 
 

@@ -25,7 +25,7 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenes", type=int, default=DEFAULTS["scenes"], help="number of scenes")
     parser.add_argument("--frames", type=int, default=DEFAULTS["frames"],
                         help="camera frames per camera per scene (12 Hz; keyframe every 6th)")
-    parser.add_argument("--size", type=_size, default=DEFAULTS["size"], metavar="HxW", help="image size")
+    parser.add_argument("--size", type=_size, default=DEFAULTS["size"], metavar="HxW", help=f"image size (default: {DEFAULTS['size'][0]}x{DEFAULTS['size'][1]})")
     parser.add_argument("--conditions", default=",".join(DEFAULTS["conditions"]),
                         help="comma-separated conditions, cycled over scenes")
     parser.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="dataset seed")

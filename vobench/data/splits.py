@@ -30,6 +30,8 @@ __all__ = [
     "is_static",
     "drop_static",
     "DEFAULT_MIN_PATH_LENGTH",
+    "split_sizes",
+    "empty_split_message",
 ]
 
 #: Paper protocol: sequences whose ego path is shorter than this (m) are static and dropped.
@@ -132,3 +134,53 @@ def drop_static(dataset, names, min_path_length: float = DEFAULT_MIN_PATH_LENGTH
 
 #: Official nuScenes split name -> tuple of scene names.
 OFFICIAL_SPLITS = official_splits()
+
+
+def split_sizes(dataset) -> dict:
+    """``{split: number of sequences}`` for every split ``dataset`` knows, in its order, plus
+    ``"all"`` (every sequence of the folder) last."""
+    sizes = {split: len(dataset.sequence_names(split)) for split in dataset.split_names()}
+    sizes["all"] = len(dataset.sequence_names(None))
+    return sizes
+
+
+def _why_empty(dataset, split: str) -> str:
+    """Why ``split`` holds no sequence of ``dataset``, in words (one clause)."""
+    names = dataset.sequence_names(None)
+    custom = getattr(dataset, "custom_splits", None) or getattr(dataset, "_custom", None) or {}
+    if not names:
+        return "the folder holds no sequence at all"
+    if dataset.kind == "kitti" and split in ("train", "test") and split not in custom:
+        if split == "test":
+            return (f"in a KITTI folder the test split is the sequences without ground truth (officially 11-21), "
+                    f"and all {len(names)} here ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''}) have "
+                    f"a pose file")
+        return "in a KITTI folder the train split is the sequences with a pose file, and none here has one"
+    if "synth" in (dataset.version or ""):
+        by_condition: dict = {}
+        for name in names:
+            cond = dataset.condition_of(name)
+            by_condition[cond] = by_condition.get(cond, 0) + 1
+        per = ", ".join(f"{c} {n}" for c, n in sorted(by_condition.items()))
+        return (f"this synthetic set of {len(names)} scenes ({per}) is too small for it: `vobench synth` gives "
+                f"each condition's scenes to test from 2 scenes of that condition and to val from 3; render "
+                f"more scenes (e.g. `vobench synth --scenes 12`)")
+    if split in custom:
+        return f"its split file lists no scene of this folder under {split!r}"
+    return (f"none of the folder's {len(names)} scenes is in the official nuScenes {split!r} list "
+            f"(a split file, vobench_splits.json, can define the splits)")
+
+
+def empty_split_message(dataset, split: str, option: str = "--split") -> str:
+    """The error for an empty ``split``: why it is empty, the splits that exist with their
+    sizes, and the options that would work (``option``: the flag the user gave, e.g. ``--split``)."""
+    sizes = split_sizes(dataset)
+    present = {k: v for k, v in sizes.items() if v and k != split}
+    listing = ", ".join(f"{k} ({v})" for k, v in present.items()) or "none"
+    # suggest the splits a user means (val before train: a run on train scores seen data), then all
+    usual = [k for k in ("val", "test", "train", *sorted(getattr(dataset, "custom_splits", None) or {}))
+             if k in present]
+    picks = list(dict.fromkeys(usual))[:2] + (["all"] if "all" in present else [])
+    suggest = " or ".join(f"`{option} {k}`" for k in picks)
+    return (f"{dataset.root}: split {split!r} holds no sequence: {_why_empty(dataset, split)}. Splits here "
+            f"(sequences): {listing}" + (f"; try {suggest}" if suggest else ""))
