@@ -98,7 +98,7 @@ def test_csv_header_and_roundtrip(results, capsys):
     root, _ = results
     assert main(["table", "--results", str(root), "--format", "csv"]) == 0
     out = capsys.readouterr().out
-    assert out.splitlines()[0] == "method,condition,camera,n_sequences,n_nr,rmse,max,mean,std,ci_low,ci_high"
+    assert out.splitlines()[0] == "method,condition,camera,n_sequences,n_nr,n_failed,rmse,max,mean,std,ci_low,ci_high"
     back = pd.read_csv(io.StringIO(out))
     ref = tables.summarise(root)
     assert np.allclose(back.rmse.to_numpy(), ref.rmse.to_numpy(), rtol=1e-5, equal_nan=True)
@@ -165,3 +165,42 @@ def test_rotation_part_and_its_refusals(results, capsys):
     assert capsys.readouterr().err.count("\n") == 1
     with pytest.raises(ConfigError, match="unknown part"):
         tables.summarise(root, part="yaw")
+
+
+# ---------------------------------------------------------------------- failed vs NR, digits, Max label
+def test_failed_counted_apart_from_nr(tmp_path):
+    rng = np.random.default_rng(0)
+    _write_seq(tmp_path, "orb", "scene-0000", "day", "complete", rng.uniform(0, 1, 10))
+    _write_seq(tmp_path, "orb", "scene-0001", "day", "NR")
+    _write_seq(tmp_path, "orb", "scene-0002", "day", "failed")
+    _write_seq(tmp_path, "orb", "scene-0003", "night", "failed")
+    s = tables.summarise(tmp_path)
+    day = s[s.condition == "day"].iloc[0]
+    night = s[s.condition == "night"].iloc[0]
+    assert (day.n_sequences, day.n_nr, day.n_failed) == (1, 1, 1)
+    assert (night.n_sequences, night.n_nr, night.n_failed) == (0, 0, 1)
+    md = tables.format_table(s)
+    assert "(n=1, 1 NR, 1 failed)" in md and "| failed (1) |" in md
+    assert "failed: the run crashed" in md
+
+
+@pytest.mark.parametrize("value,text", [(0.0084, "0.0084"), (0.077, "0.077"), (0.531, "0.531"),
+                                        (0.00061234, "0.00061"), (10.19, "10.190"), (0.0, "0.000"),
+                                        (0.0095, "0.0095"), (0.01, "0.010")])
+def test_digits_fit_the_magnitude(value, text):
+    assert tables.fmt_number(value) == text
+
+
+def test_kitti_scale_errors_keep_their_digits(tmp_path):
+    """Millimetre-per-frame errors (KITTI RPE ~0.0084 m) print with 2 significant digits, not 0.008."""
+    e = np.full(20, 0.0084)
+    _write_seq(tmp_path, "orb", "00", "day", "complete", e)
+    md = tables.format_table(tables.summarise(tmp_path, resamples=200))
+    assert "| 0.0084 [n/a] / 0.0084 / 0.0084±0.0000 (n=1) |" in md  # one sequence: no interval
+
+
+def test_max_aggregation_stated(results):
+    root, _ = results
+    seq = tables.format_table(tables.summarise(root, resamples=200), aggregate="sequence")
+    pooled = tables.format_table(tables.summarise(root, aggregate="pooled", resamples=200), aggregate="pooled")
+    assert "mean of per-sequence Max" in seq and "Max over all pairs" in pooled

@@ -12,7 +12,14 @@ Aggregation over sequences (``aggregate``):
 * ``pooled``: the per-pair errors of all sequences of the cell are concatenated and the
   statistics computed once over them (long sequences weigh more).
 
-Sequences with status ``NR`` or ``failed`` are excluded from the numbers and counted in ``n_nr``.
+Sequences without a result are excluded from the numbers and counted apart: ``n_nr`` (``NR``:
+the method's own rule said "no result", e.g. ORB lost tracking; also unfinished ones with
+``allow_incomplete``) and ``n_failed`` (``failed``: the run crashed or its output was refused;
+the reason is in its ``status.json``). A crash is never an NR.
+
+Each cell prints its numbers with the decimals its headline number (RMSE; KITTI: t_rel) needs
+for at least 2 significant digits, and at least 3 (KITTI: 2): 0.077 / 0.531, 0.0084 / 0.0213,
+so small errors (KITTI's millimetres per frame) keep their precision.
 
 Every cell carries the number of sequences it averages (``n_sequences``) and a 95 % confidence
 interval of its headline number (RMSE; KITTI: t_rel), ``ci_low`` / ``ci_high``, from
@@ -33,6 +40,7 @@ import pandas as pd
 from vobench import stats
 from vobench.data.base import CONDITIONS
 from vobench.errors import ConfigError, DataError
+from vobench.style import METHOD_ORDER, ordered
 
 __all__ = [
     "METRICS",
@@ -52,7 +60,7 @@ __all__ = [
 METRICS = ("rpe", "ape", "kitti")
 AGGREGATES = ("sequence", "pooled")
 PARTS = ("trans", "rot")
-CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "rmse", "max", "mean", "std",
+CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "n_failed", "rmse", "max", "mean", "std",
                "ci_low", "ci_high"]
 _STAT_KEYS = ("rmse", "max", "mean", "std")
 
@@ -62,7 +70,7 @@ SCALE_NOTES = {
     "se3": "SE(3) alignment before scoring",
     "none": "metric scale predicted by the method, no alignment",
 }
-_METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion", "zero-motion", "constant-velocity")
+_METHOD_ORDER = METHOD_ORDER  # the one order of every table and figure (vobench.style)
 
 
 def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
@@ -204,7 +212,9 @@ def _cell(group: pd.DataFrame, metric: str, aggregate: str, prefix: str | None =
     done = group[group["status"] == "complete"]
     key = "kitti_t_rel" if metric == "kitti" else f"{prefix}_rmse"
     done = done.dropna(subset=[key]) if key in done.columns else done.iloc[0:0]
-    out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum())}
+    n_failed = int((group["status"] == "failed").sum())
+    out = {"n_sequences": int(len(done)), "n_nr": int((group["status"] != "complete").sum()) - n_failed,
+           "n_failed": n_failed}
     if len(done) == 0:
         # complete sequences without a value: the metric is undefined there (KITTI: path < 100 m)
         n_undefined = int((group["status"] == "complete").sum())
@@ -255,7 +265,7 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
         raise DataError("no results found")
     if split != "all":
         df = df[df["condition"] == split]
-    methods = sorted(df["method"].unique(), key=lambda m: (_METHOD_ORDER.index(m) if m in _METHOD_ORDER else 99, m))
+    methods = ordered(df["method"].unique())
     rows = []
     for method in methods:
         mdf = df[df["method"] == method]
@@ -276,29 +286,59 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
                 group = mdf[mdf["camera"] == cam]
                 rows.append({"method": method, "condition": split, "camera": cam,
                              **_cell(group, metric, aggregate, prefix, ci)})
-    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0})
+    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0, "n_failed": 0})
     frame.attrs["ci"] = {**ci, "over": "sequences", "aggregate": aggregate, "metric": metric, "part": part}
     return frame
 
 
-def _fmt_interval(low, high, digits: int) -> str:
+def decimals_for(value, min_decimals: int = 3) -> int:
+    """Decimals that print ``value`` with at least ``min_decimals`` decimals and at least 2
+    significant digits (0.531 -> 3, 0.077 -> 3, 0.0084 -> 4, 0.00061 -> 5); at most 9."""
+    if not np.isfinite(value) or value == 0:
+        return min_decimals
+    return min(9, max(min_decimals, 1 - int(np.floor(np.log10(abs(value))))))
+
+
+def fmt_number(value, min_decimals: int = 3, decimals: int | None = None) -> str:
+    """``value`` with ``decimals`` decimals, by default :func:`decimals_for` ``value`` (10.19 ->
+    '10.190', 0.0084 -> '0.0084'); 'nan' for a missing value."""
+    if not np.isfinite(value):
+        return "nan"
+    return f"{value:.{decimals_for(value, min_decimals) if decimals is None else decimals}f}"
+
+
+def _fmt_interval(low, high, decimals: int) -> str:
     if not (np.isfinite(low) and np.isfinite(high)):
         return "[n/a]"
-    return f"[{low:.{digits}f}, {high:.{digits}f}]"
+    return f"[{low:.{decimals}f}, {high:.{decimals}f}]"
+
+
+def _missing_counts(row) -> str:
+    """``1 NR, 2 failed`` (the parts that are not zero)."""
+    parts = [f"{int(row[k])} {label}" for k, label in (("n_nr", "NR"), ("n_failed", "failed")) if row.get(k, 0)]
+    return ", ".join(parts)
 
 
 def _fmt_cell(row, metric: str) -> str:
     if row["n_sequences"] == 0 and row.get("n_undefined", 0):
         return "n/a (path < 100 m)" if metric == "kitti" else "n/a"
     if row["n_sequences"] == 0:
-        return f"NR ({row['n_nr']})" if row["n_nr"] else "NR"
+        n_nr, n_failed = int(row["n_nr"]), int(row.get("n_failed", 0))
+        if n_failed and not n_nr:
+            return f"failed ({n_failed})"
+        return f"NR ({n_nr}" + (f"; {n_failed} failed)" if n_failed else ")") if n_nr else "NR"
+    # one number of decimals per cell, fitted to its headline number (RMSE; KITTI: t_rel), so the
+    # cell's numbers line up and float noise (a std of 1e-18) does not print 9 decimals
+    d = decimals_for(row["rmse"], 2 if metric == "kitti" else 3)
     if metric == "kitti":
-        text = (f"{row['rmse']:.2f} {_fmt_interval(row['ci_low'], row['ci_high'], 2)} % / "
-                f"{row['max']:.2f} deg/100m")
+        text = (f"{fmt_number(row['rmse'], decimals=d)} {_fmt_interval(row['ci_low'], row['ci_high'], d)} % / "
+                f"{fmt_number(row['max'], 2)} deg/100m")
     else:
-        text = (f"{row['rmse']:.3f} {_fmt_interval(row['ci_low'], row['ci_high'], 3)} / {row['max']:.3f} / "
-                f"{row['mean']:.3f}±{row['std']:.3f}")
-    text += f" (n={int(row['n_sequences'])}" + (f", {row['n_nr']} NR)" if row["n_nr"] else ")")
+        text = (f"{fmt_number(row['rmse'], decimals=d)} {_fmt_interval(row['ci_low'], row['ci_high'], d)} / "
+                + " / ".join([fmt_number(row["max"], decimals=d),
+                              f"{fmt_number(row['mean'], decimals=d)}±{fmt_number(row['std'], decimals=d)}"]))
+    missing = _missing_counts(row)
+    text += f" (n={int(row['n_sequences'])}" + (f", {missing})" if missing else ")")
     return text
 
 
@@ -330,7 +370,9 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
             "kitti": "KITTI t_rel (%) / r_rel (deg/100 m)"}[metric]
     if part == "rot":
         unit = "RPE rotation (deg per frame, delta 1 frame; evo's angle_deg relation)"
-    head = "RMSE [95 % CI] / Max / Mean±std (n = sequences)" if metric != "kitti" else "t_rel [95 % CI] / r_rel (n)"
+    max_name = "mean of per-sequence Max" if aggregate == "sequence" else "Max over all pairs"
+    head = (f"RMSE [95 % CI] / {max_name} / Mean±std (n = sequences)" if metric != "kitti"
+            else "t_rel [95 % CI] / r_rel (n)")
     notes = [f"{unit}; cells: {head}."]
     ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
                                      "seed": stats.DEFAULT_SEED}
@@ -347,7 +389,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
                      "largest error of any pair.")
         notes.append(f"CI: {ci['level']:.0%} block bootstrap interval of the pooled {what}, resampling whole sequences "
                      f"({ci['resamples']:,} resamples, seed {ci['seed']}; vobench.stats).")
-    notes.append("NR: no result (method's own rule, or failed); NR sequences are excluded and counted.")
+    notes.append("NR: no result by the method's own rule (e.g. ORB lost tracking); failed: the run crashed or its "
+                 "output was refused (reason in the sequence's status.json); both are excluded and counted apart.")
     notes.append(_static_note(static_dropped))
     for method, mode in (alignments or {}).items():
         notes.append(f"{method}: {SCALE_NOTES.get(mode, mode)}.")

@@ -135,6 +135,7 @@ def run(args) -> int:
 
     from vobench.data.splits import empty_split_message
 
+    overrides = _overrides(args)  # option errors before any data is read
     dataset = open_dataset(args.data)
     for option, split in (("--train-split", args.train_split), ("--val-split", args.val_split)):
         hint = "; or pass --val-split '' to train without validation" if option == "--val-split" else ""
@@ -164,7 +165,7 @@ def run(args) -> int:
     fit = spec.load_fit()
     if fit is None:
         raise ConfigError(f"method {args.method} has nothing to train or tune")
-    overrides, encoder = _encoder_override(args, spec, _overrides(args))
+    overrides, encoder = _encoder_override(args, spec, overrides)
     out_info = fit(train_seqs, val_seqs, out, config=args.config, overrides=overrides or None,
                    resume=args.resume, checkpoint=args.checkpoint, progress=not args.no_progress,
                    workers=args.workers, device=args.device, max_steps=args.max_steps, data_source=str(args.data))
