@@ -1,6 +1,13 @@
-"""Figures from stored results: trajectories (top view, like the paper's Fig. 3), error over time
-(translation and rotation panels), per-condition box plots (translation and rotation RPE). Reads
-the files :mod:`vobench.runner` writes; draws with matplotlib (Agg).
+"""Figures from stored results, ready for a paper: trajectories (top view, like the paper's Fig. 3),
+error over time (per sequence, and a summary per condition), per-condition box plots (translation
+and rotation RPE). Reads the files :mod:`vobench.runner` writes; draws with matplotlib (Agg).
+
+Every figure draws each method in the one order and colour of :mod:`vobench.style` (the same in
+every figure and every result set); the reference rows (zero-motion, the constant-velocity
+oracle) are drawn only with ``references=True``, since they set the axis range without being
+candidates. Axis labels carry units ("m per frame": RPE with delta 1 frame), box plots the number
+of sequences per box, ground truth is drawn dashed black above the estimates, and a sample frame
+is shown only with its label (camera, time).
 """
 
 from __future__ import annotations
@@ -13,9 +20,14 @@ import numpy as np
 from vobench import formats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
+from vobench.style import GROUNDTRUTH_STYLE, REFERENCE_METHODS, SHORT_LABELS, ordered, style_of
 
 __all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
-           "plot_calibration", "plot_all"]
+           "plot_error_over_time_by_condition", "error_over_time_frame", "plot_calibration", "plot_all",
+           "sample_frame", "UNITS"]
+
+#: axis labels of the stored errors (RPE: delta 1 frame, so "per frame")
+UNITS = {"rpe_errors": "RPE translation (m per frame)", "rpe_rot_errors": "RPE rotation (deg per frame)"}
 
 
 def _plt():
@@ -27,10 +39,14 @@ def _plt():
     return plt
 
 
+def _keep(method: str, references: bool) -> bool:
+    return references or method not in REFERENCE_METHODS
+
+
 def sequence_results(results_dir, sequence: str) -> dict:
     """method -> {"status", "estimate" (aligned, as scored), "groundtruth", "rpe_errors",
-    "rpe_rot_errors" (deg, when stored), "condition"} for one sequence; methods without a complete
-    result carry only their status."""
+    "rpe_rot_errors" (deg, when stored), "condition"} for one sequence, in the fixed method order
+    (:func:`vobench.style.ordered`); methods without a complete result carry only their status."""
     out = {}
     for seq_dir in sorted(Path(results_dir).glob(f"*/{sequence}")):
         status_path = seq_dir / "status.json"
@@ -46,32 +62,42 @@ def sequence_results(results_dir, sequence: str) -> dict:
             if "rpe_rot" in metrics:
                 entry["rpe_rot_errors"] = np.asarray(metrics["rpe_rot"]["errors"])
         out[seq_dir.parent.name] = entry
-    return out
+    return {m: out[m] for m in ordered(out)}
 
 
-def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None):
-    """Top view (x-y of the world frame) of every method's aligned estimate against ground truth.
+def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None, sample_label: str | None = None,
+                      references: bool = False):
+    """Top view (x-y of the world frame, m) of every method's aligned estimate against ground truth
+    (dashed black, drawn on top).
 
-    ``sample_image``: an optional (H, W[, 3]) frame shown beside the plot.
+    ``sample_image``: an optional (H, W[, 3]) frame shown beside the plot, only together with
+    ``sample_label`` (e.g. ``"CAM_FRONT, t = 5.0 s"``): an unlabelled frame is not drawn.
+    ``references``: also draw zero-motion and constant-velocity.
     """
     plt = _plt()
     res = sequence_results(results_dir, sequence)
     if not res:
         raise DataError(f"{results_dir}: no results for sequence {sequence}")
-    ncols = 2 if sample_image is not None else 1
-    fig, axes = plt.subplots(1, ncols, figsize=(6 * ncols, 5), squeeze=False)
+    show_image = sample_image is not None and bool(sample_label)
+    if show_image:
+        fig, axes = plt.subplots(1, 2, figsize=(9, 4.5), squeeze=False, gridspec_kw={"width_ratios": [2, 1]})
+    else:
+        fig, axes = plt.subplots(1, 1, figsize=(6, 5), squeeze=False)
     ax = axes[0, 0]
-    gt_drawn = False
+    gt = None
     for method, entry in res.items():
-        if "estimate" not in entry:
-            ax.plot([], [], " ", label=f"{method}: {entry['status']}")
+        if not _keep(method, references):
             continue
-        if not gt_drawn:
-            gt = entry["groundtruth"].positions
-            ax.plot(gt[:, 0], gt[:, 1], "k-", lw=2.5, label="ground truth")
-            gt_drawn = True
+        style = style_of(method)
+        if "estimate" not in entry:
+            ax.plot([], [], " ", label=f"{style['label']}: {entry['status']}")
+            continue
+        gt = entry["groundtruth"].positions if gt is None else gt
         p = entry["estimate"].positions
-        ax.plot(p[:, 0], p[:, 1], "-", lw=1.3, label=method)
+        ax.plot(p[:, 0], p[:, 1], lw=1.4, **style)
+    if gt is not None:
+        ax.plot(gt[:, 0], gt[:, 1], **GROUNDTRUTH_STYLE)
+        ax.plot(gt[:1, 0], gt[:1, 1], "ko", ms=4, zorder=11)  # the start
     condition = next(iter(res.values())).get("condition")
     ax.set_title(f"{sequence} ({condition})")
     ax.set_xlabel("x (m)")
@@ -79,38 +105,90 @@ def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None):
     ax.set_aspect("equal", adjustable="datalim")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    if sample_image is not None:
+    if show_image:
         axes[0, 1].imshow(sample_image, cmap="gray" if np.ndim(sample_image) == 2 else None)
         axes[0, 1].set_axis_off()
-        axes[0, 1].set_title("sample frame")
+        axes[0, 1].set_title(sample_label, fontsize=9)
     return _save(fig, out_path)
 
 
-def plot_error_over_time(results_dir, sequence: str, out_path):
-    """Per-frame RPE (delta 1 frame) of every method along the sequence: translation (m) above,
-    rotation (deg, evo's angle_deg) below when the results store it."""
+def plot_error_over_time(results_dir, sequence: str, out_path, references: bool = False):
+    """Per-frame RPE (delta 1 frame) of every method along the sequence: translation (m per
+    frame) above, rotation (deg per frame, evo's angle_deg) below when the results store it."""
     plt = _plt()
-    res = sequence_results(results_dir, sequence)
-    panels = [("rpe_errors", "RPE translation (m)")]
-    if any("rpe_rot_errors" in e for e in res.values()):
-        panels.append(("rpe_rot_errors", "RPE rotation (deg)"))
-    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 3.5 * len(panels)), sharex=True, squeeze=False)
-    for ax, (key, label) in zip(axes[:, 0], panels):
+    res = {m: e for m, e in sequence_results(results_dir, sequence).items() if _keep(m, references)}
+    panels = [key for key in UNITS if key == "rpe_errors" or any(key in e for e in res.values())]
+    fig, axes = plt.subplots(len(panels), 1, figsize=(8, 3.2 * len(panels)), sharex=True, squeeze=False)
+    for ax, key in zip(axes[:, 0], panels):
         for method, entry in res.items():
             if key in entry:
                 t = entry["groundtruth"].timestamps
-                ax.plot(t[1:1 + len(entry[key])] - t[0], entry[key], lw=1, label=method)
-        ax.set_ylabel(label)
+                ax.plot(t[1:1 + len(entry[key])] - t[0], entry[key], lw=1, **style_of(method))
+        ax.set_ylabel(UNITS[key])
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     axes[0, 0].set_title(f"{sequence}: error over time")
-    axes[-1, 0].set_xlabel("time (s)")
+    axes[-1, 0].set_xlabel("time since the first frame (s)")
     return _save(fig, out_path)
 
 
-def plot_condition_boxes(results_dir, out_path, part: str = "trans"):
-    """Box plots of per-sequence RPE RMSE per method and condition (``part``: ``trans`` in m,
-    ``rot`` in deg)."""
+def error_over_time_frame(results_dir, key: str = "rpe_errors", references: bool = False):
+    """Long-form rows ``(method, condition, sequence, time (s since the sequence's first frame), error)``
+    of every complete sequence's per-frame errors ``key``; the data of
+    :func:`plot_error_over_time_by_condition`."""
+    import pandas as pd
+
+    rows = []
+    names = sorted({p.parent.name for p in Path(results_dir).glob("*/*/status.json")})
+    for name in names:
+        for method, entry in sequence_results(results_dir, name).items():
+            if key not in entry or not _keep(method, references):
+                continue
+            t = entry["groundtruth"].timestamps
+            e = entry[key]
+            rows.append(pd.DataFrame({"method": method, "condition": entry.get("condition") or "unknown",
+                                      "sequence": name, "time": t[1:1 + len(e)] - t[0], "error": e}))
+    cols = ["method", "condition", "sequence", "time", "error"]
+    return pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(columns=cols)
+
+
+def plot_error_over_time_by_condition(results_dir, out_path, part: str = "trans", bin_s: float = 1.0,
+                                      references: bool = False):
+    """The summary of every sequence's error over time: one panel per condition, per method the
+    mean per-frame RPE in ``bin_s``-second bins of time since the sequence's first frame (line)
+    and the 25-75 % band over the frame pairs of the bin; n = sequences of the method there."""
+    plt = _plt()
+    key = "rpe_rot_errors" if part == "rot" else "rpe_errors"
+    frame = error_over_time_frame(results_dir, key, references)
+    if frame.empty:
+        raise DataError(f"{results_dir}: no complete results to plot")
+    conditions = [c for c in (*CONDITIONS, "unknown") if (frame["condition"] == c).any()]
+    fig, axes = plt.subplots(1, len(conditions), figsize=(4.2 * len(conditions), 3.6), sharey=True, squeeze=False)
+    for ax, cond in zip(axes[0], conditions):
+        sub = frame[frame["condition"] == cond]
+        for method in ordered(sub["method"].unique()):
+            m = sub[sub["method"] == method]
+            bins = np.floor(m["time"].to_numpy() / bin_s).astype(int)
+            g = m.assign(bin=bins).groupby("bin")["error"]
+            centre = (g.mean().index.to_numpy() + 0.5) * bin_s
+            style = style_of(method)
+            ax.plot(centre, g.mean().to_numpy(), lw=1.4, **{**style, "label": f"{style['label']} "
+                                                                          f"(n={m['sequence'].nunique()})"})
+            ax.fill_between(centre, g.quantile(0.25).to_numpy(), g.quantile(0.75).to_numpy(),
+                            color=style["color"], alpha=0.15, lw=0)
+        ax.set_title(cond)
+        ax.set_xlabel("time since the first frame (s)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel(f"mean {UNITS[key]}")
+    fig.suptitle(f"{UNITS[key].split(' (')[0]} over time per condition: mean in {bin_s:g} s bins, band 25-75 %",
+                 fontsize=10)
+    return _save(fig, out_path)
+
+
+def plot_condition_boxes(results_dir, out_path, part: str = "trans", references: bool = False):
+    """Box plots of per-sequence RPE RMSE per method and condition (``part``: ``trans`` in m per
+    frame, ``rot`` in deg per frame), each box in its method's colour and labelled with its n."""
     from vobench.tables import load_results
 
     plt = _plt()
@@ -119,15 +197,25 @@ def plot_condition_boxes(results_dir, out_path, part: str = "trans"):
     df = df[(df["camera"] == "") & (df["status"] == "complete")]
     if column not in df.columns or df.empty:
         raise DataError(f"{results_dir}: no complete results to plot")
-    methods = list(df["method"].unique())
-    fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(4 * len(CONDITIONS), 4), sharey=True)
-    for ax, cond in zip(axes, CONDITIONS):
+    methods = [m for m in ordered(df["method"].unique()) if _keep(m, references)]
+    if not methods:
+        raise DataError(f"{results_dir}: only reference rows to plot (pass references=True)")
+    fig, axes = plt.subplots(1, len(CONDITIONS), figsize=(1.15 * len(methods) * len(CONDITIONS) + 1.5, 4.2),
+                             sharey=True, squeeze=False)
+    for ax, cond in zip(axes[0], CONDITIONS):
         data = [df[(df["method"] == m) & (df["condition"] == cond)][column].dropna().to_numpy() for m in methods]
-        ax.boxplot([d if len(d) else [np.nan] for d in data], tick_labels=methods)
+        boxes = ax.boxplot([d if len(d) else [np.nan] for d in data], patch_artist=True, widths=0.6,
+                           medianprops={"color": "black"})
+        for patch, m in zip(boxes["boxes"], methods):
+            patch.set_facecolor(style_of(m)["color"])
+            patch.set_alpha(0.55)
+        ax.set_xticks(np.arange(1, len(methods) + 1),
+                      [f"{SHORT_LABELS.get(m, m)}\nn={len(d)}" for m, d in zip(methods, data)],
+                      fontsize=8)  # horizontal, two lines: no overlap at 1.1 in per box
         ax.set_title(cond)
-        ax.tick_params(axis="x", rotation=30)
         ax.grid(alpha=0.3, axis="y")
-    axes[0].set_ylabel("per-sequence RPE rotation RMSE (deg)" if part == "rot" else "per-sequence RPE RMSE (m)")
+    axes[0, 0].set_ylabel("per-sequence RPE rotation RMSE (deg per frame)" if part == "rot"
+                          else "per-sequence RPE RMSE (m per frame)")
     return _save(fig, out_path)
 
 
@@ -173,9 +261,21 @@ def _save(fig, out_path):
     return paths
 
 
-def plot_all(results_dir, out_dir, data=None, sequences=None) -> list:
-    """Every figure: per sequence trajectories (+ a sample frame when ``data`` is given) and error
-    over time, plus the per-condition box plots. Returns the written paths."""
+def sample_frame(dataset, name: str):
+    """The middle frame of sequence ``name``'s default camera and its label ``"CAM_FRONT, t = 5.0 s"``
+    (time since the stream's first frame); ``(None, None)`` when it cannot be read."""
+    try:
+        stream = dataset.sequence(name).camera()
+        k = len(stream) // 2
+        return stream.image(k), f"{stream.channel}, t = {stream.timestamps[k] - stream.timestamps[0]:.1f} s"
+    except Exception:  # noqa: BLE001 - a missing frame must not stop the plots
+        return None, None
+
+
+def plot_all(results_dir, out_dir, data=None, sequences=None, references: bool = False) -> list:
+    """Every figure: per sequence trajectories (+ a labelled sample frame when ``data`` is given)
+    and error over time, the error over time per condition (summary), the per-condition box plots.
+    ``references``: include zero-motion and constant-velocity. Returns the written paths."""
     results_dir, out_dir = Path(results_dir), Path(out_dir)
     names = sorted({p.parent.name for p in results_dir.glob("*/*/status.json")})
     if sequences:
@@ -187,18 +287,17 @@ def plot_all(results_dir, out_dir, data=None, sequences=None) -> list:
         dataset = open_dataset(data)
     written = []
     for name in names:
-        image = None
-        if dataset is not None:
-            try:
-                stream = dataset.sequence(name).camera()
-                image = stream.image(len(stream) // 2)
-            except Exception:  # noqa: BLE001 - a missing frame must not stop the plots
-                image = None
-        written += plot_trajectories(results_dir, name, out_dir / f"trajectory_{name}", image)
-        written += plot_error_over_time(results_dir, name, out_dir / f"error_{name}")
-    written += plot_condition_boxes(results_dir, out_dir / "rpe_by_condition")
+        image, label = sample_frame(dataset, name) if dataset is not None else (None, None)
+        written += plot_trajectories(results_dir, name, out_dir / f"trajectory_{name}", image, label, references)
+        written += plot_error_over_time(results_dir, name, out_dir / f"error_{name}", references)
+    written += plot_error_over_time_by_condition(results_dir, out_dir / "rpe_over_time_by_condition",
+                                                 references=references)
+    written += plot_condition_boxes(results_dir, out_dir / "rpe_by_condition", references=references)
     try:
-        written += plot_condition_boxes(results_dir, out_dir / "rpe_rot_by_condition", part="rot")
+        written += plot_condition_boxes(results_dir, out_dir / "rpe_rot_by_condition", part="rot",
+                                        references=references)
+        written += plot_error_over_time_by_condition(results_dir, out_dir / "rpe_rot_over_time_by_condition",
+                                                     part="rot", references=references)
     except DataError:
         pass  # results written before the rotation RPE was stored
     if list(results_dir.glob("mcfusion/*/status.json")):

@@ -10,7 +10,8 @@ No matplotlib import here: the tables use it too.
 
 from __future__ import annotations
 
-__all__ = ["METHOD_ORDER", "REFERENCE_METHODS", "METHOD_STYLE", "GROUNDTRUTH_STYLE", "ordered", "style_of"]
+__all__ = ["METHOD_ORDER", "REFERENCE_METHODS", "METHOD_STYLE", "SHORT_LABELS", "GROUNDTRUTH_STYLE", "ordered",
+           "style_of"]
 
 METHOD_ORDER = ("orb", "deepvo", "ekf", "mcfusion", "zero-motion", "constant-velocity")
 
@@ -26,6 +27,10 @@ METHOD_STYLE = {
     "zero-motion": {"color": "#7f7f7f", "label": "zero motion (ref.)", "linestyle": ":"},
     "constant-velocity": {"color": "#bcbd22", "label": "const. velocity (oracle ref.)", "linestyle": "--"},
 }
+
+#: method -> the short label of a box plot's tick (a few characters per line)
+SHORT_LABELS = {"orb": "ORB VO", "deepvo": "DeepVO", "ekf": "EKF", "mcfusion": "MC-Fusion",
+                "zero-motion": "zero motion\n(ref.)", "constant-velocity": "const. vel.\n(oracle)"}
 
 #: ground truth: black, drawn above every estimate
 GROUNDTRUTH_STYLE = {"color": "black", "label": "ground truth", "linestyle": "--", "linewidth": 1.6, "zorder": 10}

@@ -1,4 +1,5 @@
-"""``vobench plot``: trajectories, error over time and per-condition box plots (PNG and PDF)."""
+"""``vobench plot``: trajectories, error over time (per sequence and per condition) and
+per-condition box plots (PNG and PDF), in :mod:`vobench.style`'s method order and colours."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ def add_parser(p):
     p.add_argument("--out", default=None, help="figure folder (default: RESULTS/plots)")
     p.add_argument("--data", default=None, help="dataset folder, to show a sample frame beside each trajectory")
     p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="plot only these sequences")
+    p.add_argument("--references", action="store_true",
+                   help="also draw the reference rows (zero-motion, constant-velocity oracle)")
 
 
 def run(args) -> int:
@@ -18,6 +21,7 @@ def run(args) -> int:
     from vobench.plots import plot_all
 
     root = Path(args.results or default_results_dir())
-    written = plot_all(root, Path(args.out) if args.out else root / "plots", data=args.data, sequences=args.only)
+    written = plot_all(root, Path(args.out) if args.out else root / "plots", data=args.data, sequences=args.only,
+                       references=args.references)
     print(f"wrote {len(written)} figure files to {Path(args.out) if args.out else root / 'plots'}")
     return 0
