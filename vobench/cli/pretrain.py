@@ -34,10 +34,14 @@ def run(args) -> int:
     for option, split in (("--train-split", args.train_split), ("--val-split", args.val_split)):
         if split == "test":
             raise ConfigError(f"{option} test: the encoder is pretrained on train/val only (the test split is for the tables)")
+    from vobench.data.splits import empty_split_message
+
     dataset = open_dataset(args.data)
+    if not dataset.sequence_names(args.train_split):
+        raise DataError(empty_split_message(dataset, args.train_split, "--train-split", suggest=("train",)))
     train = list(dataset.sequences(args.train_split))
     if not train:
-        raise DataError(f"{args.data}: split {args.train_split!r} holds no sequence")
+        raise DataError(f"{args.data}: every sequence of split {args.train_split!r} is static (path < 10 m, dropped)")
     val = list(dataset.sequences(args.val_split)) if args.val_split else []
     from vobench.cli.train import _say_static
 

@@ -138,13 +138,13 @@ def run(args) -> int:
     overrides = _overrides(args)  # option errors before any data is read
     dataset = open_dataset(args.data)
     for option, split in (("--train-split", args.train_split), ("--val-split", args.val_split)):
-        hint = "; or pass --val-split '' to train without validation" if option == "--val-split" else ""
+        hint = "; pass --val-split '' to train without validation" if option == "--val-split" else ""
         try:
             names = dataset.sequence_names(split) if split else [None]
         except ConfigError as exc:  # a split this folder does not define (KITTI has no val)
             raise ConfigError(f"{option}: {exc}{hint}") from None
         if not names:
-            raise DataError(empty_split_message(dataset, split, option) + hint)
+            raise DataError(empty_split_message(dataset, split, option, suggest=() if hint else ("train",)) + hint)
     train_seqs = list(dataset.sequences(args.train_split))
     if args.max_sequences:
         train_seqs = train_seqs[: args.max_sequences]

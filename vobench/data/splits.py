@@ -171,16 +171,16 @@ def _why_empty(dataset, split: str) -> str:
             f"(a split file, vobench_splits.json, can define the splits)")
 
 
-def empty_split_message(dataset, split: str, option: str = "--split") -> str:
+def empty_split_message(dataset, split: str, option: str = "--split",
+                        suggest: tuple = ("val", "test", "train", "all")) -> str:
     """The error for an empty ``split``: why it is empty, the splits that exist with their
-    sizes, and the options that would work (``option``: the flag the user gave, e.g. ``--split``)."""
+    sizes, and up to three of the ``suggest`` splits that hold sequences, as ``option S`` (the
+    flag the user gave; ``suggest``: the splits that option accepts and a user would mean, in
+    order of preference: val before train, since a run on train scores data the methods saw)."""
     sizes = split_sizes(dataset)
     present = {k: v for k, v in sizes.items() if v and k != split}
     listing = ", ".join(f"{k} ({v})" for k, v in present.items()) or "none"
-    # suggest the splits a user means (val before train: a run on train scores seen data), then all
-    usual = [k for k in ("val", "test", "train", *sorted(getattr(dataset, "custom_splits", None) or {}))
-             if k in present]
-    picks = list(dict.fromkeys(usual))[:2] + (["all"] if "all" in present else [])
-    suggest = " or ".join(f"`{option} {k}`" for k in picks)
+    picks = [k for k in suggest if k in present][:3]
+    tried = " or ".join(f"`{option} {k}`" for k in picks)
     return (f"{dataset.root}: split {split!r} holds no sequence: {_why_empty(dataset, split)}. Splits here "
-            f"(sequences): {listing}" + (f"; try {suggest}" if suggest else ""))
+            f"(sequences): {listing}" + (f"; try {tried}" if tried else ""))
