@@ -513,11 +513,12 @@ def test_failed_redo_of_another_keys_result_moves_it_aside(ds, tmp_path, flaky, 
                       "--out", str(out), "--no-progress", "--rerun", "--config", str(config)], capsys)
     assert rc == 1 and "deliberate failure" in err and "moved to" in err
     # never deleted: the earlier result of the other config is kept aside, and the folder holds
-    # exactly what run.json describes (a failure of this config), so the table counts it as NR
+    # exactly what run.json describes (a failure of this config), so the table counts it as failed
+    # (a crash is never an NR)
     assert snapshot(method_dir / ".superseded" / "scene-0061") == before
     assert read_status(method_dir / "scene-0061")["status"] == "failed"
     rc, text, _ = cli(["table", "--results", str(out)], capsys)
-    assert rc == 0 and "1 NR" in text
+    assert rc == 0 and "failed (1)" in text and "NR" not in text.split("\n\n")[0]
 
 
 def test_training_refuses_corrupt_frames_before_computing(ds, tmp_path, capsys):
