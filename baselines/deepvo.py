@@ -294,7 +294,7 @@ def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, chec
 
 def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
         progress=True, **train_kwargs) -> dict:
-    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): train DeepVO into ``out_dir``.
+    """What the built-in method's :meth:`vobench.method_api.Method.fit` calls: train DeepVO into ``out_dir``.
 
     ``resume=True`` continues a killed run and returns at once when all epochs are done.
     Returns ``{"checkpoint": out_dir/best.pt, ...}``.

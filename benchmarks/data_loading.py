@@ -14,10 +14,10 @@ nothing. Parts:
 from __future__ import annotations
 
 import argparse
-import tracemalloc
 import sys
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent

@@ -50,7 +50,6 @@ def main(argv=None):
     if "test" in args.split:
         parser.error(f"--split {args.split}: ORB settings are chosen on train/val only; the test split is for the tables")
     from vobench.data import open_dataset
-
     from vobench.data.splits import drop_static
 
     dataset = open_dataset(args.data)

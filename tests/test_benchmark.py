@@ -13,7 +13,6 @@ from vobench import tables
 from vobench.data import open_dataset
 
 
-
 def _evo_rpe(seq_dir, alignment: str, relation: str):
     """evo's delta-1 RPE of a result folder's estimate.tum against its groundtruth.tum (Sim(3)-aligned first
     for ``alignment == "sim3"``)."""
@@ -150,8 +149,7 @@ def test_pretrain_and_fit_stages_never_open_a_test_sequence(tiny_benchmark):
 
 
 def test_rotation_table_equals_evo_angle_deg_rpe_on_the_saved_files(tiny_benchmark):
-    from evo.core import metrics, sync
-    from evo.tools import file_interface
+    from evo.core import metrics
 
     config, _ = tiny_benchmark
     summary = tables.summarise(config.results, part="rot")

@@ -6,8 +6,16 @@ import numpy as np
 import pytest
 
 from vobench.errors import FileFormatError
-from vobench.formats import (atomic_write_text, read_euroc, read_kitti, read_trajectory, read_tum, write_kitti,
-                             write_trajectory, write_tum)
+from vobench.formats import (
+    atomic_write_text,
+    read_euroc,
+    read_kitti,
+    read_trajectory,
+    read_tum,
+    write_kitti,
+    write_trajectory,
+    write_tum,
+)
 from vobench.trajectory import Trajectory
 
 fi = pytest.importorskip("evo.tools.file_interface")

@@ -113,7 +113,8 @@ def test_millisecond_stamps_score_the_same_or_are_refused_with_the_count(trajgen
             assert f"matches {matched} of 120 ground-truth frames" in str(exc) and matched < MIN_COVERAGE * 120
             continue
         assert record.match.matched == 120 and record.rpe.rmse == full.rpe.rmse
-    # at 0.1 ms every stamp is within the tolerance; at 10 ms most are not
-    assert score_estimate(Trajectory(est.poses, np.round(est.timestamps, 4)), gt, "none")[0].match.matched == 120
-    with pytest.raises(CoverageError):
-        score_estimate(Trajectory(est.poses, np.round(est.timestamps, 2)), gt, "none")
+    # millisecond rounding stays within the tolerance; stamps off by more than it are not matched
+    assert score_estimate(Trajectory(est.poses, np.round(est.timestamps, 3)), gt, "none")[0].match.matched == 120
+    off = est.timestamps + np.where(np.arange(120) % 3, 3 * ASSOCIATION_TOLERANCE_S, 0.0)
+    with pytest.raises(CoverageError, match="matches 40 of 120 ground-truth frames"):
+        score_estimate(Trajectory(est.poses, off), gt, "none")

@@ -20,8 +20,8 @@ from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench import tables  # noqa: E402
 from vobench.cli import main  # noqa: E402
-from vobench.methods import REGISTRY  # noqa: E402
 from vobench.errors import ConfigError  # noqa: E402
+from vobench.methods import REGISTRY  # noqa: E402
 from vobench.runner import read_status, run_method  # noqa: E402
 
 # A throw-away method module used by these tests: noisy ground truth, NR for the static scene,
@@ -204,8 +204,8 @@ def test_results_of_another_config_are_redone(dataset, noisy_method, tmp_path):
 
 
 def test_reference_methods(dataset, tmp_path):
-    from vobench.data import open_dataset
     from baselines.reference import ConstantVelocityConfig, run_constant_velocity
+    from vobench.data import open_dataset
 
     seq = open_dataset(dataset).sequence("scene-0061")  # constant speed and yaw rate in the fixture
     res = run_constant_velocity(seq, ConstantVelocityConfig())

@@ -170,6 +170,7 @@ def test_millisecond_rounded_stamps_score_the_same_or_fail_with_the_count(datase
             else:  # refused with the count, never complete on the frames that happened to match
                 assert rc == 1 and status["status"] == "failed" and "of 13 ground-truth frames" in status["reason"]
                 assert not (out / "external" / name / "metrics.json").exists()
-    # on this fixture the stamps are within 0.05 ms of the ms grid, 1 ms off the 10 ms one
-    assert json.loads((tmp_path / "r3" / "external" / "scene-0061" / "status.json").read_text())["status"] == "complete"
-    assert json.loads((tmp_path / "r2" / "external" / "scene-0061" / "status.json").read_text())["status"] == "failed"
+    # rounding to 1 ms or 10 ms moves a stamp by at most 5 ms, inside the 10 ms association tolerance
+    for decimals in (3, 2):
+        status = json.loads((tmp_path / f"r{decimals}" / "external" / "scene-0061" / "status.json").read_text())
+        assert status["status"] == "complete"

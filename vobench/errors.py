@@ -46,6 +46,10 @@ class AssociationError(VobenchError):
     """Two trajectories could not be associated (no timestamps match, or counts differ)."""
 
 
+class AmbiguousAssociationError(AssociationError):
+    """A timestamp lies within the tolerance of two frames, or a frame is matched twice."""
+
+
 class AlignmentError(VobenchError):
     """An alignment is impossible (too few poses, degenerate point configuration)."""
 

@@ -148,7 +148,7 @@ class CameraMeasurements:
         """``(T, C)`` bool: camera has a finite mean and covariance at that step."""
         return np.isfinite(self.means).all(axis=2) & np.isfinite(self.covariances).all(axis=(2, 3))
 
-    def select(self, channels) -> "CameraMeasurements":
+    def select(self, channels) -> CameraMeasurements:
         """The measurements of a subset of cameras, in the given order."""
         channels = [channels] if isinstance(channels, str) else list(channels)
         missing = [c for c in channels if c not in self.channels]

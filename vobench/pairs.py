@@ -22,7 +22,7 @@ uses the same kernels for the errors.
 
 from __future__ import annotations
 
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 
@@ -44,7 +44,7 @@ def _parse_member(cls, value, aliases: dict, what: str):
         raise MetricError(f"unknown {what} {value!r}; expected one of {', '.join(m.value for m in cls)}") from None
 
 
-class DeltaUnit(str, Enum):
+class DeltaUnit(StrEnum):
     """Unit of the RPE ``delta`` (evo's ``-u f|m|d|r``, plus vobench's ``seconds``)."""
 
     frames = "frames"
@@ -54,7 +54,7 @@ class DeltaUnit(str, Enum):
     seconds = "seconds"
 
     @classmethod
-    def parse(cls, value) -> "DeltaUnit":
+    def parse(cls, value) -> DeltaUnit:
         return _parse_member(cls, value, {"f": "frames", "m": "meters", "d": "degrees", "r": "radians",
                                           "s": "seconds"}, "delta unit")
 

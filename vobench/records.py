@@ -31,19 +31,14 @@ import numpy as np
 from vobench.errors import DataError
 from vobench.method_api import Alignment
 
+# the one association tolerance and coverage rule, re-exported: every record states the ones it was scored with
+from vobench.trajectory import ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
+
 __all__ = ["SCHEMA_VERSION", "ASSOCIATION_TOLERANCE_S", "MIN_COVERAGE", "STAT_KEYS", "ErrorStats", "KittiScores",
            "FrameMatch", "CameraMetrics", "SequenceMetrics", "write_metrics", "read_metrics", "metrics_from_json"]
 
 SCHEMA_VERSION = 2
 
-#: timestamp tolerance (s) between an estimate's stamps and the ground truth's when a result is
-#: scored (``vobench run`` and ``vobench score``): they are the same frames, so 0.1 ms.
-#: TODO(lead, when merging): point this at the association module's shared ``ASSOCIATION_TOLERANCE_S``.
-ASSOCIATION_TOLERANCE_S = 1e-4
-
-#: a sequence whose estimate matches fewer than this fraction of its ground-truth frames is
-#: ``failed`` (never complete on a subset); e.g. millisecond-rounded stamps under a 0.1 ms tolerance
-MIN_COVERAGE = 0.5
 
 #: the statistics of every error block, as evo names them
 STAT_KEYS = ("rmse", "mean", "median", "std", "min", "max", "sse")

@@ -57,7 +57,7 @@ import numpy as np
 
 from vobench import formats
 from vobench.configs import config_to_dict
-from vobench.errors import AssociationError, ConfigError, DataError, VobenchError
+from vobench.errors import AmbiguousAssociationError, AssociationError, ConfigError, DataError, VobenchError
 from vobench.method_api import FINISHED, Alignment, ArtifactKind, Method, MethodResult, RunContext, Status
 from vobench.methods import get_method
 from vobench.provenance import file_sha256, run_record
@@ -172,6 +172,8 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
     try:
         gt, est = associate(groundtruth, estimate, max_diff=ASSOCIATION_TOLERANCE_S)
         match = FrameMatch(len(est), len(groundtruth), ASSOCIATION_TOLERANCE_S)
+    except AmbiguousAssociationError:
+        raise  # the estimate's stamps cannot be told apart: stated as they are, never as "0 matched"
     except AssociationError:
         if min_coverage is None or len(estimate) == 0 or len(groundtruth) == 0:
             raise

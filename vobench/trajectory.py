@@ -17,12 +17,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from vobench import geometry
-from vobench.errors import AlignmentError, AssociationError, TrajectoryError
+from vobench.errors import AlignmentError, AmbiguousAssociationError, AssociationError, TrajectoryError
 
 __all__ = [
     "Trajectory",
     "associate",
     "associate_indices",
+    "ASSOCIATION_TOLERANCE_S",
+    "MIN_COVERAGE",
     "umeyama",
     "Alignment",
     "align",
@@ -81,7 +83,7 @@ class Trajectory:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def _unchecked(cls, poses, timestamps=None, frame: str = "world<-body", name: str = "") -> "Trajectory":
+    def _unchecked(cls, poses, timestamps=None, frame: str = "world<-body", name: str = "") -> Trajectory:
         """Wrap arrays derived from already validated trajectories without re-validating them.
 
         For vobench internals only (association, alignment): timestamps need only be
@@ -100,12 +102,12 @@ class Trajectory:
         return obj
 
     @classmethod
-    def from_translation_quat_wxyz(cls, translations, quats_wxyz, timestamps=None, **kw) -> "Trajectory":
+    def from_translation_quat_wxyz(cls, translations, quats_wxyz, timestamps=None, **kw) -> Trajectory:
         """Build from positions ``(N, 3)`` (m) and quaternions ``(N, 4)`` in **w,x,y,z** order."""
         return cls(geometry.poses_from_translation_quat_wxyz(translations, quats_wxyz), timestamps, **kw)
 
     @classmethod
-    def from_relative(cls, relative, timestamps=None, start=None, **kw) -> "Trajectory":
+    def from_relative(cls, relative, timestamps=None, start=None, **kw) -> Trajectory:
         """Chain ``K`` relative motions ``T_(k-1)<-k`` into ``K + 1`` poses starting at ``start``."""
         return cls(geometry.chain_relative_poses(relative, start), timestamps, **kw)
 
@@ -149,7 +151,7 @@ class Trajectory:
         return geometry.consecutive_relative_poses(self.poses)
 
     # ------------------------------------------------------------------ derived trajectories
-    def replace(self, poses=None, timestamps=..., **kw) -> "Trajectory":
+    def replace(self, poses=None, timestamps=..., **kw) -> Trajectory:
         """A copy with some fields replaced (``timestamps=None`` drops them)."""
         return Trajectory(
             self.poses if poses is None else poses,
@@ -158,17 +160,17 @@ class Trajectory:
             kw.get("name", self.name),
         )
 
-    def subset(self, indices) -> "Trajectory":
+    def subset(self, indices) -> Trajectory:
         """The poses (and timestamps) at ``indices`` (an integer array or boolean mask)."""
         idx = np.asarray(indices)
         return self.replace(self.poses[idx], None if self.timestamps is None else self.timestamps[idx])
 
-    def transform(self, t, right: bool = False) -> "Trajectory":
+    def transform(self, t, right: bool = False) -> Trajectory:
         """``t @ T_k`` for every pose (``right=True``: ``T_k @ t``, e.g. change of body frame)."""
         t = np.asarray(t, dtype=np.float64)
         return self.replace(geometry.compose(self.poses, t) if right else geometry.compose(t, self.poses))
 
-    def scale(self, s: float) -> "Trajectory":
+    def scale(self, s: float) -> Trajectory:
         """Multiply every position by ``s`` (orientations unchanged)."""
         poses = np.array(self.poses)
         poses[:, :3, 3] *= s
@@ -182,14 +184,40 @@ class Trajectory:
 
 
 # ---------------------------------------------------------------------- association
-def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: float = 0.0):
+#: The one timestamp tolerance (s) for associating an estimate with its ground truth, used by
+#: ``vobench eval`` (its ``--t-max-diff`` default), ``vobench run`` and any scoring of outside
+#: estimates. Why 10 ms: it is evo's default (``--t_max_diff``), so ``vobench eval`` equals
+#: ``evo_rpe`` out of the box; it is 20x the worst error of millisecond-rounded stamps (TUM files
+#: written with 3 decimals: <= 0.5 ms), so such files match every frame; and it is below half the
+#: frame spacing of every stream the benchmark reads (nuScenes cameras 12 Hz: 83 ms, KITTI 10 Hz:
+#: 100 ms, a 20 Hz lidar: 50 ms -> half is 25 ms), so a stamp can never be within it of two
+#: frames there. Streams whose frames are closer than 2 x tolerance are refused as ambiguous
+#: (:func:`associate_indices`), never silently matched to the nearer frame.
+ASSOCIATION_TOLERANCE_S = 0.01
+
+#: A scored estimate must match at least this fraction of its ground-truth poses; below it the
+#: score would describe a subset: ``vobench run`` / ``vobench score`` mark the sequence ``failed``
+#: and ``vobench eval`` refuses it unless ``--min-coverage`` is lowered. Why one half: a monocular
+#: VO legitimately has no pose before it initialises or while it re-initialises (ORB covers 60 % of
+#: its frames on its worst committed sequence), while a wrong clock or rounding matches a few
+#: percent to a third of the frames (the issue-20 case: 8 of 29).
+MIN_COVERAGE = 0.5
+
+
+def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TOLERANCE_S,
+                      offset: float = 0.0, *, allow_ambiguous: bool = False):
     """Indices of the poses :func:`associate` keeps: ``(ref_idx (M,), est_idx (M,))``, int64.
 
     ``ref_idx[m]`` and ``est_idx[m]`` are matched (``est_t + offset ~ ref_t`` within ``max_diff`` s),
     in the order of the driving (shorter) trajectory; see :func:`associate`.
 
+    Unless ``allow_ambiguous`` (evo's behaviour), an ambiguous association is refused: a stamp of
+    the driving trajectory with two stamps of the other within ``max_diff``, or a pose of the
+    longer trajectory matched more than once (two estimate poses on one frame).
+
     Raises:
-        AssociationError: a trajectory has no timestamps, is empty, or nothing matches.
+        AssociationError: a trajectory has no timestamps, is empty, nothing matches, or the
+            association is ambiguous (with the counts and the smallest frame spacing).
     """
     if ref.timestamps is None or est.timestamps is None:
         raise AssociationError("association by time needs timestamps on both trajectories")
@@ -220,18 +248,42 @@ def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, 
             f"reference spans [{ref.timestamps[0]:.6f}, {ref.timestamps[-1]:.6f}] s, estimate spans "
             f"[{est.timestamps[0]:.6f}, {est.timestamps[-1]:.6f}] s"
         )
+    if not allow_ambiguous:
+        _refuse_ambiguous(matched & (ub <= max_diff) & (lb <= max_diff), long_idx, short, long, max_diff,
+                          ("estimate", "reference") if est_is_short else ("reference", "estimate"))
     if est_is_short:
         return long_idx, short_idx
     return short_idx, long_idx
 
 
-def associate(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: float = 0.0):
+def _refuse_ambiguous(two_candidates, long_idx, short, long, max_diff: float, names) -> None:
+    """Raise AmbiguousAssociationError when a matched stamp had two candidates or a pose was matched twice."""
+    n_two = int(np.count_nonzero(two_candidates))
+    _, counts = np.unique(long_idx, return_counts=True)
+    n_reused = int(np.count_nonzero(counts > 1))
+    if n_two == 0 and n_reused == 0:
+        return
+    short_name, long_name = names
+    spacing = min((float(np.min(np.diff(t))) for t in (short, long) if len(t) > 1), default=float("nan"))
+    raise AmbiguousAssociationError(
+        f"ambiguous association within max_diff={max_diff:g} s: {n_two} of {len(long_idx)} matched "
+        f"{short_name} poses lie within it of two {long_name} poses, {n_reused} {long_name} poses are matched "
+        f"by more than one {short_name} pose; the smallest frame spacing is {spacing:.6g} s, so frames closer "
+        f"than 2 x max_diff cannot be told apart: use a max_diff below half the frame spacing "
+        f"(vobench eval: --t-max-diff; --allow-ambiguous takes evo's nearest-stamp choice)"
+    )
+
+
+def associate(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TOLERANCE_S, offset: float = 0.0,
+              *, allow_ambiguous: bool = False):
     """Match poses by nearest timestamp, exactly as evo's ``sync.associate_trajectories`` (nearest_time).
 
     The trajectory with fewer poses drives (the estimate when counts are equal). For each of its
     stamps ``s`` the nearest stamp of the other one is searched in ``est + offset`` time (i.e.
     ``est_t + offset ~ ref_t``); a match needs ``|diff| <= max_diff``; on a tie the earlier stamp
     wins; a pose of the longer trajectory may be matched more than once; unmatched poses are dropped.
+    Those ties and repeats are refused as ambiguous unless ``allow_ambiguous`` (see
+    :func:`associate_indices`; ``max_diff`` defaults to :data:`ASSOCIATION_TOLERANCE_S`).
 
     Returns:
         ``(ref_matched, est_matched)``: new trajectories of equal length. Their timestamps are the
@@ -240,9 +292,9 @@ def associate(ref: Trajectory, est: Trajectory, max_diff: float = 0.01, offset: 
         :func:`associate_indices` gives the kept indices.
 
     Raises:
-        AssociationError: a trajectory has no timestamps, or nothing matches.
+        AssociationError: a trajectory has no timestamps, nothing matches, or it is ambiguous.
     """
-    ref_idx, est_idx = associate_indices(ref, est, max_diff, offset)
+    ref_idx, est_idx = associate_indices(ref, est, max_diff, offset, allow_ambiguous=allow_ambiguous)
     return _take(ref, ref_idx), _take(est, est_idx)
 
 

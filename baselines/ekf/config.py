@@ -167,13 +167,13 @@ class EkfConfig:
         return out
 
     @classmethod
-    def from_dict(cls, values: dict) -> "EkfConfig":
+    def from_dict(cls, values: dict) -> EkfConfig:
         """Inverse of :meth:`to_dict`; unknown keys raise :class:`ConfigError`."""
         from vobench.configs import config_from_dict
 
         return config_from_dict(cls, values, "EkfConfig")
 
-    def replace(self, **changes) -> "EkfConfig":
+    def replace(self, **changes) -> EkfConfig:
         return dataclasses.replace(self, **changes)
 
 

@@ -119,7 +119,7 @@ def tune_on_sequences(sequences, checkpoint, out_dir, spec: TuneSpec | None = No
 
 def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
         progress=True, **_unused) -> dict:
-    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): tune on train + val.
+    """What the built-in method's :meth:`vobench.method_api.Method.fit` calls: tune on train + val.
 
     ``checkpoint`` is the MC-Fusion checkpoint whose per-camera outputs the EKF fuses. With
     ``resume=True`` an existing ``out_dir/config.json`` is reused. Returns

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import pytest
-
 from nuscenes_fixture import build_mini_nuscenes
 
 

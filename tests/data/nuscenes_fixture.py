@@ -70,7 +70,7 @@ def ego_state(t_s: float, speed: float, yaw_rate: float):
         x, y = speed * t_s * np.cos(yaw0), speed * t_s * np.sin(yaw0)
     # parked ego: 1 cm jitter as a real localiser would give
     jitter = 0.01 * np.sin(7.0 * t_s) if speed == 0 else 0.0
-    trans = [float(411.3 + x + jitter), float(1180.9 + y), float(0.0)]
+    trans = [float(411.3 + x + jitter), float(1180.9 + y), 0.0]
     rot = Rotation.from_euler("xyz", [0.01 * np.sin(t_s), -0.02 * np.cos(t_s), yaw])
     return trans, rot
 

@@ -6,9 +6,9 @@ import json
 
 import cv2
 import numpy as np
-
 from nuscenes_fixture import CAMERAS, SCENES, token
 from test_nuscenes import edit_table
+
 from vobench.cli import main
 from vobench.data.check import check_dataset, check_image
 

@@ -7,9 +7,9 @@ import json
 import cv2
 import numpy as np
 import pytest
+from nuscenes_fixture import CAMERAS, SCENES, build_mini_nuscenes, token
 from scipy.spatial.transform import Rotation
 
-from nuscenes_fixture import CAMERAS, SCENES, build_mini_nuscenes, token
 from vobench.data import open_dataset, synchronise
 from vobench.data.base import IMAGE_CACHE, load_image, scale_intrinsics
 from vobench.data.nuscenes import NuScenes, iter_json_array

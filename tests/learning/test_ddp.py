@@ -2,7 +2,6 @@
 
 import os
 import socket
-from dataclasses import replace
 
 import torch
 import torch.multiprocessing as mp

@@ -6,8 +6,12 @@ from scipy.spatial.transform import Rotation
 
 from vobench import geometry
 from vobench.errors import DataError
-from vobench.learning.labels import (labels_to_relative_poses, relative_pose_labels, stream_labels,
-                                     trajectory_from_labels)
+from vobench.learning.labels import (
+    labels_to_relative_poses,
+    relative_pose_labels,
+    stream_labels,
+    trajectory_from_labels,
+)
 
 
 def random_trajectory(n=200, seed=0):

@@ -4,12 +4,17 @@ import numpy as np
 import pytest
 import torch
 
-from vobench.errors import DataError
-from vobench.learning.labels import stream_labels
 from vobench import geometry
-from vobench.learning.labels import labels_to_relative_poses
-from vobench.learning.windows import (MultiCameraWindowDataset, WindowDataset, image_statistics, normalise_images,
-                                     window_index, window_starts)
+from vobench.errors import DataError
+from vobench.learning.labels import labels_to_relative_poses, stream_labels
+from vobench.learning.windows import (
+    MultiCameraWindowDataset,
+    WindowDataset,
+    image_statistics,
+    normalise_images,
+    window_index,
+    window_starts,
+)
 
 
 def test_window_starts():

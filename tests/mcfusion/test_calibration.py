@@ -2,12 +2,17 @@
 
 import numpy as np
 import pytest
-
-from vobench.errors import MetricError
 from scipy.stats import multivariate_normal
 
-from vobench.mcfusion.calibration import (P_1SIGMA, P_2SIGMA, calibration_report, camera_calibration,
-                                          gaussian_log_density, mixture_log_density)
+from vobench.errors import MetricError
+from vobench.mcfusion.calibration import (
+    P_1SIGMA,
+    P_2SIGMA,
+    calibration_report,
+    camera_calibration,
+    gaussian_log_density,
+    mixture_log_density,
+)
 
 
 def random_spd(rng, n, d=6):

@@ -21,7 +21,6 @@ from threading import Lock
 
 import numpy as np
 
-from vobench import geometry
 from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
 from vobench.errors import DataError
 from vobench.trajectory import Trajectory

@@ -20,8 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from vobench.data.conditions import condition_from_description
 from vobench.data.images import check_image, validate_sequence
 from vobench.errors import DataError, VobenchError

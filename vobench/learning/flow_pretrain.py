@@ -93,7 +93,7 @@ _DIS_PRESETS = {"ultrafast": "DISOPTICAL_FLOW_PRESET_ULTRAFAST", "fast": "DISOPT
                 "medium": "DISOPTICAL_FLOW_PRESET_MEDIUM"}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _dis(preset: str):
     import cv2
 

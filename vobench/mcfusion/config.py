@@ -160,7 +160,7 @@ class McFusionConfig(TrainConfig):
         return {"default": cls(), "paper": cls.paper()}
 
     @classmethod
-    def paper(cls) -> "McFusionConfig":
+    def paper(cls) -> McFusionConfig:
         """The paper's settings; sizes the paper leaves open follow DeepVO (the encoder it cites).
 
         Input 184x608 as DeepVO-pytorch, full-width encoder, independent arms, BiLSTM 512 per

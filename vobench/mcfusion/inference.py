@@ -134,7 +134,7 @@ class McFusionPrediction:
         return atomic_write_bytes(path, buf.getvalue())
 
     @classmethod
-    def load(cls, path) -> "McFusionPrediction":
+    def load(cls, path) -> McFusionPrediction:
         """Read :meth:`save`'s file; one written before the per-camera clocks is refused by name."""
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in ("sequence", "cameras", "timestamps", "vo_estimate", *_ARRAYS) if k not in z.files]

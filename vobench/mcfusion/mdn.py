@@ -64,12 +64,12 @@ class MixtureParams:
     def num_components(self) -> int:
         return int(self.mu.shape[-2])
 
-    def map(self, fn) -> "MixtureParams":
+    def map(self, fn) -> MixtureParams:
         """Apply ``fn`` to every tensor (e.g. indexing, ``detach``)."""
         return MixtureParams(fn(self.log_alpha), fn(self.mu), fn(self.sigma))
 
     @staticmethod
-    def join(mixtures, op, **kwargs) -> "MixtureParams":
+    def join(mixtures, op, **kwargs) -> MixtureParams:
         """Combine mixtures field by field: ``op`` (``torch.stack`` / ``torch.cat``) over each tensor."""
         mixtures = list(mixtures)
         return MixtureParams(*(op([getattr(m, name) for m in mixtures], **kwargs) for name in ("log_alpha", "mu", "sigma")))
@@ -185,7 +185,7 @@ class TargetScaler(nn.Module):
         self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
 
     @torch.no_grad()
-    def fit(self, labels) -> "TargetScaler":
+    def fit(self, labels) -> TargetScaler:
         """Fit on training labels ``(N, D)`` (numpy or torch; non-finite rows ignored)."""
         arr = np.asarray(labels.detach().cpu() if isinstance(labels, torch.Tensor) else labels, dtype=np.float64)
         if arr.ndim != 2 or arr.shape[1] != self.mean.numel():

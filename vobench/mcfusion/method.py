@@ -190,7 +190,7 @@ def train_two_stage(train_sequences, val_sequences, out_dir, config=None, overri
 
 def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None, resume=False, checkpoint=None,
         progress=True, **train_kwargs) -> dict:
-    """Registry hook (:attr:`vobench.methods.MethodSpec.fit_function`): both training stages.
+    """What the built-in method's :meth:`vobench.method_api.Method.fit` calls: both training stages.
 
     Returns ``{"checkpoint": out_dir/fusion/best.pt, ...}`` (the stage-2 checkpoint ``vobench run``
     takes); raises :class:`vobench.errors.ConfigError` when ``max_steps`` stopped stage 1 early.

@@ -30,8 +30,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
 import numpy as np
+import torch
 from torch import nn
 from torch.nn.utils.rnn import pack_padded_sequence
 

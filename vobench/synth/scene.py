@@ -17,7 +17,7 @@ import numpy as np
 
 from vobench import geometry
 from vobench.synth import conditions as cond
-from vobench.synth.render import CHANNELS, FIRE_OFFSETS_US, CameraModel, camera_rig, radiance, shadow_map, trace
+from vobench.synth.render import CHANNELS, FIRE_OFFSETS_US, CameraModel, camera_rig, radiance, trace
 from vobench.synth.route import Route, plan_route
 from vobench.synth.world import World, build_world
 

@@ -380,7 +380,7 @@ class _SolidPoints:
     nz: np.ndarray
 
     @classmethod
-    def of(cls, hits: SurfaceHits, solid_idx) -> "_SolidPoints":
+    def of(cls, hits: SurfaceHits, solid_idx) -> _SolidPoints:
         rel = (hits.points[solid_idx] - hits.centre).astype(np.float32)
         nrm_s = hits.normals[solid_idx]
         return cls(rel[:, 0], rel[:, 1], rel[:, 2], nrm_s[:, 0], nrm_s[:, 1], nrm_s[:, 2])
