@@ -13,7 +13,7 @@ def test_the_readers_and_mcfusion_share_the_one_tuple():
 
 
 def test_the_renderer_draws_the_same_rig():
-    from vobench.synth import render
+    from vobench.synth import render, rig
 
-    # render.CHANNELS is still its own copy (that module is being split up elsewhere): equal, in order
-    assert tuple(render.CHANNELS) == NUSCENES_CAMERAS
+    assert render.CHANNELS is NUSCENES_CAMERAS and rig.CHANNELS is NUSCENES_CAMERAS
+    assert [c.channel for c in rig.camera_rig((96, 288))] == list(NUSCENES_CAMERAS)

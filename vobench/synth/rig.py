@@ -8,11 +8,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from vobench import geometry
+from vobench.cameras import NUSCENES_CAMERAS
 
 __all__ = ["CHANNELS", "FIRE_OFFSETS_US", "CameraModel", "camera_rig"]
 
-#: nuScenes camera channels, in the dataset's usual order.
-CHANNELS = ("CAM_FRONT", "CAM_FRONT_RIGHT", "CAM_BACK_RIGHT", "CAM_BACK", "CAM_BACK_LEFT", "CAM_FRONT_LEFT")
+#: nuScenes camera channels, in the dataset's usual order (the one tuple, :mod:`vobench.cameras`).
+CHANNELS = NUSCENES_CAMERAS
 
 #: Firing delay of each camera after the keyframe (lidar) time, microseconds (as in scene-0061:
 #: FL ~3, F ~11, FR ~19, BR ~26, B ~36, BL ~46 ms).
