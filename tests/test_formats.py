@@ -176,13 +176,50 @@ def test_fast_and_line_by_line_parsing_agree_exactly(tmp_path, traj):
                                   GOOD + "\n" + GOOD, "1.0\t0 0 0 0 0 0 1\n", GOOD + "2.0 1 0 0 0 0 1\n",
                                   GOOD + "2.0 1 0 0 0 0 0 1 5\n", GOOD + "2.0 nan 0 0 0 0 0 1\n",
                                   "1.0 0 0 0 0 0 0 1\r\n", "\ufeff" + GOOD, "1.0 0 0 0 0 0 0 1e\n",
-                                  "1.0 0 0 0 0 0 0 0x1\n", "1.0 0 0 0 0 0 1-2 1\n", ""])
+                                  "1.0 0 0 0 0 0 0 0x1\n", "1.0 0 0 0 0 0 1-2 1\n", "",
+                                  "1.0 0 0 0 0 0 1.2.3 1\n", "1.0 0 0 0 0 0 0 +\n",
+                                  # 6 + 8 spaces: the total count of fields is right, each line's is not
+                                  "1.0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1 1\n", GOOD + "\n"])
 def test_fast_parse_declines_every_malformed_file(text):
     """The loadtxt path answers None (the line-by-line path then names the line) on any file
     that the strict rule refuses or whose line numbers it would shift."""
     from vobench.formats import _parse_fast
 
     assert _parse_fast(text.encode("utf-8"), 8) is None
+
+
+def test_fast_parse_is_bit_identical_on_many_number_spellings(tmp_path):
+    """The fromstring path and the line-by-line path (forced by a comment line) read the same bits
+    for 2000 random rows written as %.18e, repr, %.6g, %.3f and with signs and exponents."""
+    from vobench.formats import _parse_fast
+
+    rng = np.random.default_rng(3)
+    values = rng.standard_normal((2000, 12)) * 10.0 ** rng.integers(-8, 9, (2000, 12))
+    spellings = ["%.18e", "%r", "%.6g", "%.3f", "%+.9E"]
+    text = "".join(" ".join(spellings[(r + c) % 5] % v for c, v in enumerate(row)) + "\n"
+                   for r, row in enumerate(values.tolist()))
+    fast = _parse_fast(text.encode(), 12)
+    assert fast is not None and fast.shape == (2000, 12)
+    (tmp_path / "slow.txt").write_text("# comment\n" + text)
+    (tmp_path / "fast.txt").write_text(text)
+    from vobench.formats import _read_table
+
+    slow, numbers = _read_table(tmp_path / "slow.txt", " ", 12, True, "x")
+    assert list(numbers)[:2] == [2, 3]
+    assert fast.tobytes() == slow.tobytes()
+    assert _read_table(tmp_path / "fast.txt", " ", 12, True, "x")[0].tobytes() == slow.tobytes()
+
+
+@pytest.mark.parametrize("bad, line, what", [("1.0 0 0 0 0 0 1.2.3 1", 3, "field 7 is not a number"),
+                                             ("1.0 0 0 0 0 0 1", 3, "got 7"),
+                                             ("1.0 0 0 0 0 0 0 1 1", 3, "got 9")])
+def test_malformed_line_after_fast_attempt_is_named(tmp_path, bad, line, what):
+    """A file the fast path declines still gets the line-by-line error naming the bad line."""
+    text = "0.0 0 0 0 0 0 0 1\n0.5 0 0 0 0 0 0 1\n" + bad + "\n2.0 0 0 0 0 0 0 1\n"
+    path = tmp_path / "bad.tum"
+    path.write_text(text)
+    with pytest.raises(FileFormatError, match=f":{line}: .*{what}"):
+        read_tum(path)
 
 
 def test_eval_path_imports_neither_pandas_nor_scipy_spatial(tmp_path, traj):

@@ -109,31 +109,43 @@ _PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 
 
 def _parse_fast(raw: bytes, n_fields: int):
-    """numpy's C ``loadtxt`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
+    """numpy's C ``fromstring`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
 
-    Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
-    space: only :data:`_PLAIN_NUMERIC_BYTES`, no empty line, ``loadtxt`` (``delimiter=" "``) raises
-    on no field (an empty field is an error, rows must not be ragged) and every value is finite. Any
-    such file parses to the same float64 values as the line-by-line path (both round correctly);
-    a file with comments, a BOM, CRLF endings or any error goes the line-by-line way, which names
-    the line. No pandas: importing it would cost more than the parse saves.
+    Taken only when the file is nothing but ``\n``-terminated lines of ``n_fields`` numbers
+    separated by exactly one space, checked in bulk: only :data:`_PLAIN_NUMERIC_BYTES`, no empty
+    field (no doubled, leading or trailing space, no empty line), exactly ``n_fields - 1`` spaces on
+    every line, ``fromstring`` consumes the whole text (numpy 2.4 raises ValueError on a token that
+    is not a number; older versions warn, which is turned into an error here), it yields exactly ``n_fields`` values per line (a malformed token
+    such as ``1.2.3`` or ``1-2``, which ``fromstring`` would read as two numbers, makes the count
+    too large) and every value is finite. ``fromstring`` converts each token with
+    ``PyOS_string_to_double``, Python's own ``float()``: the values are bit-identical to the
+    line-by-line path's. A file with comments, a BOM, CRLF endings or any error goes the
+    line-by-line way, which names the line. No pandas: importing it costs more than the parse.
     """
-    # an empty line would shift the line numbers (loadtxt skips it); every other malformation --
-    # a doubled, leading or trailing space (an empty field), a ragged row, a token that is not a
-    # number -- makes loadtxt raise
-    if not raw or raw[:1] == b"\n" or b"\n\n" in raw:
-        return None
+    if not raw or raw[:1] in (b"\n", b" ") or b"\n\n" in raw:
+        return None  # an empty line (the slow path skips it, so line numbers would shift) or a leading space
+    if raw[-1:] != b"\n":
+        raw = raw + b"\n"  # an unterminated last line (a copy, only then)
     if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
         return None
-    import io
+    if b"  " in raw or b" \n" in raw or b"\n " in raw:  # an empty field
+        return None
+    import warnings
 
+    u8 = np.frombuffer(raw, dtype=np.uint8)
+    ends = np.flatnonzero(u8 == 10)
+    spaces_before = np.searchsorted(np.flatnonzero(u8 == 32), ends)
+    if spaces_before[0] != n_fields - 1 or np.any(np.diff(spaces_before) != n_fields - 1):
+        return None  # a line with too few or too many fields
     try:
-        data = np.loadtxt(io.BytesIO(raw), dtype=np.float64, delimiter=" ", comments=None, ndmin=2)
-    except ValueError:  # a token that is not a number: the slow path names the line
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
+            data = np.fromstring(raw, dtype=np.float64, sep=" ")
+    except (ValueError, DeprecationWarning):
         return None
-    if data.shape[1] != n_fields or not np.all(np.isfinite(data)):
+    if data.size != n_fields * ends.size or not np.all(np.isfinite(data)):
         return None
-    return data
+    return data.reshape(ends.size, n_fields)
 
 
 def _read_table(path, sep: str, n_fields: int, exact: bool, what: str):
