@@ -259,8 +259,10 @@ def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCI
 def _refuse_ambiguous(two_candidates, long_idx, short, long, max_diff: float, names) -> None:
     """Raise AmbiguousAssociationError when a matched stamp had two candidates or a pose was matched twice."""
     n_two = int(np.count_nonzero(two_candidates))
-    _, counts = np.unique(long_idx, return_counts=True)
-    n_reused = int(np.count_nonzero(counts > 1))
+    # long_idx is non-decreasing (sorted stamps, nearest neighbours): a pose matched more than once
+    # is a run of equal values; count the runs (np.unique would sort again)
+    repeat = np.diff(long_idx) == 0
+    n_reused = int(np.count_nonzero(repeat[1:] & ~repeat[:-1]) + (repeat[0] if repeat.size else 0))
     if n_two == 0 and n_reused == 0:
         return
     short_name, long_name = names
@@ -300,6 +302,10 @@ def associate(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TO
 
 def _take(traj: Trajectory, idx) -> Trajectory:
     """Poses at ``idx`` (sorted, possibly repeated) of a validated trajectory, not re-validated."""
+    idx = np.asarray(idx)
+    if idx.size == len(traj) and (idx.size == 0 or (idx[0] == 0 and idx[-1] == idx.size - 1
+                                                     and np.all(np.diff(idx) == 1))):
+        return traj  # every pose in order (equal stamps, the common case): no copy of the poses
     stamps = None if traj.timestamps is None else traj.timestamps[idx]
     return Trajectory._unchecked(traj.poses[idx], stamps, traj.frame, traj.name)
 
@@ -329,9 +335,15 @@ def umeyama(source, target, with_scale: bool):
     need = 3
     if n < need:
         raise AlignmentError(f"{'Sim(3)' if with_scale else 'SE(3)'} alignment needs at least {need} poses, got {n}")
-    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
-    sigma_x = np.mean(np.sum((x - mu_x) ** 2, axis=1))
-    cov = (y - mu_y).T @ (x - mu_x) / n
+    # (3, n) contiguous copies (positions are strided views into the poses; evo also works on
+    # (3, n)): the means are then fast row sums and the sums below single BLAS calls (evo sums n
+    # outer products in a Python loop)
+    xt, yt = np.ascontiguousarray(x.T), np.ascontiguousarray(y.T)
+    mu_x, mu_y = xt.mean(axis=1), yt.mean(axis=1)
+    dx, dy = xt - mu_x[:, None], yt - mu_y[:, None]
+    flat = dx.reshape(-1)
+    sigma_x = float(flat @ flat) / n
+    cov = (dy @ dx.T) / n
     u, d, vt = np.linalg.svd(cov)
     if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
         raise AlignmentError("degenerate point configuration for alignment (all positions coincide or are collinear)")
