@@ -235,3 +235,22 @@ def test_eval_path_imports_neither_pandas_nor_scipy_spatial(tmp_path, traj):
     out = subprocess.run([sys.executable, "-c", code, str(ref), str(est)], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr
     assert "IMPORTED []" in out.stdout
+
+
+def test_quaternion_poses_pass_the_rotation_test_the_reader_skips(tmp_path):
+    """read_tum / read_euroc do not re-test the rotations they build from normalised quaternions:
+    for extreme but accepted quaternions (tiny, huge, unnormalised, near-axis) the full constructor
+    check passes on the same poses, so skipping it changes nothing."""
+    from vobench import geometry
+
+    rng = np.random.default_rng(5)
+    q = rng.standard_normal((500, 4)) * 10.0 ** rng.integers(-11, 12, (500, 1))
+    q[:5] = [[1e-12, 0, 0, 0], [0, 0, 0, 1e12], [1e-300, 0, 0, 1e-11], [3, 4, 0, 0], [1, 1e-12, 0, 1e-12]]
+    data = np.column_stack([np.arange(500) * 0.1, rng.standard_normal((500, 3)), q])
+    path = tmp_path / "q.tum"
+    path.write_text("".join(" ".join(repr(float(v)) for v in row) + "\n" for row in data))
+    traj = read_tum(path)
+    assert geometry.is_so3(traj.rotations).all()
+    checked = Trajectory(traj.poses, traj.timestamps)
+    np.testing.assert_array_equal(checked.poses, traj.poses)
+    assert not traj.poses.flags.writeable and not traj.timestamps.flags.writeable

@@ -122,30 +122,38 @@ def _parse_fast(raw: bytes, n_fields: int):
     line-by-line path's. A file with comments, a BOM, CRLF endings or any error goes the
     line-by-line way, which names the line. No pandas: importing it costs more than the parse.
     """
-    if not raw or raw[:1] in (b"\n", b" ") or b"\n\n" in raw:
-        return None  # an empty line (the slow path skips it, so line numbers would shift) or a leading space
+    if not raw:
+        return None
     if raw[-1:] != b"\n":
         raw = raw + b"\n"  # an unterminated last line (a copy, only then)
     if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
         return None
-    if b"  " in raw or b" \n" in raw or b"\n " in raw:  # an empty field
-        return None
     import warnings
 
     u8 = np.frombuffer(raw, dtype=np.uint8)
-    ends = np.flatnonzero(u8 == 10)
-    spaces_before = np.searchsorted(np.flatnonzero(u8 == 32), ends)
-    if spaces_before[0] != n_fields - 1 or np.any(np.diff(spaces_before) != n_fields - 1):
-        return None  # a line with too few or too many fields
+    ends, spaces = np.flatnonzero(u8 == 10), np.flatnonzero(u8 == 32)
+    n = ends.size
+    if spaces.size != (n_fields - 1) * n:
+        return None
+    # the separators of each line in order: its n_fields - 1 spaces, then its newline; a line has
+    # exactly n_fields - 1 spaces iff its newline comes after them and before the next line's
+    seps = np.empty((n, n_fields), dtype=np.int64)
+    seps[:, :-1] = spaces.reshape(n, n_fields - 1)
+    seps[:, -1] = ends
+    flat = seps.reshape(-1)
+    # every field non-empty (no doubled, leading or trailing space, no empty line: the slow path
+    # skips empty lines, which would shift the line numbers) and the separators in that order
+    if flat[0] < 1 or np.any(np.diff(flat) < 2):
+        return None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
             data = np.fromstring(raw, dtype=np.float64, sep=" ")
     except (ValueError, DeprecationWarning):
         return None
-    if data.size != n_fields * ends.size or not np.all(np.isfinite(data)):
+    if data.size != n_fields * n or not np.all(np.isfinite(data)):
         return None
-    return data.reshape(ends.size, n_fields)
+    return data.reshape(n, n_fields)
 
 
 def _read_table(path, sep: str, n_fields: int, exact: bool, what: str):
@@ -217,8 +225,10 @@ def _check_range(path, numbers, data, columns, what: str) -> None:
                                                   f"float64 arithmetic)")
 
 
-def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
+def _trajectory(path, numbers, poses, stamps, name, from_quaternions: bool = False) -> Trajectory:
     try:
+        if from_quaternions:  # rotations built here from normalised quaternions: not re-tested
+            return Trajectory._from_unit_quaternion_poses(poses, stamps, name=name)
         return Trajectory(poses, stamps, name=name)
     except TrajectoryError as exc:
         msg = str(exc)
@@ -242,7 +252,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected a rotation qx qy qz qw")
     poses = geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
-    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem)
+    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem, True)
 
 
 def read_kitti(path, name: str | None = None) -> Trajectory:
@@ -263,7 +273,7 @@ def read_euroc(path, name: str | None = None) -> Trajectory:
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")
     poses = geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
-    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem)
+    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem, True)
 
 
 def _format_rows(data: np.ndarray) -> str:

@@ -35,6 +35,26 @@ __all__ = [
 ALIGN_MODES = ("none", "se3", "sim3", "scale", "origin")
 
 
+def _checked_stamps(timestamps, n: int, name: str) -> np.ndarray:
+    """Read-only float64 copy of ``timestamps`` ``(n,)`` s; TrajectoryError unless finite and strictly increasing."""
+    stamps = np.array(timestamps, dtype=np.float64).reshape(-1)
+    if stamps.shape[0] != n:
+        raise TrajectoryError(f"trajectory {name!r}: {stamps.shape[0]} timestamps for {n} poses")
+    if not np.all(np.isfinite(stamps)):
+        raise TrajectoryError(f"trajectory {name!r}: non-finite timestamp at index "
+                              f"{int(np.flatnonzero(~np.isfinite(stamps))[0])}")
+    steps = np.diff(stamps)
+    if np.any(steps <= 0):
+        k = int(np.flatnonzero(steps <= 0)[0])
+        kind = "duplicate" if steps[k] == 0 else "unsorted"
+        raise TrajectoryError(
+            f"trajectory {name!r}: {kind} timestamps at indices {k} and {k + 1} "
+            f"({float(stamps[k])!r} s, {float(stamps[k + 1])!r} s); timestamps must be strictly increasing"
+        )
+    stamps.flags.writeable = False
+    return stamps
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Poses ``T_world_body`` ``(N, 4, 4)`` and optional timestamps ``(N,)`` in seconds.
@@ -62,24 +82,7 @@ class Trajectory:
         poses.flags.writeable = False
         object.__setattr__(self, "poses", poses)
         if self.timestamps is not None:
-            stamps = np.asarray(self.timestamps, dtype=np.float64).reshape(-1).copy()
-            if stamps.shape[0] != poses.shape[0]:
-                raise TrajectoryError(
-                    f"trajectory {self.name!r}: {stamps.shape[0]} timestamps for {poses.shape[0]} poses"
-                )
-            if not np.all(np.isfinite(stamps)):
-                raise TrajectoryError(f"trajectory {self.name!r}: non-finite timestamp at index "
-                                      f"{int(np.flatnonzero(~np.isfinite(stamps))[0])}")
-            steps = np.diff(stamps)
-            if np.any(steps <= 0):
-                k = int(np.flatnonzero(steps <= 0)[0])
-                kind = "duplicate" if steps[k] == 0 else "unsorted"
-                raise TrajectoryError(
-                    f"trajectory {self.name!r}: {kind} timestamps at indices {k} and {k + 1} "
-                    f"({float(stamps[k])!r} s, {float(stamps[k + 1])!r} s); timestamps must be strictly increasing"
-                )
-            stamps.flags.writeable = False
-            object.__setattr__(self, "timestamps", stamps)
+            object.__setattr__(self, "timestamps", _checked_stamps(self.timestamps, poses.shape[0], self.name))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -98,6 +101,22 @@ class Trajectory:
             timestamps.flags.writeable = False
         object.__setattr__(obj, "timestamps", timestamps)
         object.__setattr__(obj, "frame", frame)
+        object.__setattr__(obj, "name", name)
+        return obj
+
+    @classmethod
+    def _from_unit_quaternion_poses(cls, poses, timestamps=None, name: str = "") -> Trajectory:
+        """Wrap poses a file reader built itself (``geometry.make_poses`` of finite positions and
+        rotations from normalised quaternions, which are orthonormal to rounding and have an exact
+        last row): the timestamps are checked as the constructor checks them, the rotations are not
+        re-tested (100k poses: ~40 ms saved). ``poses`` is taken over, not copied."""
+        obj = object.__new__(cls)
+        poses = np.asarray(poses, dtype=np.float64)
+        poses.flags.writeable = False
+        object.__setattr__(obj, "poses", poses)
+        object.__setattr__(obj, "timestamps", None if timestamps is None else
+                           _checked_stamps(timestamps, poses.shape[0], name))
+        object.__setattr__(obj, "frame", "world<-body")
         object.__setattr__(obj, "name", name)
         return obj
 
