@@ -10,6 +10,8 @@ Three measurements, each printed with its ratio evo / vobench next to the issue-
   EST`` (and ``--metric ape --align sim3`` against ``evo_ape tum REF EST -as``), each a fresh
   process, so interpreter start, imports, parsing and scoring all count. Goal: >= 10x.
 * **file loading** of one 100k-pose TUM file (vobench ``read_tum`` vs evo ``read_tum_trajectory_file``).
+* **breakdown** of ``vobench eval``'s CPU time by phase (interpreter, imports, reading -- with the
+  bare ``np.fromstring`` number conversion it is bounded by --, scoring).
 
 Each timing is reported as wall seconds *and* CPU seconds (user + sys of the process or child):
 on a shared machine wall time includes waiting for a core, CPU time does not, so the CPU ratio is
@@ -169,6 +171,29 @@ def file_loading(n, repeat):
     print(f"  evo read + poses_se3 (matrices built)      {wp:6.3f} / {cp:6.3f}   CPU ratio {cp / c:5.1f}x")
 
 
+def breakdown(n, repeat):
+    """CPU seconds of each phase of ``vobench eval`` on two ``n``-pose TUM files: where the floor is."""
+    with tempfile.TemporaryDirectory() as tmp:
+        ref, est = drive(n, seed=1)
+        rp, ep = write_tum(Path(tmp) / "ref.tum", ref), write_tum(Path(tmp) / "est.tum", est)
+        print(f"\nvobench eval, CPU seconds per phase (best of {repeat}; two {n}-pose TUM files):")
+        py = sys.executable
+        start = timed_command([py, "-c", "pass"], repeat)[1]
+        rows = [("interpreter start", start),
+                ("import numpy", timed_command([py, "-c", "import numpy"], repeat)[1] - start),
+                ("import vobench eval path", timed_command(
+                    [py, "-c", "import numpy, vobench.cli.eval, vobench.evaluate, vobench.formats"], repeat)[1]
+                 - timed_command([py, "-c", "import numpy"], repeat)[1])]
+        raw = rp.read_bytes()
+        rows.append(("  of each read: np.fromstring alone", timed(lambda: np.fromstring(raw, sep=" "), repeat)[1]))
+        rows.append(("read_tum, each file", timed(lambda: read_tum(rp), repeat)[1]))
+        r, e = read_tum(rp), read_tum(ep)
+        rows.append(("evaluate RPE", timed(lambda: ev.evaluate(r, e), repeat)[1]))
+        rows.append(("evaluate APE Sim(3)", timed(lambda: ev.evaluate(r, e, "ape", align="sim3"), repeat)[1]))
+        for label, sec in rows:
+            print(f"  {label:<40} {sec:6.3f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", type=int, nargs="+", default=[10_000, 100_000, 1_000_000])
@@ -177,7 +202,7 @@ def main() -> None:
     parser.add_argument("--tum-poses", type=int, default=100_000, help="poses of the command-line and loading files")
     parser.add_argument("--repeat", type=int, default=5, help="vobench runs per timing (best counts)")
     parser.add_argument("--evo-repeat", type=int, default=2, help="evo runs per timing (best counts)")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["in-process", "cli", "load"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["in-process", "cli", "load", "breakdown"])
     args = parser.parse_args()
     try:
         import evo  # noqa: F401
@@ -194,6 +219,8 @@ def main() -> None:
         command_line(args.tum_poses, args.repeat, args.evo_repeat)
     if "load" not in args.skip:
         file_loading(args.tum_poses, args.repeat)
+    if "breakdown" not in args.skip:
+        breakdown(args.tum_poses, args.repeat)
 
 
 if __name__ == "__main__":

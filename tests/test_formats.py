@@ -155,7 +155,7 @@ def test_euroc_and_generic_errors(tmp_path):
 
 
 def test_fast_and_line_by_line_parsing_agree_exactly(tmp_path, traj):
-    """A plain file takes the loadtxt path, the same file with a comment the line-by-line path:
+    """A plain file takes the fromstring path, the same file with a comment the line-by-line path:
     identical arrays, for evo's %.18e and for short hand-written numbers."""
     from vobench.formats import _parse_fast
 
@@ -181,7 +181,7 @@ def test_fast_and_line_by_line_parsing_agree_exactly(tmp_path, traj):
                                   # 6 + 8 spaces: the total count of fields is right, each line's is not
                                   "1.0 0 0 0 0 0 1\n2.0 0 0 0 0 0 0 1 1\n", GOOD + "\n"])
 def test_fast_parse_declines_every_malformed_file(text):
-    """The loadtxt path answers None (the line-by-line path then names the line) on any file
+    """The fromstring path answers None (the line-by-line path then names the line) on any file
     that the strict rule refuses or whose line numbers it would shift."""
     from vobench.formats import _parse_fast
 

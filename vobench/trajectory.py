@@ -355,14 +355,14 @@ def umeyama(source, target, with_scale: bool):
     if n < need:
         raise AlignmentError(f"{'Sim(3)' if with_scale else 'SE(3)'} alignment needs at least {need} poses, got {n}")
     # (3, n) contiguous copies (positions are strided views into the poses; evo also works on
-    # (3, n)): the means are then fast row sums and the sums below single BLAS calls (evo sums n
-    # outer products in a Python loop)
+    # (3, n)): the means are then fast row sums, the sums below single einsum passes (evo sums n
+    # outer products in a Python loop). einsum, not BLAS: OpenBLAS threads a long dot product,
+    # and waking its threads cost more CPU than the sum (10k poses: 5 ms against 0.01 ms)
     xt, yt = np.ascontiguousarray(x.T), np.ascontiguousarray(y.T)
     mu_x, mu_y = xt.mean(axis=1), yt.mean(axis=1)
     dx, dy = xt - mu_x[:, None], yt - mu_y[:, None]
-    flat = dx.reshape(-1)
-    sigma_x = float(flat @ flat) / n
-    cov = (dy @ dx.T) / n
+    sigma_x = float(np.einsum("ij,ij->", dx, dx)) / n
+    cov = np.einsum("in,jn->ij", dy, dx) / n
     u, d, vt = np.linalg.svd(cov)
     if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
         raise AlignmentError("degenerate point configuration for alignment (all positions coincide or are collinear)")
