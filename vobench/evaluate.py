@@ -234,8 +234,9 @@ def relative_errors(ref: Trajectory, est: Trajectory, pairs, relation="trans_par
         # evo's formula regrouped by associativity only (no R^T R = I assumed, which file poses
         # meet to ~1e-6 only), as 3x3 matrix-vector products instead of 4x4 compositions.
         q, p = ref.positions, est.positions
-        rq_i, rq_j, rp_i = _take_rows(ref.rotations, i), _take_rows(ref.rotations, j), _take_rows(est.rotations, i)
-        q_i, q_j, p_i, p_j = _take_rows(q, i), _take_rows(q, j), _take_rows(p, i), _take_rows(p, j)
+        si, sj = _row_selector(i), _row_selector(j)
+        rq_i, rq_j, rp_i = ref.rotations[si], ref.rotations[sj], est.rotations[si]
+        q_i, q_j, p_i, p_j = q[si], q[sj], p[si], p[sj]
 
         # batched R^T v / R v as einsum: ~1.5x faster than stacked 3x3 matmuls on these strided
         # views (100k pairs: 16 ms vs 25 ms); the same products, rounded alike to within an ulp
@@ -247,13 +248,14 @@ def relative_errors(ref: Trajectory, est: Trajectory, pairs, relation="trans_par
     return _relation_errors(e, relation), pairs
 
 
-def _take_rows(arr, idx):
-    """``arr[idx]``, as a strided view (no copy) when ``idx`` is an arithmetic progression (frames mode)."""
+def _row_selector(idx):
+    """A slice equal to ``idx`` when it is an arithmetic progression (frames mode: ``arr[sel]`` is then
+    a strided view, no copy), else ``idx`` itself."""
     if idx.size > 1:
         step = int(idx[1] - idx[0])
         if step > 0 and int(idx[-1]) == int(idx[0]) + step * (idx.size - 1) and np.all(np.diff(idx) == step):
-            return arr[int(idx[0]):int(idx[-1]) + 1:step]
-    return arr[idx]
+            return slice(int(idx[0]), int(idx[-1]) + 1, step)
+    return idx
 
 
 def _relation_errors(e, relation: PoseRelation) -> np.ndarray:
