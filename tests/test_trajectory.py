@@ -190,3 +190,37 @@ def test_align_degenerate_and_too_few():
         align(traj.subset([0, 1]), traj.subset([0, 1]), "sim3")
     with pytest.raises(AlignmentError, match="equal pose counts"):
         align(traj, traj.subset([0, 1, 2]), "se3")
+
+
+@pytest.mark.parametrize("long_idx", [[0, 1, 2, 3], [0, 0, 1, 2, 2, 2, 5], [3, 3], [1], [0, 1, 1, 1, 2, 4, 4, 7, 7]])
+def test_reused_pose_count_equals_the_unique_count(long_idx):
+    """The ambiguity check counts poses matched more than once from runs of the sorted indices;
+    the message's count equals np.unique's (what it replaced)."""
+    from vobench.errors import AmbiguousAssociationError
+    from vobench.trajectory import _refuse_ambiguous
+
+    long_idx = np.array(long_idx, dtype=np.int64)
+    _, counts = np.unique(long_idx, return_counts=True)
+    expected = int(np.count_nonzero(counts > 1))
+    stamps = np.arange(10) * 0.1
+    if expected == 0:
+        _refuse_ambiguous(np.zeros(len(long_idx), bool), long_idx, stamps, stamps, 0.01, ("estimate", "reference"))
+        return
+    with pytest.raises(AmbiguousAssociationError, match=f", {expected} reference poses are matched by more than one"):
+        _refuse_ambiguous(np.zeros(len(long_idx), bool), long_idx, stamps, stamps, 0.01, ("estimate", "reference"))
+
+
+def test_take_of_every_pose_is_the_trajectory_itself_and_other_takes_copy():
+    """Association keeping every pose in order hands the (immutable) trajectory on without a copy;
+    any other selection gives the selected poses."""
+    from vobench.trajectory import _take
+
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, 0, 3] = np.arange(5.0)
+    traj = Trajectory(poses, np.arange(5) * 0.1)
+    assert _take(traj, np.arange(5)) is traj
+    sub = _take(traj, np.array([0, 1, 1, 3, 4]))
+    assert sub is not traj and len(sub) == 5
+    np.testing.assert_array_equal(sub.timestamps, traj.timestamps[[0, 1, 1, 3, 4]])
+    np.testing.assert_array_equal(sub.positions[:, 0], [0, 1, 1, 3, 4])
+    assert len(_take(traj, np.array([0, 2, 4]))) == 3
