@@ -241,7 +241,8 @@ def relative_errors(ref: Trajectory, est: Trajectory, pairs, relation="trans_par
         # batched R^T v / R v as einsum: ~1.5x faster than stacked 3x3 matmuls on these strided
         # views (100k pairs: 16 ms vs 25 ms); the same products, rounded alike to within an ulp
         c = np.einsum("nji,nj->ni", rp_i, p_j - p_i) - np.einsum("nji,nj->ni", rq_i, q_j - q_i)
-        return _norms(np.einsum("nji,nj->ni", rq_j, np.einsum("nij,nj->ni", rq_i, c))), pairs
+        t = np.einsum("nji,nj->ni", rq_j, np.einsum("nij,nj->ni", rq_i, c))
+        return np.sqrt(np.einsum("ni,ni->n", t, t)), pairs
     q_rel = geometry.relative_poses(ref.poses, i, j)
     p_rel = geometry.relative_poses(est.poses, i, j)
     e = geometry.compose(geometry.inverse(q_rel), p_rel)
