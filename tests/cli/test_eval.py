@@ -181,3 +181,22 @@ def test_table_states_matched_counts(capsys, files):
     ref_path, est_path = files
     assert main(["eval", str(ref_path), str(est_path)]) == 0
     assert "120 matched poses of 120 reference / 120 estimate poses (100.0% of the reference)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("preset", [None, "2"])
+def test_eval_runs_openblas_single_threaded_unless_the_user_chose(files, preset):
+    """`vobench eval` starts numpy with one OpenBLAS thread (its products are per pose; the thread
+    pool only costs CPU) unless OPENBLAS_NUM_THREADS is already set; the scores do not change."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if preset is not None:
+        env["OPENBLAS_NUM_THREADS"] = preset
+    ref, est = files
+    code = ("import os, sys; from vobench.cli import main; rc = main(['eval', sys.argv[1], sys.argv[2], '--json']); "
+            "print('THREADS', os.environ.get('OPENBLAS_NUM_THREADS')); sys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", code, str(ref), str(est)], capture_output=True, text=True, env=env)
+    assert out.returncode == 0, out.stderr
+    assert f"THREADS {preset or '1'}" in out.stdout
+    res = json.loads(out.stdout.splitlines()[0])
+    assert res["rmse"] == ev.evaluate(read_tum(ref), read_tum(est)).stats["rmse"]

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import re
 import sys
 
@@ -122,6 +123,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     # Import only the chosen subcommand's module (fast --help, no torch import for `eval`).
     chosen = next((a for a in argv if not a.startswith("-")), None)
+    if chosen == "eval" and "numpy" not in sys.modules:
+        # eval does only small per-pose products: OpenBLAS's thread pool brings no speed there, while
+        # starting it costs ~0.07 s CPU at numpy import and its wake-ups more (benchmarks/evaluator.py;
+        # 100k poses: 0.81 -> 0.65 s CPU). A value the user set is kept.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     parser = build_parser(chosen if chosen in SUBCOMMANDS else None)
     args = parser.parse_args(argv)
     if args.command is None:
