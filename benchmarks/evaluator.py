@@ -178,12 +178,14 @@ def breakdown(n, repeat):
         rp, ep = write_tum(Path(tmp) / "ref.tum", ref), write_tum(Path(tmp) / "est.tum", est)
         print(f"\nvobench eval, CPU seconds per phase (best of {repeat}; two {n}-pose TUM files):")
         py = sys.executable
-        start = timed_command([py, "-c", "pass"], repeat)[1]
+        env = {"OPENBLAS_NUM_THREADS": "1", **os.environ}  # as `vobench eval` starts numpy
+        start = timed_command([py, "-c", "pass"], repeat, env)[1]
+        numpy_cpu = timed_command([py, "-c", "import numpy"], repeat, env)[1]
         rows = [("interpreter start", start),
-                ("import numpy", timed_command([py, "-c", "import numpy"], repeat)[1] - start),
+                ("import numpy", numpy_cpu - start),
                 ("import vobench eval path", timed_command(
-                    [py, "-c", "import numpy, vobench.cli.eval, vobench.evaluate, vobench.formats"], repeat)[1]
-                 - timed_command([py, "-c", "import numpy"], repeat)[1])]
+                    [py, "-c", "import numpy, vobench.cli.eval, vobench.evaluate, vobench.formats"], repeat, env)[1]
+                 - numpy_cpu)]
         raw = rp.read_bytes()
         rows.append(("  of each read: np.fromstring alone", timed(lambda: np.fromstring(raw, sep=" "), repeat)[1]))
         rows.append(("read_tum, each file", timed(lambda: read_tum(rp), repeat)[1]))
