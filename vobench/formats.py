@@ -131,19 +131,18 @@ def _parse_fast(raw: bytes, n_fields: int):
     import warnings
 
     u8 = np.frombuffer(raw, dtype=np.uint8)
-    ends, spaces = np.flatnonzero(u8 == 10), np.flatnonzero(u8 == 32)
-    n = ends.size
-    if spaces.size != (n_fields - 1) * n:
+    # after the byte filter, the only bytes <= 32 are the separators: space (32) and newline (10)
+    seps = np.flatnonzero(u8 <= 32)
+    if seps.size % n_fields:
         return None
-    # the separators of each line in order: its n_fields - 1 spaces, then its newline; a line has
-    # exactly n_fields - 1 spaces iff its newline comes after them and before the next line's
-    seps = np.empty((n, n_fields), dtype=np.int64)
-    seps[:, :-1] = spaces.reshape(n, n_fields - 1)
-    seps[:, -1] = ends
-    flat = seps.reshape(-1)
-    # every field non-empty (no doubled, leading or trailing space, no empty line: the slow path
-    # skips empty lines, which would shift the line numbers) and the separators in that order
-    if flat[0] < 1 or np.any(np.diff(flat) < 2):
+    n = seps.size // n_fields
+    # separators in file order, n_fields per line: n_fields - 1 spaces, then the newline
+    kinds = u8[seps].reshape(n, n_fields)
+    if not (np.all(kinds[:, -1] == 10) and np.all(kinds[:, :-1] == 32)):
+        return None
+    # every field non-empty: no doubled, leading or trailing space, no empty line (the slow path
+    # skips empty lines, which would shift the line numbers)
+    if seps[0] < 1 or np.any(np.diff(seps) < 2):
         return None
     try:
         with warnings.catch_warnings():
