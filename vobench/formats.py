@@ -111,13 +111,13 @@ _PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 def _parse_fast(raw: bytes, n_fields: int):
     """numpy's C ``fromstring`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
 
-    Taken only when the file is nothing but ``\n``-terminated lines of ``n_fields`` numbers
-    separated by exactly one space, checked in bulk: only :data:`_PLAIN_NUMERIC_BYTES`, no empty
-    field (no doubled, leading or trailing space, no empty line), exactly ``n_fields - 1`` spaces on
-    every line, ``fromstring`` consumes the whole text (numpy 2.4 raises ValueError on a token that
-    is not a number; older versions warn, which is turned into an error here), it yields exactly ``n_fields`` values per line (a malformed token
-    such as ``1.2.3`` or ``1-2``, which ``fromstring`` would read as two numbers, makes the count
-    too large) and every value is finite. ``fromstring`` converts each token with
+    Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
+    space, checked in bulk on the separator positions: only :data:`_PLAIN_NUMERIC_BYTES`, exactly
+    ``n_fields - 1`` spaces then a newline per line, no empty field (no doubled, leading or trailing
+    space, no empty line); ``fromstring`` consumes the whole text (numpy 2.4 raises ValueError on a
+    token that is not a number; older versions warn, turned into an error here), yields exactly
+    ``n_fields`` values per line (a malformed token such as ``1.2.3`` that ``fromstring`` read as two
+    numbers would make the count too large) and every value is finite. ``fromstring`` converts each token with
     ``PyOS_string_to_double``, Python's own ``float()``: the values are bit-identical to the
     line-by-line path's. A file with comments, a BOM, CRLF endings or any error goes the
     line-by-line way, which names the line. No pandas: importing it costs more than the parse.
