@@ -109,31 +109,50 @@ _PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 
 
 def _parse_fast(raw: bytes, n_fields: int):
-    """numpy's C ``loadtxt`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
+    """numpy's C ``fromstring`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
 
     Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
-    space: only :data:`_PLAIN_NUMERIC_BYTES`, no empty line, ``loadtxt`` (``delimiter=" "``) raises
-    on no field (an empty field is an error, rows must not be ragged) and every value is finite. Any
-    such file parses to the same float64 values as the line-by-line path (both round correctly);
-    a file with comments, a BOM, CRLF endings or any error goes the line-by-line way, which names
-    the line. No pandas: importing it would cost more than the parse saves.
+    space, checked in bulk on the separator positions: only :data:`_PLAIN_NUMERIC_BYTES`, exactly
+    ``n_fields - 1`` spaces then a newline per line, no empty field (no doubled, leading or trailing
+    space, no empty line); ``fromstring`` consumes the whole text (numpy 2.4 raises ValueError on a
+    token that is not a number; older versions warn, turned into an error here), yields exactly
+    ``n_fields`` values per line (a malformed token such as ``1.2.3`` that ``fromstring`` read as two
+    numbers would make the count too large) and every value is finite. ``fromstring`` converts each token with
+    ``PyOS_string_to_double``, Python's own ``float()``: the values are bit-identical to the
+    line-by-line path's. A file with comments, a BOM, CRLF endings or any error goes the
+    line-by-line way, which names the line. No pandas: importing it costs more than the parse.
     """
-    # an empty line would shift the line numbers (loadtxt skips it); every other malformation --
-    # a doubled, leading or trailing space (an empty field), a ragged row, a token that is not a
-    # number -- makes loadtxt raise
-    if not raw or raw[:1] == b"\n" or b"\n\n" in raw:
+    if not raw:
         return None
+    if raw[-1:] != b"\n":
+        raw = raw + b"\n"  # an unterminated last line (a copy, only then)
     if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
         return None
-    import io
+    import warnings
 
+    u8 = np.frombuffer(raw, dtype=np.uint8)
+    # after the byte filter, the only bytes <= 32 are the separators: space (32) and newline (10)
+    seps = np.flatnonzero(u8 <= 32)
+    if seps.size % n_fields:
+        return None
+    n = seps.size // n_fields
+    # separators in file order, n_fields per line: n_fields - 1 spaces, then the newline
+    kinds = u8[seps].reshape(n, n_fields)
+    if not (np.all(kinds[:, -1] == 10) and np.all(kinds[:, :-1] == 32)):
+        return None
+    # every field non-empty: no doubled, leading or trailing space, no empty line (the slow path
+    # skips empty lines, which would shift the line numbers)
+    if seps[0] < 1 or np.any(np.diff(seps) < 2):
+        return None
     try:
-        data = np.loadtxt(io.BytesIO(raw), dtype=np.float64, delimiter=" ", comments=None, ndmin=2)
-    except ValueError:  # a token that is not a number: the slow path names the line
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
+            data = np.fromstring(raw, dtype=np.float64, sep=" ")
+    except (ValueError, DeprecationWarning):
         return None
-    if data.shape[1] != n_fields or not np.all(np.isfinite(data)):
+    if data.size != n_fields * n or not np.all(np.isfinite(data)):
         return None
-    return data
+    return data.reshape(n, n_fields)
 
 
 def _read_table(path, sep: str, n_fields: int, exact: bool, what: str):
@@ -205,8 +224,10 @@ def _check_range(path, numbers, data, columns, what: str) -> None:
                                                   f"float64 arithmetic)")
 
 
-def _trajectory(path, numbers, poses, stamps, name) -> Trajectory:
+def _trajectory(path, numbers, poses, stamps, name, from_quaternions: bool = False) -> Trajectory:
     try:
+        if from_quaternions:  # rotations built here from normalised quaternions: not re-tested
+            return Trajectory._from_unit_quaternion_poses(poses, stamps, name=name)
         return Trajectory(poses, stamps, name=name)
     except TrajectoryError as exc:
         msg = str(exc)
@@ -230,7 +251,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected a rotation qx qy qz qw")
     poses = geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
-    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem)
+    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem, True)
 
 
 def read_kitti(path, name: str | None = None) -> Trajectory:
@@ -251,7 +272,7 @@ def read_euroc(path, name: str | None = None) -> Trajectory:
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")
     poses = geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
-    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem)
+    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem, True)
 
 
 def _format_rows(data: np.ndarray) -> str:

@@ -35,6 +35,26 @@ __all__ = [
 ALIGN_MODES = ("none", "se3", "sim3", "scale", "origin")
 
 
+def _checked_stamps(timestamps, n: int, name: str) -> np.ndarray:
+    """Read-only float64 copy of ``timestamps`` ``(n,)`` s; TrajectoryError unless finite and strictly increasing."""
+    stamps = np.array(timestamps, dtype=np.float64).reshape(-1)
+    if stamps.shape[0] != n:
+        raise TrajectoryError(f"trajectory {name!r}: {stamps.shape[0]} timestamps for {n} poses")
+    if not np.all(np.isfinite(stamps)):
+        raise TrajectoryError(f"trajectory {name!r}: non-finite timestamp at index "
+                              f"{int(np.flatnonzero(~np.isfinite(stamps))[0])}")
+    steps = np.diff(stamps)
+    if np.any(steps <= 0):
+        k = int(np.flatnonzero(steps <= 0)[0])
+        kind = "duplicate" if steps[k] == 0 else "unsorted"
+        raise TrajectoryError(
+            f"trajectory {name!r}: {kind} timestamps at indices {k} and {k + 1} "
+            f"({float(stamps[k])!r} s, {float(stamps[k + 1])!r} s); timestamps must be strictly increasing"
+        )
+    stamps.flags.writeable = False
+    return stamps
+
+
 @dataclass(frozen=True, eq=False)
 class Trajectory:
     """Poses ``T_world_body`` ``(N, 4, 4)`` and optional timestamps ``(N,)`` in seconds.
@@ -62,24 +82,7 @@ class Trajectory:
         poses.flags.writeable = False
         object.__setattr__(self, "poses", poses)
         if self.timestamps is not None:
-            stamps = np.asarray(self.timestamps, dtype=np.float64).reshape(-1).copy()
-            if stamps.shape[0] != poses.shape[0]:
-                raise TrajectoryError(
-                    f"trajectory {self.name!r}: {stamps.shape[0]} timestamps for {poses.shape[0]} poses"
-                )
-            if not np.all(np.isfinite(stamps)):
-                raise TrajectoryError(f"trajectory {self.name!r}: non-finite timestamp at index "
-                                      f"{int(np.flatnonzero(~np.isfinite(stamps))[0])}")
-            steps = np.diff(stamps)
-            if np.any(steps <= 0):
-                k = int(np.flatnonzero(steps <= 0)[0])
-                kind = "duplicate" if steps[k] == 0 else "unsorted"
-                raise TrajectoryError(
-                    f"trajectory {self.name!r}: {kind} timestamps at indices {k} and {k + 1} "
-                    f"({float(stamps[k])!r} s, {float(stamps[k + 1])!r} s); timestamps must be strictly increasing"
-                )
-            stamps.flags.writeable = False
-            object.__setattr__(self, "timestamps", stamps)
+            object.__setattr__(self, "timestamps", _checked_stamps(self.timestamps, poses.shape[0], self.name))
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -98,6 +101,22 @@ class Trajectory:
             timestamps.flags.writeable = False
         object.__setattr__(obj, "timestamps", timestamps)
         object.__setattr__(obj, "frame", frame)
+        object.__setattr__(obj, "name", name)
+        return obj
+
+    @classmethod
+    def _from_unit_quaternion_poses(cls, poses, timestamps=None, name: str = "") -> Trajectory:
+        """Wrap poses a file reader built itself (``geometry.make_poses`` of finite positions and
+        rotations from normalised quaternions, which are orthonormal to rounding and have an exact
+        last row): the timestamps are checked as the constructor checks them, the rotations are not
+        re-tested (100k poses: ~40 ms saved). ``poses`` is taken over, not copied."""
+        obj = object.__new__(cls)
+        poses = np.asarray(poses, dtype=np.float64)
+        poses.flags.writeable = False
+        object.__setattr__(obj, "poses", poses)
+        object.__setattr__(obj, "timestamps", None if timestamps is None else
+                           _checked_stamps(timestamps, poses.shape[0], name))
+        object.__setattr__(obj, "frame", "world<-body")
         object.__setattr__(obj, "name", name)
         return obj
 
@@ -259,8 +278,10 @@ def associate_indices(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCI
 def _refuse_ambiguous(two_candidates, long_idx, short, long, max_diff: float, names) -> None:
     """Raise AmbiguousAssociationError when a matched stamp had two candidates or a pose was matched twice."""
     n_two = int(np.count_nonzero(two_candidates))
-    _, counts = np.unique(long_idx, return_counts=True)
-    n_reused = int(np.count_nonzero(counts > 1))
+    # long_idx is non-decreasing (sorted stamps, nearest neighbours): a pose matched more than once
+    # is a run of equal values; count the runs (np.unique would sort again)
+    repeat = np.diff(long_idx) == 0
+    n_reused = int(np.count_nonzero(repeat[1:] & ~repeat[:-1]) + (repeat[0] if repeat.size else 0))
     if n_two == 0 and n_reused == 0:
         return
     short_name, long_name = names
@@ -300,6 +321,10 @@ def associate(ref: Trajectory, est: Trajectory, max_diff: float = ASSOCIATION_TO
 
 def _take(traj: Trajectory, idx) -> Trajectory:
     """Poses at ``idx`` (sorted, possibly repeated) of a validated trajectory, not re-validated."""
+    idx = np.asarray(idx)
+    if idx.size == len(traj) and (idx.size == 0 or (idx[0] == 0 and idx[-1] == idx.size - 1
+                                                     and np.all(np.diff(idx) == 1))):
+        return traj  # every pose in order (equal stamps, the common case): no copy of the poses
     stamps = None if traj.timestamps is None else traj.timestamps[idx]
     return Trajectory._unchecked(traj.poses[idx], stamps, traj.frame, traj.name)
 
@@ -329,9 +354,15 @@ def umeyama(source, target, with_scale: bool):
     need = 3
     if n < need:
         raise AlignmentError(f"{'Sim(3)' if with_scale else 'SE(3)'} alignment needs at least {need} poses, got {n}")
-    mu_x, mu_y = x.mean(axis=0), y.mean(axis=0)
-    sigma_x = np.mean(np.sum((x - mu_x) ** 2, axis=1))
-    cov = (y - mu_y).T @ (x - mu_x) / n
+    # (3, n) contiguous copies (positions are strided views into the poses; evo also works on
+    # (3, n)): the means are then fast row sums, the sums below single einsum passes (evo sums n
+    # outer products in a Python loop). einsum, not BLAS: OpenBLAS threads a long dot product,
+    # and waking its threads cost more CPU than the sum (10k poses: 5 ms against 0.01 ms)
+    xt, yt = np.ascontiguousarray(x.T), np.ascontiguousarray(y.T)
+    mu_x, mu_y = xt.mean(axis=1), yt.mean(axis=1)
+    dx, dy = xt - mu_x[:, None], yt - mu_y[:, None]
+    sigma_x = float(np.einsum("ij,ij->", dx, dx)) / n
+    cov = np.einsum("in,jn->ij", dy, dx) / n
     u, d, vt = np.linalg.svd(cov)
     if np.count_nonzero(d > np.finfo(d.dtype).eps) < 2:
         raise AlignmentError("degenerate point configuration for alignment (all positions coincide or are collinear)")
