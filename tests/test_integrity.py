@@ -447,8 +447,11 @@ def test_sigkill_parent_or_worker_at_random_points(pristine, tmp_path):
             time.sleep(0.02)
         assert not [p for p in workers_seen if _alive(p)], f"trial {trial}: orphan worker(s) left running"
         method_dir = out / "zero-motion"
-        # whatever is in place is a finished result (never a half-written folder), and no job file
-        assert not list(out.rglob("*.job.pkl")) and not list(out.rglob("*.tmp"))
+        # whatever is in place is a finished result (never a half-written folder), and no job file;
+        # a writer killed mid-write can leave its temp file only inside the staging area, which the
+        # resume below must clear (asserted after it)
+        in_place_tmp = [p for p in out.rglob("*.tmp") if STAGING not in p.relative_to(out).parts]
+        assert not list(out.rglob("*.job.pkl")) and not in_place_tmp, f"trial {trial}: {in_place_tmp}"
         for seq_dir in method_dir.glob("scene-*") if method_dir.exists() else []:
             assert (seq_dir / "status.json").is_file(), f"trial {trial}: {seq_dir} without status"
         print(f"trial {trial}: worker={target_worker} delay={delay:.2f} workers={len(workers_seen)} "
@@ -460,6 +463,7 @@ def test_sigkill_parent_or_worker_at_random_points(pristine, tmp_path):
         run_method("zero-motion", pristine, out, split=None, only=MOVING, progress=False, workers=2)
         assert _result_files(method_dir) == reference, f"trial {trial}"
         assert not (method_dir / STAGING).exists() and not (method_dir / LOCK_NAME).exists()
+        assert not list(out.rglob("*.tmp")), f"trial {trial}: temp files left after the resume"
         assert main(["table", "--results", str(out)]) == 0
 
 
