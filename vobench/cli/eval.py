@@ -16,15 +16,18 @@ from __future__ import annotations
 import argparse
 import json
 
-from vobench.trajectory import ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
+from vobench.evaluate import PoseRelation
+from vobench.formats import FORMATS
+from vobench.pairs import DeltaUnit
+from vobench.trajectory import ALIGN_MODES, ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
 
 __all__ = ["add_parser", "run"]
 
-_RELATIONS = ("trans_part", "rot_part", "full", "angle_deg", "angle_rad", "point_distance",
-              "point_distance_error_ratio")
-_UNITS = ("frames", "meters", "degrees", "radians", "seconds")
-_ALIGN = ("none", "se3", "sim3", "scale", "origin")
-_FORMATS = ("tum", "kitti", "euroc")
+# the CLI's choices are the library's closed sets (none of these modules imports scipy or pandas)
+_RELATIONS = tuple(r.value for r in PoseRelation)
+_UNITS = tuple(u.value for u in DeltaUnit)
+_ALIGN = ALIGN_MODES
+_FORMATS = FORMATS
 
 
 def add_parser(parser: argparse.ArgumentParser) -> None:
