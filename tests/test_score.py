@@ -174,3 +174,16 @@ def test_millisecond_rounded_stamps_score_the_same_or_fail_with_the_count(datase
     for decimals in (3, 2):
         status = json.loads((tmp_path / f"r{decimals}" / "external" / "scene-0061" / "status.json").read_text())
         assert status["status"] == "complete"
+
+
+def test_rerun_with_another_alignment_is_another_result_never_a_stale_one(dataset, tmp_path, capsys):
+    estimates = write_with_evo(tmp_path / "est", dataset)
+    out = tmp_path / "r"
+    assert cli(score_args(dataset, estimates, out, "--align", "none"), capsys)[0] == 0
+    rpe = lambda: json.loads((out / "external" / MOVING[0] / "metrics.json").read_text())["rpe"]["rmse"]  # noqa: E731
+    before = rpe()
+    rc, _, err = cli(score_args(dataset, estimates, out, "--align", "sim3"), capsys)
+    assert rc == 2 and "another key" in err and "--rerun" in err and rpe() == before
+    assert cli(score_args(dataset, estimates, out, "--align", "sim3", "--rerun"), capsys)[0] == 0
+    status = json.loads((out / "external" / MOVING[0] / "status.json").read_text())
+    assert status["alignment"] == "sim3" and rpe() != before

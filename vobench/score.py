@@ -34,12 +34,16 @@ class ExternalConfig:
         format: a :class:`TrajectoryFormat` value.
         files: sequence -> file name inside ``estimates``.
         files_sha256: SHA-256 over the files' names and contents: a changed file is another key.
+        alignment: the :class:`Alignment` the estimates are scored with; the method's alignment is
+            chosen per run here (a built-in method's is fixed by its class), so it is part of the
+            key: the same files under another ``--align`` are another result, never a stale one.
     """
 
     estimates: str = ""
     format: str = TrajectoryFormat.TUM.value
     files: dict | None = None
     files_sha256: str = ""
+    alignment: str = Alignment.NONE.value
 
 
 class ExternalEstimates(Method):
@@ -166,6 +170,6 @@ def score_estimates(method: str, estimates_dir, data, out_dir, split: str | None
     for name in sorted(files):
         h.update(f"{files[name]}\0{file_sha256(folder / files[name])}\n".encode())
     config = ExternalConfig(estimates=str(folder), format=TrajectoryFormat(fmt).value, files=files,
-                            files_sha256=h.hexdigest())
+                            files_sha256=h.hexdigest(), alignment=Alignment(alignment).value)
     return run_method(ExternalEstimates(method, alignment), data, out_dir, split=split, config=config, camera=camera,
                       workers=workers, rerun=rerun, only=names, progress=progress, drop_static=drop_static)
