@@ -245,3 +245,13 @@ def test_static_sequences_are_dropped_by_default_and_recorded(dataset, noisy_met
                  "--only", "scene-0553", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "1 static, path < 10 m, dropped" in err
+
+
+def test_a_corrupted_metrics_file_is_redone_not_skipped(dataset, tmp_path):
+    out = tmp_path / "r"
+    run_method("zero-motion", dataset, out, split=None, progress=False)
+    metrics = out / "zero-motion" / "scene-0061" / "metrics.json"
+    good = metrics.read_text()
+    metrics.write_text("{bad")  # damaged after the run
+    summary = run_method("zero-motion", dataset, out, split=None, progress=False)
+    assert summary.counts == {"complete": 2} and metrics.read_text() == good

@@ -69,6 +69,7 @@ from vobench.records import (
     FrameMatch,
     KittiScores,
     SequenceMetrics,
+    read_metrics,
     write_metrics,
 )
 from vobench.trajectory import Trajectory, align, associate
@@ -366,6 +367,18 @@ def data_identity(dataset, data) -> dict:
         h.update(f"{rel}\0{file_sha256(f)}\n".encode())
     return {"path": str(root), "kind": dataset.kind, "version": getattr(dataset, "version", ""),
             "files": len(dataset.identity_files()), "sha256": h.hexdigest()}
+
+
+def _scores_readable(seq_dir: Path, status: dict) -> bool:
+    """Whether a finished result's scores can be read: a complete result whose metrics.json is
+    missing or corrupt (a file damaged after the run) is redone instead of skipped."""
+    if status.get("status") != Status.COMPLETE or not (seq_dir / "groundtruth.tum").is_file():
+        return True  # NR, or a sequence without ground truth: nothing was scored
+    try:
+        read_metrics(seq_dir / "metrics.json")
+    except DataError:
+        return False
+    return True
 
 
 def key_difference(old: dict | None, new: dict) -> str | None:
@@ -727,7 +740,8 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
     existing = [n for n in existing if n not in {n for n, _ in outside}]
     for name in names:
         st = statuses.get(name)
-        if st and st.get("status") in FINISHED and key_difference(st.get("key"), key) is None and not rerun:
+        if (st and st.get("status") in FINISHED and key_difference(st.get("key"), key) is None and not rerun
+                and _scores_readable(method_dir / name, st)):
             skipped.append((name, st["status"]))
         else:
             todo.append(name)
