@@ -60,6 +60,20 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    """A fresh mini nuScenes-layout folder per test module (``tests/data/nuscenes_fixture.py``:
+    scene-0061 and scene-0103 moving, scene-0553 static); a module may define its own ``dataset``."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).parent / "data"))
+    from nuscenes_fixture import build_mini_nuscenes
+
+    root = tmp_path_factory.mktemp("mini_ns")
+    build_mini_nuscenes(root)
+    return root
+
+
 @pytest.fixture(scope="session")
 def tiny_benchmark(tmp_path_factory):
     """A whole `vobench benchmark` on a tiny synthetic set (every method, trained for one epoch).

@@ -16,9 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).parent / "data"))
-from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
-
 from vobench import methods  # noqa: E402
 from vobench.cli import main  # noqa: E402
 from vobench.errors import ConfigError  # noqa: E402
@@ -34,13 +31,6 @@ def example_source() -> str:
     match = re.search(r"<!-- plugin-example -->\s*```python\n(.*?)```", text, re.S)
     assert match, "README.md lost its plugin example"
     return match.group(1)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("mini_ns")
-    build_mini_nuscenes(root)
-    return root
 
 
 @pytest.fixture

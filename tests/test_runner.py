@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent / "data"))
-from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench import tables  # noqa: E402
 from vobench.cli import main  # noqa: E402
@@ -67,13 +66,6 @@ class Noisy(Method):
     def run(self, sequence, config, context):
         return run_sequence(sequence, config, camera=context.camera)
 '''
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("mini_ns")
-    build_mini_nuscenes(root)
-    return root
 
 
 @pytest.fixture

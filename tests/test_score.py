@@ -6,27 +6,16 @@ from __future__ import annotations
 
 import copy
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).parent / "data"))
-from nuscenes_fixture import build_mini_nuscenes  # noqa: E402
 
 from vobench import formats, geometry  # noqa: E402
 from vobench.cli import main  # noqa: E402
 from vobench.data import open_dataset  # noqa: E402
 
 MOVING = ("scene-0061", "scene-0103")  # scene-0553 is static: dropped by the protocol, needs no file
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("mini_ns")
-    build_mini_nuscenes(root)
-    return root
 
 
 def cli(args, capsys):
