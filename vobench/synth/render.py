@@ -17,15 +17,16 @@ Units: metres, radians; radiance in relative linear units (a white Lambertian su
 the standard daylight sun is ~1). Frames: world z up; camera x right, y down, z forward.
 
 Layout: :mod:`~vobench.synth.rig` (the cameras), :mod:`~vobench.synth.textures` (procedural
-textures), :mod:`~vobench.synth.raycast` (:func:`trace`), :mod:`~vobench.synth.shading`
-(:func:`radiance`, :func:`shadow_map`); every name is re-exported here.
+textures), :mod:`~vobench.synth.raycast` (:func:`trace`), :mod:`~vobench.synth.shading` (materials,
+:func:`shadow_map`), :mod:`~vobench.synth.lighting` (:func:`radiance`); every name is re-exported here.
 """
 
 from __future__ import annotations
 
+from vobench.synth.lighting import radiance
 from vobench.synth.raycast import SurfaceHits, trace
 from vobench.synth.rig import CHANNELS, FIRE_OFFSETS_US, CameraModel, camera_rig
-from vobench.synth.shading import radiance, shadow_map
+from vobench.synth.shading import shadow_map
 from vobench.synth.textures import _hash, _value_noise, box_pulse, fbm  # noqa: F401 (_hash, _value_noise: old imports)
 
 __all__ = [

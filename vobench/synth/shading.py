@@ -1,5 +1,7 @@
-"""Materials and lighting of a traced frame (:func:`radiance`): ground and facade albedo, sun and
-sky with shadows, street lamps, headlights, glass and wet-road reflections, sky, fog.
+"""Materials of a traced frame: ground and facade albedo, emission and glass (procedural textures of
+the exact world points, band-limited by the pixel footprint), the view geometry of every pixel and
+the sun's ground shadow raster. Nothing here depends on the light: a route's materials are the same
+under every condition. Light transport is :mod:`vobench.synth.lighting`.
 """
 
 from __future__ import annotations
@@ -11,9 +13,9 @@ import numpy as np
 
 from vobench.synth.raycast import SurfaceHits
 from vobench.synth.textures import _band, _hash, _periodic, box_pulse, fbm
-from vobench.synth.world import BUILDING, CAR, LAMP_HEAD, PARKING_EDGE, PAVEMENT_EDGE, World
+from vobench.synth.world import BUILDING, CAR, PARKING_EDGE, PAVEMENT_EDGE, World
 
-__all__ = ["shadow_map", "radiance"]
+__all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "view_geometry"]
 
 _FACADE_SIGNS = np.array([[0.7, 0.1, 0.05], [0.05, 0.2, 0.6], [0.8, 0.8, 0.75], [0.1, 0.45, 0.15], [0.75, 0.55, 0.05]],
                          dtype=np.float32)
@@ -47,7 +49,7 @@ def shadow_map(world: World, sun_dir, resolution: float = 0.25):
     return mask, lo, res
 
 
-def _sample_map(smap, xy) -> np.ndarray:
+def sample_shadow_map(smap, xy) -> np.ndarray:
     mask, lo, res = smap
     q = ((xy - lo) / res).astype(np.float32)
     out = cv2.remap(mask, q[:, 0].reshape(-1, 1), q[:, 1].reshape(-1, 1), cv2.INTER_LINEAR,
@@ -240,74 +242,7 @@ def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
     return albedo, emission, glass, kind
 
 
-def _sky(lighting, dirs) -> np.ndarray:
-    """Sky radiance (n, 3) in unit world directions ``dirs`` (n, 3)."""
-    up = np.clip(dirs[:, 2], -1.0, 1.0).astype(np.float32)
-    t = np.clip(up, 0.0, 1.0) ** 0.5
-    sky = lighting.sky_horizon[None] * (1 - t[:, None]) + lighting.sky_zenith[None] * t[:, None]
-    if lighting.cloud_cover > 0:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            q = dirs[:, :2] / np.maximum(up[:, None], 0.03) * 1000.0
-        cl = fbm(q[:, 0], q[:, 1], np.full(len(q), 20.0), lighting.seed + 41, 900.0, 3)
-        cloud = np.clip((cl - (1 - lighting.cloud_cover)) * 3.0, 0, 1) * (up > 0)
-        sky = sky * (1 - cloud[:, None]) + lighting.cloud_colour[None] * cloud[:, None]
-    if lighting.sun > 0:
-        cosang = dirs @ lighting.sun_dir
-        halo = np.exp((cosang - 1.0) * 300.0).astype(np.float32) * 3.0 + (cosang > 0.99996) * 400.0
-        sky = sky + halo[:, None] * lighting.sun_colour[None] * np.float32(lighting.sun)
-    return sky.astype(np.float32)
-
-
-def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None, reflection=None) -> np.ndarray:
-    """Linear scene radiance ``(H, W, 3)`` float32 of a traced frame under ``lighting``.
-
-    The steps, in order (each a function below; the float32 operations are those of the one-piece
-    version this was split from, so images are bit-identical): view geometry and pixel
-    footprints, materials, sun + sky irradiance, street lamps, headlights, reflected light plus
-    emission and glowing lamp heads, glass and wet-ground reflections, sky pixels, fog.
-
-    Args:
-        world: the scene.
-        hits: :func:`trace` output.
-        lighting: a :class:`vobench.synth.conditions.Lighting`.
-        ego_pose: ``(4, 4)`` world <- ego at this frame (headlights are mounted on the ego).
-        smap: :func:`shadow_map` for ``lighting.sun_dir`` (None: no sun shadows).
-        reflection: optional ``(H, W, 3)`` radiance seen in the mirror direction (wet road).
-    """
-    h, w = hits.shape
-    n = h * w
-    surf = hits.surface
-    dist, unit, cos_inc, fp = _view_geometry(hits, lighting)
-    mat = _materials(world, hits, lighting, fp)
-    irr = _sun_sky_irradiance(hits, lighting, smap, mat.ground)
-    solid_idx = np.flatnonzero(surf >= 0)
-    lamps_on = lighting.lamp_intensity > 0 and len(world.lamps)
-    headlights_on = lighting.headlights and ego_pose is not None
-    if lamps_on or headlights_on:
-        pts = _SolidPoints.of(hits, solid_idx)
-    if lamps_on:
-        irr[solid_idx] += _lamp_irradiance(world, hits, lighting, pts)
-    if headlights_on:
-        irr[solid_idx] += _headlight_irradiance(hits, lighting, ego_pose, pts)
-    out = mat.albedo * irr + mat.emission * lighting.emission_scale
-    if lighting.lamp_intensity > 0:
-        _glowing_lamp_heads(out, mat.kind, hits.normals, lighting)
-    # specular reflection: glass always (sky mirror), wet ground in rain (Fresnel, Schlick)
-    cos_v = np.clip(cos_inc, 0, 1)
-    fresnel = (0.02 + 0.98 * (1 - cos_v) ** 5).astype(np.float32)
-    if mat.boxes.size:
-        _glass_reflection(out, mat, unit, hits.normals, fresnel, lighting)
-    if lighting.wet > 0 and mat.ground.size:
-        _wet_ground_reflection(out, world, hits, lighting, mat, unit, fp, fresnel, reflection, n)
-    s = np.flatnonzero(surf < 0)
-    if s.size:
-        out[s] = _sky(lighting, unit[s])
-    if np.isfinite(lighting.fog_distance):
-        out = _aerial_perspective(out, dist, surf, lighting)
-    return out.reshape(h, w, 3)
-
-
-def _view_geometry(hits: SurfaceHits, lighting):
+def view_geometry(hits: SurfaceHits, lighting):
     """``(dist (n,) m, unit ray directions (n, 3) float32, |cos incidence| (n,), footprint (n,) m)``."""
     ray_len = np.linalg.norm(hits.rays, axis=1)
     dist = np.where(np.isfinite(hits.depth), hits.depth * ray_len, np.inf)
@@ -320,7 +255,7 @@ def _view_geometry(hits: SurfaceHits, lighting):
 
 
 @dataclass
-class _Materials:
+class Materials:
     """Per pixel ``(n, ...)``: albedo, emission, glass fraction, road flag, box kind (-1: none), and
     the pixel indices of the ground (``ground``) and of the boxes (``boxes``)."""
 
@@ -333,7 +268,7 @@ class _Materials:
     boxes: np.ndarray
 
 
-def _materials(world: World, hits: SurfaceHits, lighting, fp) -> _Materials:
+def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
     n = hits.surface.shape[0]
     surf = hits.surface
     albedo = np.zeros((n, 3), np.float32)
@@ -349,131 +284,4 @@ def _materials(world: World, hits: SurfaceHits, lighting, fp) -> _Materials:
     if b.size:
         albedo[b], emission[b], glass[b], kind[b] = _box_albedo(world, hits, b, fp[b].astype(np.float32),
                                                                 lighting.window_lit_fraction)
-    return _Materials(albedo, emission, glass, road, kind, g, b)
-
-
-def _sun_sky_irradiance(hits: SurfaceHits, lighting, smap, g) -> np.ndarray:
-    """``(n, 3)`` float32 irradiance from the sun (shadowed on the ground by ``smap``) and the sky dome."""
-    n = hits.surface.shape[0]
-    nrm = hits.normals
-    irr = np.zeros((n, 3), np.float32)
-    if lighting.sun > 0:
-        ndl = np.clip(nrm @ lighting.sun_dir.astype(np.float32), 0, None)
-        if smap is not None and g.size:
-            ndl[g] *= _sample_map(smap, hits.points[g, :2])
-        irr += (lighting.sun * ndl)[:, None] * lighting.sun_colour[None]
-    sky_w = (0.55 + 0.45 * nrm[:, 2]).astype(np.float32)
-    irr += lighting.sky * sky_w[:, None] * lighting.sky_colour[None]
-    return irr
-
-
-@dataclass
-class _SolidPoints:
-    """The solid pixels' points relative to the camera centre and their normals, as float32
-    components (light transport needs ~1e-4 relative precision only)."""
-
-    px: np.ndarray
-    py: np.ndarray
-    pz: np.ndarray
-    nx: np.ndarray
-    ny: np.ndarray
-    nz: np.ndarray
-
-    @classmethod
-    def of(cls, hits: SurfaceHits, solid_idx) -> _SolidPoints:
-        rel = (hits.points[solid_idx] - hits.centre).astype(np.float32)
-        nrm_s = hits.normals[solid_idx]
-        return cls(rel[:, 0], rel[:, 1], rel[:, 2], nrm_s[:, 0], nrm_s[:, 1], nrm_s[:, 2])
-
-
-def _lamp_irradiance(world: World, hits: SurfaceHits, lighting, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the street lamps: point lights, downward cosine lobe, inverse square."""
-    px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
-    e = np.zeros(px.shape[0], np.float32)
-    # lamps farther than ~45 m add < 1 % of a near lamp's light: use the 10 nearest
-    near = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:10]
-    for lp in (world.lamps[near] - hits.centre).astype(np.float32):
-        dx, dy, dz = lp[0] - px, lp[1] - py, lp[2] - pz
-        r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
-        inv_r = 1.0 / np.sqrt(r2)
-        cos_n = np.maximum((dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        lobe = np.maximum(dz * inv_r, 0)  # emitted mostly downwards: lobe ** 1.5
-        e += lobe * np.sqrt(lobe) * cos_n * inv_r * inv_r
-    return (np.float32(lighting.lamp_intensity) * e)[:, None] * lighting.lamp_colour[None]
-
-
-def _headlight_irradiance(hits: SurfaceHits, lighting, ego_pose, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the ego's headlights: two forward cones."""
-    px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
-    T = np.asarray(ego_pose)
-    e = np.zeros(px.shape[0], np.float32)
-    cos_cut = np.float32(np.cos(np.radians(24)))
-    for side in (-0.75, 0.75):
-        src = (T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3] - hits.centre).astype(np.float32)
-        axis = T[:3, :3] @ np.array([1.0, 0.0, -0.06])
-        axis = (axis / np.linalg.norm(axis)).astype(np.float32)
-        dx, dy, dz = px - src[0], py - src[1], pz - src[2]
-        r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
-        inv_r = 1.0 / np.sqrt(r2)
-        cos_a = (dx * axis[0] + dy * axis[1] + dz * axis[2]) * inv_r
-        cone = np.clip((cos_a - cos_cut) / (1 - cos_cut), 0, 1) ** np.float32(1.2)
-        cos_n = np.maximum(-(dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        e += cone * cos_n * inv_r * inv_r
-    return np.float32(lighting.headlight_intensity) * e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
-
-
-def _glowing_lamp_heads(out, kind, nrm, lighting) -> None:
-    """Lamp heads glow downwards (in place on ``out``)."""
-    lamp_pix = kind == LAMP_HEAD
-    out[lamp_pix & (nrm[:, 2] < -0.5)] = lighting.lamp_colour * lighting.lamp_glow
-    out[lamp_pix & (nrm[:, 2] >= -0.5)] *= 0.5
-
-
-def _glass_reflection(out, mat: _Materials, unit, nrm, fresnel, lighting) -> None:
-    """Glass mirrors the sky gradient (clouds and sun are not worth their cost here); in place."""
-    b, glass = mat.boxes, mat.glass
-    up = np.clip(unit[b, 2] - 2 * np.sum(unit[b] * nrm[b], axis=1) * nrm[b, 2], 0, 1)[:, None] ** 0.5
-    sky_refl = lighting.sky_horizon[None] * (1 - up) + lighting.sky_zenith[None] * up
-    out[b] += (glass[b] * np.maximum(fresnel[b], 0.06))[:, None] * sky_refl * 0.5
-
-
-def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: _Materials, unit, fp, fresnel,
-                           reflection, n: int) -> None:
-    """Wet ground in rain: the mirrored scene (or sky) weighted by Fresnel and puddles, and each
-    near lamp's glossy highlight (Blinn-Phong lobe); in place."""
-    g = mat.ground
-    gm = mat.road[g] | True
-    if reflection is not None:
-        refl = reflection.reshape(n, 3)[g]
-    else:
-        mirror = unit[g] * np.array([1, 1, -1], np.float32)
-        refl = _sky(lighting, mirror)
-    puddle = fbm(hits.points[g, 0], hits.points[g, 1], fp[g], world.seed + 43, 4.0, 2)
-    wetness = lighting.wet * np.clip(0.35 + 1.6 * (puddle - 0.45), 0.25, 1.0)
-    out[g] += ((fresnel[g] * wetness * gm)[:, None] * refl).astype(np.float32)
-    if lighting.lamp_intensity > 0 and len(world.lamps):
-        rel_g = (hits.points[g] - hits.centre).astype(np.float32)
-        vx, vy, vz = -unit[g, 0], -unit[g, 1], -unit[g, 2]
-        spec = np.zeros(len(g), np.float32)
-        near6 = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:6]
-        for lp in (world.lamps[near6] - hits.centre).astype(np.float32):
-            dx, dy, dz = lp[0] - rel_g[:, 0], lp[1] - rel_g[:, 1], lp[2] - rel_g[:, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            inv_r = 1.0 / np.sqrt(r2)
-            hx, hy, hz = dx * inv_r + vx, dy * inv_r + vy, dz * inv_r + vz
-            cos_h = np.clip(hz / np.sqrt(hx * hx + hy * hy + hz * hz), 0, 1)
-            c2 = cos_h * cos_h
-            c4 = c2 * c2
-            c12 = c4 * c4 * c4  # cos_h ** 60 by repeated squaring
-            c60 = c12 * c12
-            c60 = c60 * c60 * c12
-            spec += c60 / np.maximum(r2, np.float32(1.0)) * np.float32(40.0)
-        out[g] += (lighting.lamp_intensity * wetness * spec)[:, None] * lighting.lamp_colour[None]
-
-
-def _aerial_perspective(out, dist, surf, lighting) -> np.ndarray:
-    """Fog extinction and in-scatter over the pixels' ranges (the sky keeps a floor of transmittance)."""
-    trans = np.exp(-np.where(np.isfinite(dist), dist, 1e5) / lighting.fog_distance).astype(np.float32)
-    sky_part = surf < 0
-    trans[sky_part] = np.maximum(trans[sky_part], lighting.sky_fog_floor)
-    return out * trans[:, None] + lighting.fog_colour[None] * (1 - trans)[:, None]
+    return Materials(albedo, emission, glass, road, kind, g, b)
