@@ -66,7 +66,7 @@ FULL = BenchmarkConfig()
 #: a few-minute smoke version on a tiny dataset, kept apart from the committed results
 QUICK = BenchmarkConfig(
     data=Path("data/quick"), results=Path("runs/quick/results"), runs=Path("runs/quick"),
-    synth={"scenes": 6, "frames": 48},
+    synth={"routes": 2, "frames": 48},
     train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "epochs_fusion": 1}},
     pretrain={"epochs": 1, "stride": 8},
 )

@@ -12,7 +12,7 @@ def three_scenes(tmp_path_factory):
     """A 3-scene synthetic set (one scene per condition): too small for a val or test split."""
     from vobench.synth import generate
 
-    return generate(tmp_path_factory.mktemp("synth3") / "ds", scenes=3, frames=4, size=(32, 96), workers=1,
+    return generate(tmp_path_factory.mktemp("synth3") / "ds", routes=1, frames=4, size=(32, 96), workers=1,
                     progress=False)
 
 

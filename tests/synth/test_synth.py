@@ -17,9 +17,10 @@ from vobench.synth import build_scene, generate
 from vobench.synth.render import CHANNELS, FIRE_OFFSETS_US
 from vobench.synth.route import MAX_SPEED, plan_route
 from vobench.synth.scene import frame_grid_us, make_scene, render_image
-from vobench.synth.writer import stratified_splits
+from vobench.synth.writer import route_splits
 
-TINY = dict(scenes=2, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
+TINY = dict(routes=2, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
+N_SCENES = TINY["routes"] * len(TINY["conditions"])
 TOKEN = re.compile(r"^[0-9a-f]{32}$")
 # key order of the real nuScenes records (v1.0 schema)
 KEYS = {
@@ -127,7 +128,7 @@ def test_ground_truth_is_the_rendered_trajectory(tiny):
     scene_of = {s["token"]: s["scene_token"] for s in t["sample"]}
     idx_of = {s["token"]: int(s["name"].split("-")[1]) - 1 for s in t["scene"]}
     ego = {r["token"]: r for r in t["ego_pose"]}
-    for i in range(TINY["scenes"]):
+    for i in range(N_SCENES):
         scene = build_scene(TINY["seed"], i, TINY["conditions"], TINY["frames"], TINY["size"])
         rows = [ego[sd["ego_pose_token"]] for sd in t["sample_data"] if idx_of[scene_of[sd["sample_token"]]] == i]
         ts = np.array([r["timestamp"] for r in rows])
@@ -158,13 +159,15 @@ def test_routes_are_varied_and_physical():
     assert signs == {-1, 1} and stopped and 10.0 < vmax <= MAX_SPEED + 1e-9 <= 17.0
 
 
-def test_stratified_splits():
-    names = {c: [f"{c}-{i}" for i in range(8)] for c in ("day", "rain", "night")}
-    sp = stratified_splits(names)
-    assert sorted(sum(sp.values(), [])) == sorted(sum(names.values(), []))
-    for split in sp.values():
-        assert {n.split("-")[0] for n in split} == {"day", "rain", "night"}
-    assert [len(sp[k]) for k in ("train", "val", "test")] == [15, 3, 6]
+def test_route_splits_keep_every_render_of_a_route_together():
+    by_route = {r: [f"scene-{3 * r + c:04d}" for c in range(3)] for r in range(30)}
+    sp = route_splits(by_route)
+    assert sorted(sum(sp.values(), [])) == sorted(sum(by_route.values(), []))
+    assert [len(sp[k]) // 3 for k in ("train", "val", "test")] == [14, 4, 12]  # the default study's routes
+    where = {n: k for k, names in sp.items() for n in names}
+    for names in by_route.values():
+        assert len({where[n] for n in names}) == 1
+    assert [len(route_splits({0: ["a"], 1: ["b"]})[k]) for k in ("train", "val", "test")] == [1, 0, 1]
 
 
 def _orb(img):
@@ -172,10 +175,10 @@ def _orb(img):
 
 
 def test_conditions_change_image_statistics_physically():
-    size = (112, 352)
+    size = (72, 128)
     stats, night_cams = {}, {}
     for cond in ("day", "rain", "night"):
-        sc = make_scene(11, 0, cond, 13, size)
+        sc = make_scene(11, 0, cond, 13, size)  # the same route under each condition
         per_cam = []
         for cam in sc.rig:  # mean over the rig: the front camera alone sees the headlights at night
             img = render_image(sc, cam, int(sc.camera_us[cam.channel][6]), 6)
@@ -186,18 +189,43 @@ def test_conditions_change_image_statistics_physically():
         stats[cond] = np.mean(per_cam, axis=0)
     day, rain, night = stats["day"], stats["rain"], stats["night"]
     assert night[0] < 0.6 * day[0]  # night is darker
-    assert night[2] < day[2]  # ... and has fewer corners, despite the sensor noise (ISP denoise)
-    assert rain[1] < day[1]  # rain and fog lower the contrast
-    assert night_cams["CAM_BACK"] < night_cams["CAM_FRONT"]  # no headlights behind the vehicle
+    assert night[2] < day[2]  # ... and has fewer corners
+    assert rain[1] > 0.6 * day[1]  # wet, overcast streets keep their contrast (no grey veil)
+    assert min(night_cams.values()) < 0.6 * day[0]  # every camera is darker at night
+
+
+def test_headlights_light_the_road_ahead_only():
+    from vobench.synth.render import radiance, trace
+
+    sc = make_scene(11, 0, "night", 13, (72, 128))
+    t = int(sc.camera_us["CAM_FRONT"][6])
+    T_we = sc.ego_poses_us([t])[0]
+    world = sc.world_at(t)
+    for cam in sc.rig:
+        hits = trace(world, T_we @ cam.T_ego_cam, cam.K, cam.size)
+        lit = radiance(world, hits, sc.lighting, ego_pose=T_we)
+        dark = radiance(world, hits, sc.lighting, ego_pose=None)  # no ego pose: no headlights
+        if cam.channel == "CAM_BACK":
+            assert np.array_equal(lit, dark)  # the beams point forward
+        if cam.channel == "CAM_FRONT":
+            # the road 5-15 m ahead gains the luminance of asphalt (albedo ~0.1) under the ~10-30 lux
+            # of a real low beam: ~0.1-1.5 cd/m2 (a beam ten times too strong would give ~5-15)
+            from vobench.synth.conditions import CD_M2_PER_UNIT
+
+            h, w = cam.size
+            road = (hits.surface == 0).reshape(h, w) & (hits.depth.reshape(h, w) > 5) & (hits.depth.reshape(h, w) < 15)
+            road[:, : w // 3] = road[:, 2 * w // 3:] = False
+            added = (lit - dark).mean(axis=2)[road] * CD_M2_PER_UNIT
+            assert road.sum() > 20 and 0.1 < added.mean() < 1.5
 
 
 def test_bad_arguments(tmp_path):
     with pytest.raises(ConfigError):
-        generate(tmp_path / "x", scenes=1, frames=4, size=(32, 96), conditions="day,snow", progress=False)
+        generate(tmp_path / "x", routes=1, frames=4, size=(32, 96), conditions="day,snow", progress=False)
     (tmp_path / "y").mkdir()
     (tmp_path / "y" / "precious.txt").write_text("keep")
     with pytest.raises(ConfigError):
-        generate(tmp_path / "y", scenes=1, frames=4, size=(32, 96), progress=False)
+        generate(tmp_path / "y", routes=1, frames=4, size=(32, 96), progress=False)
 
 
 def test_value_noise_is_the_smoothstep_blend_of_lattice_hashes():
@@ -223,7 +251,7 @@ def test_lens_drops_change_only_their_neighbourhood():
     # a drop's stored centre is offset by one radius (it enters from above the frame): image centre (40, 20)
     out = apply_lens_weather(img, LensWeather(np.array([[40.0, 28.0]]), np.array([8.0]), np.array([0.0])), 0.0)
     yy, xx = np.mgrid[0:48, 0:144]
-    far = np.hypot(xx - 40.0, yy - 20.0) > 1.2 * 8.0
+    far = np.hypot(xx - 40.0, yy - 20.0) > 1.6 * 8.0  # the defocused edge ends at 1.5 r
     assert np.array_equal(out[far], img[far])  # the rest of the image is untouched
     assert np.abs(out[~far] - img[~far]).mean() > 0.05  # the drop refracts what is behind it
 
@@ -235,7 +263,7 @@ def test_manifest_is_written_last(tmp_path, monkeypatch):
     for name in ("atomic_write_bytes", "atomic_write_text"):
         real = getattr(writer, name)
         monkeypatch.setattr(writer, name, lambda path, data, _real=real: written.append(Path(path)) or _real(path, data))
-    root = generate(tmp_path / "ds", scenes=1, frames=4, size=(32, 96), progress=False)
+    root = generate(tmp_path / "ds", routes=1, frames=4, size=(32, 96), progress=False)
     assert written[-1] == root / "vobench_synth.json"
     assert any(p.suffix == ".jpg" for p in written)  # images went through the atomic writer too
     assert {p.name for p in written[:-1]} >= {f"{t}.json" for t in writer.TABLES}

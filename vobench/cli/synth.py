@@ -22,12 +22,13 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     from vobench.synth import DEFAULTS
 
     parser.add_argument("--out", metavar="DIR", help="dataset root to write")
-    parser.add_argument("--scenes", type=int, default=DEFAULTS["scenes"], help="number of scenes")
+    parser.add_argument("--routes", type=int, default=DEFAULTS["routes"],
+                        help="number of routes, each rendered under every condition")
     parser.add_argument("--frames", type=int, default=DEFAULTS["frames"],
                         help="camera frames per camera per scene (12 Hz; keyframe every 6th)")
     parser.add_argument("--size", type=_size, default=DEFAULTS["size"], metavar="HxW", help=f"image size (default: {DEFAULTS['size'][0]}x{DEFAULTS['size'][1]})")
     parser.add_argument("--conditions", default=",".join(DEFAULTS["conditions"]),
-                        help="comma-separated conditions, cycled over scenes")
+                        help="comma-separated conditions, each route rendered under all of them")
     parser.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="dataset seed")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output does not depend on it)")
     parser.add_argument("--report", metavar="DIR", help="print realism statistics of a synthetic dataset instead")
@@ -46,6 +47,6 @@ def run(args) -> int:
         raise ConfigError("vobench synth: give --out DIR (or --report DIR)")
     from vobench.synth import generate
 
-    generate(args.out, scenes=args.scenes, frames=args.frames, size=args.size, conditions=args.conditions,
+    generate(args.out, routes=args.routes, frames=args.frames, size=args.size, conditions=args.conditions,
              seed=args.seed, workers=args.workers, progress=not args.quiet)
     return 0

@@ -730,6 +730,9 @@ class NuScenes(Dataset):
         default = "CAM_FRONT" if "CAM_FRONT" in streams else next(iter(streams))
         description = str(rec.get("description", ""))
         condition, flags = condition_from_description(description)
+        route = self._synthetic_routes().get(name)
+        if route is not None:
+            flags = {**flags, "route": route}  # the pairing key of a route rendered under several conditions
         return Sequence(name=name, dataset="nuscenes", cameras=streams, default_camera=default,
                         description=description, condition=condition, flags=flags, split=self.split_of(name))
 
@@ -738,6 +741,23 @@ class NuScenes(Dataset):
 
     def camera_names(self) -> tuple:
         return tuple(self.camera_channels)
+
+    def _synthetic_routes(self) -> dict:
+        """Scene name -> route name from the synthetic world's manifest (``scene_routes``), or {}."""
+        if not hasattr(self, "_routes_cache"):
+            routes = {}
+            manifest = self.root / "vobench_synth.json"
+            if manifest.is_file():
+                try:
+                    data = json.loads(manifest.read_text())
+                except (OSError, ValueError) as exc:
+                    raise DataError(f"{manifest}: not readable JSON ({exc})") from None
+                found = data.get("scene_routes", {}) if isinstance(data, dict) else {}
+                if not isinstance(found, dict):
+                    raise DataError(f"{manifest}: 'scene_routes' must map scene names to route names")
+                routes = {str(k): str(v) for k, v in found.items()}
+            self._routes_cache = routes
+        return self._routes_cache
 
     def identity_files(self) -> list:
         manifest = self.root / "vobench_synth.json"  # the synthetic world's render manifest

@@ -1,12 +1,17 @@
 """Daylight, rain and night as physics: illumination, atmosphere, weather on the lens, and the
-camera itself (auto-exposure, motion blur over the exposure, photon and read noise, gain,
-full-well clipping, ADC quantisation and the camera ISP's denoising, tone curve and JPEG).
+camera itself (auto-exposure within nuScenes' 20 ms cap, motion blur over the exposure, the
+lens's glare, photon and read noise, gain, full-well clipping, ADC quantisation, the ISP's
+noise reduction at sensor scale, tone curve; JPEG is the writer's).
 
 Nothing here targets a method: every effect is a property of the light, the weather or the
 sensor, and applies to every camera alike. Cameras differ only by what they physically see
 (the back camera has no headlights in front of it; a droplet sits on one lens and not another).
 
-Radiance units as in :mod:`vobench.synth.render` (white Lambertian under the daylight sun ~1).
+Units. Radiance as in :mod:`vobench.synth.render`: a white Lambertian surface under irradiance 1
+has radiance 1; irradiance 1 is :data:`LUX_PER_UNIT` lux (bright sun), so radiance 1 is
+:data:`CD_M2_PER_UNIT` cd/m2 and a point source of intensity ``I`` cd has intensity
+``I / LUX_PER_UNIT`` in radiance units times m2. Every constant below cites its physical value
+in those units' source quantity (lux, cd/m2, cd, seconds, electrons).
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ from vobench.errors import ConfigError
 
 __all__ = [
     "CONDITIONS",
+    "LUX_PER_UNIT",
+    "CD_M2_PER_UNIT",
     "Lighting",
     "SensorModel",
     "LensWeather",
@@ -30,13 +37,40 @@ __all__ = [
     "motion_blur",
     "rain_streaks",
     "apply_lens_weather",
+    "glare",
     "expose",
 ]
+
+#: Irradiance unit: 1.0 = 100,000 lux (direct sun on a surface facing it, clear sky).
+LUX_PER_UNIT = 100_000.0
+#: Radiance unit in cd/m2: a white Lambertian under 1 unit, L = E / pi.
+CD_M2_PER_UNIT = LUX_PER_UNIT / np.pi
+
+
+def lux(e: float) -> float:
+    """Illuminance ``e`` (lux) in irradiance units."""
+    return e / LUX_PER_UNIT
+
+
+def cd_m2(lum: float) -> float:
+    """Luminance ``lum`` (cd/m2) in radiance units."""
+    return lum / CD_M2_PER_UNIT
+
+
+def candela(i: float) -> float:
+    """Luminous intensity ``i`` (cd) in radiance units x m2 (E = I cos / r^2)."""
+    return i / LUX_PER_UNIT
 
 
 @dataclass(frozen=True)
 class Lighting:
-    """Illumination and atmosphere of one scene (all radiances linear, float32 3-vectors)."""
+    """Illumination, atmosphere and weather of one scene (radiances linear, float32 3-vectors).
+
+    Point-source intensities (``lamp_intensity``, ``headlight_peak``, ``headlight_glare``) are in
+    radiance units x m2 (:func:`candela`); luminances (``lamp_glow``, ``car_lamp``, ``tail_lamp``,
+    ``sky_*``) in radiance units (:func:`cd_m2`); irradiances (``sun``, ``sky``) in units of
+    :data:`LUX_PER_UNIT` lux.
+    """
 
     name: str
     seed: int
@@ -49,33 +83,78 @@ class Lighting:
     sky_horizon: np.ndarray
     cloud_cover: float
     cloud_colour: np.ndarray
-    fog_distance: float  # m (extinction length)
+    fog_distance: float  # m (extinction length = meteorological visibility / 3.912)
     fog_colour: np.ndarray
     sky_fog_floor: float
     wet: float  # 0 dry .. 1 soaked
-    lamp_intensity: float  # street lamp intensity (0 = off)
+    lamp_intensity: float  # street lamp peak intensity (0 = off)
     lamp_colour: np.ndarray
-    lamp_glow: float  # radiance of a lamp's lens
-    headlights: bool
-    headlight_intensity: float
+    lamp_glow: float  # luminance of a lamp's lens
+    headlights: bool  # the ego's low beams
+    headlight_peak: float  # low-beam peak intensity (just below the cut-off)
+    headlight_glare: float  # low-beam intensity above the cut-off
+    car_lights: bool  # other cars' head and tail lamps
+    car_lamp: float  # luminance of an oncoming car's head lamp, seen from above its cut-off
+    tail_lamp: float  # luminance of a tail lamp
     window_lit_fraction: float
-    emission_scale: float
-    rain_drops: int  # falling drops in the ~8 m in front of each camera
-    veiling_glare: float  # fraction of light scattered into a wide halo by the optics (+ droplets)
+    emission_scale: float  # luminance of a lit window's interior (x its 0.5..1.5 variation)
+    rain_rate: float  # mm/h of falling rain (0: none)
+    glare_fraction: float  # share of the light the optics scatter into the PSF's heavy tail
     pixel_angle: float = 1.0 / 300.0  # rad per pixel, set per camera for texture filtering
+
+    @property
+    def raining(self) -> bool:
+        return self.rain_rate > 0
 
 
 def _v(*x) -> np.ndarray:
     return np.array(x, dtype=np.float32)
 
 
-def sample_lighting(condition: str, rng: np.random.Generator) -> Lighting:
+_OFF = dict(lamp_intensity=0.0, lamp_glow=0.0, headlights=False, headlight_peak=0.0, headlight_glare=0.0,
+            car_lights=False, car_lamp=0.0, tail_lamp=0.0, window_lit_fraction=0.0, emission_scale=0.0)
+
+
+def _lights_on(rng: np.random.Generator, lit_fraction: float, street_lamps: bool) -> dict:
+    """The artificial lights of a dark or rainy scene."""
+    return dict(
+        # Street lighting: a 7.3 m luminaire of ~1.5-3 kcd peak gives 10-40 lux below it and
+        # ~2-10 lux between lamps 24-36 m apart, the 7.5-20 lux average of EN 13201 / ANSI RP-8
+        # urban classes; its lens (seen from below) is ~2e4-1e5 cd/m2.
+        lamp_intensity=candela(float(rng.uniform(1500.0, 3000.0))) if street_lamps else 0.0,
+        lamp_glow=cd_m2(float(rng.uniform(2e4, 1e5))) if street_lamps else 0.0,
+        # Low beam (ECE R112 / R48): ~15-25 kcd just below the cut-off, ~13 kcd 3.7 deg down
+        # (the road 10 m ahead: ~15-20 lux from the pair), <= 350-625 cd above the cut-off (B50L).
+        headlights=True, headlight_peak=candela(float(rng.uniform(15000.0, 25000.0))),
+        headlight_glare=candela(float(rng.uniform(250.0, 600.0))),
+        # An oncoming head lamp seen from above its cut-off: ~350-600 cd over ~0.012 m2 of lens,
+        # i.e. ~3e4-5e4 cd/m2; a tail lamp (ECE R7 position lamp, 4-17 cd over ~0.02 m2) ~2e2-8e2.
+        car_lights=True, car_lamp=cd_m2(float(rng.uniform(3e4, 5e4))), tail_lamp=cd_m2(float(rng.uniform(200.0, 800.0))),
+        # A lit room seen from the street through glass, blinds or curtains: ~8-40 cd/m2, i.e.
+        # 10-50x the ~0.5-2 cd/m2 of a lit road (EN 13201 ME classes).
+        window_lit_fraction=lit_fraction, emission_scale=cd_m2(float(rng.uniform(8.0, 40.0))),
+    )
+
+
+def _marshall_palmer_density(rain_rate: float) -> float:
+    """Drops of diameter > 1 mm per m3 at ``rain_rate`` mm/h (Marshall-Palmer:
+    N(D) = 8000 exp(-4.1 R^-0.21 D) m^-3 mm^-1)."""
+    lam = 4.1 * rain_rate ** -0.21
+    return 8000.0 / lam * np.exp(-lam)
+
+
+def sample_lighting(condition: str, rng: np.random.Generator, night_rain: bool = False,
+                    lit_fraction: float = 0.2) -> Lighting:
     """Random lighting of a scene of ``condition`` (``day``, ``rain`` or ``night``).
 
-    Daylight: sun 12..55 deg high (so it is in view of some cameras sometimes), clear to
-    partly cloudy sky, visibility ~1 km. Rain: overcast (sun 15 % through cloud), wet road,
-    visibility 90..180 m, drops falling in front of the lenses. Night: urban sky glow only (~1e-3 of
-    daylight), sodium/LED street lamps, lit windows, headlights; dry.
+    Daylight: sun 12..55 deg high (so it is in view of some cameras sometimes), 100 klx direct and
+    ~32 klx of sky, clear to partly cloudy, visibility ~3-6 km. Rain: overcast daylight of
+    3-15 klx (CIE overcast sky: zenith 9/7 and horizon 3/7 of E/pi), 2-15 mm/h of rain, wet road,
+    visibility 0.8-3 km, car lights on. Night: urban sky glow of 0.02-0.15 lux (zenith
+    0.003-0.02 cd/m2, the horizon ~4x brighter), street lamps, lit windows (``lit_fraction``,
+    a property of the route's city), the ego's low beams and the other cars' lamps; dry, or with
+    ``night_rain`` raining on a wet road under clouds that reflect the city's light back down
+    (~3x the sky glow; Kyba et al. 2011 measured up to 10x in cities).
     """
     if condition not in CONDITIONS:
         raise ConfigError(f"unknown condition {condition!r}; expected one of {', '.join(CONDITIONS)}")
@@ -86,31 +165,31 @@ def sample_lighting(condition: str, rng: np.random.Generator) -> Lighting:
     common = dict(name=condition, seed=seed, sun_dir=sun_dir, lamp_colour=_v(1.0, 0.78, 0.5))
     if condition == "day":
         cover = float(rng.uniform(0.0, 0.5))
-        return Lighting(**common, sun=1.0, sun_colour=_v(1.0, 0.96, 0.9), sky=0.32, sky_colour=_v(0.75, 0.85, 1.0),
-                        sky_zenith=_v(0.18, 0.3, 0.6), sky_horizon=_v(0.62, 0.7, 0.8), cloud_cover=cover,
-                        cloud_colour=_v(0.85, 0.86, 0.88), fog_distance=float(rng.uniform(700.0, 1500.0)),
-                        fog_colour=_v(0.6, 0.67, 0.76), sky_fog_floor=0.0, wet=0.0, lamp_intensity=0.0,
-                        lamp_glow=0.0, headlights=False, headlight_intensity=0.0, window_lit_fraction=0.0,
-                        emission_scale=0.0, rain_drops=0, veiling_glare=0.01)
+        return Lighting(**common, **_OFF, sun=1.0, sun_colour=_v(1.0, 0.96, 0.9), sky=0.32,
+                        sky_colour=_v(0.75, 0.85, 1.0), sky_zenith=_v(0.18, 0.3, 0.6), sky_horizon=_v(0.62, 0.7, 0.8),
+                        cloud_cover=cover, cloud_colour=_v(0.85, 0.86, 0.88),
+                        fog_distance=float(rng.uniform(3000.0, 6000.0)) / 3.912, fog_colour=_v(0.6, 0.67, 0.76),
+                        sky_fog_floor=0.0, wet=0.0, rain_rate=0.0, glare_fraction=0.03)
     if condition == "rain":
-        dim = float(rng.uniform(0.25, 0.45))  # overcast is a few times darker than sun
-        return Lighting(**common, sun=0.12 * dim, sun_colour=_v(0.9, 0.9, 0.92), sky=0.55 * dim,
-                        sky_colour=_v(0.85, 0.88, 0.92), sky_zenith=_v(0.42, 0.44, 0.47) * dim * 1.6,
-                        sky_horizon=_v(0.55, 0.57, 0.6) * dim * 1.6, cloud_cover=0.9,
-                        cloud_colour=_v(0.35, 0.36, 0.38) * dim * 1.6, fog_distance=float(rng.uniform(90.0, 180.0)),
-                        fog_colour=_v(0.5, 0.52, 0.55) * dim * 1.6, sky_fog_floor=0.0, wet=float(rng.uniform(0.7, 1.0)),
-                        lamp_intensity=0.0, lamp_glow=0.0, headlights=False, headlight_intensity=0.0,
-                        window_lit_fraction=0.0, emission_scale=0.0, rain_drops=int(rng.integers(150, 400)),
-                        veiling_glare=0.04)
-    # urban night: sky glow of the city's own light (~1e-3 of daylight), lamps, lit windows
-    return Lighting(**common, sun=0.0, sun_colour=_v(0, 0, 0), sky=0.0009, sky_colour=_v(0.6, 0.55, 0.5),
-                    sky_zenith=_v(0.00015, 0.00015, 0.0002), sky_horizon=_v(0.0012, 0.0009, 0.0006), cloud_cover=0.0,
-                    cloud_colour=_v(0, 0, 0), fog_distance=float(rng.uniform(300.0, 600.0)),
-                    fog_colour=_v(0.00045, 0.00038, 0.0003), sky_fog_floor=0.0, wet=0.0,
-                    lamp_intensity=float(rng.uniform(0.035, 0.08)), lamp_glow=float(rng.uniform(0.3, 0.6)),
-                    headlights=True, headlight_intensity=float(rng.uniform(1.0, 1.8)),
-                    window_lit_fraction=float(rng.uniform(0.1, 0.3)), emission_scale=float(rng.uniform(0.002, 0.005)),
-                    rain_drops=0, veiling_glare=0.02)
+        e_sky = lux(float(rng.uniform(3000.0, 15000.0)))
+        grey = _v(0.92, 0.95, 1.0)
+        return Lighting(**common, **_lights_on(rng, 0.0, street_lamps=False), sun=0.0, sun_colour=_v(0, 0, 0),
+                        sky=e_sky, sky_colour=grey, sky_zenith=grey * np.float32(9 / 7 * e_sky),
+                        sky_horizon=grey * np.float32(3 / 7 * e_sky), cloud_cover=0.0, cloud_colour=grey,
+                        fog_distance=float(rng.uniform(800.0, 3000.0)) / 3.912,
+                        fog_colour=grey * np.float32(0.8 * e_sky), sky_fog_floor=0.0,
+                        wet=float(rng.uniform(0.7, 1.0)), rain_rate=float(rng.uniform(2.0, 15.0)), glare_fraction=0.05)
+    glow = float(rng.uniform(0.02, 0.15)) * (3.0 if night_rain else 1.0)  # lux on the ground from the sky
+    zenith = float(rng.uniform(0.003, 0.02)) * (3.0 if night_rain else 1.0)  # cd/m2
+    orange = _v(1.0, 0.8, 0.6)  # sodium/LED city light scattered back by the air and clouds
+    return Lighting(**common, **_lights_on(rng, lit_fraction, street_lamps=True), sun=0.0, sun_colour=_v(0, 0, 0),
+                    sky=lux(glow), sky_colour=orange, sky_zenith=orange * np.float32(cd_m2(zenith)),
+                    sky_horizon=orange * np.float32(cd_m2(4.0 * zenith)), cloud_cover=0.0, cloud_colour=_v(0, 0, 0),
+                    fog_distance=float(rng.uniform(800.0, 3000.0) if night_rain else rng.uniform(3000.0, 6000.0)) / 3.912,
+                    fog_colour=orange * np.float32(cd_m2(2.0 * zenith)), sky_fog_floor=0.0,
+                    wet=float(rng.uniform(0.7, 1.0)) if night_rain else 0.0,
+                    rain_rate=float(rng.uniform(2.0, 15.0)) if night_rain else 0.0,
+                    glare_fraction=0.05 if night_rain else 0.03)
 
 
 # ----------------------------------------------------------------------------- lens weather
@@ -128,108 +207,152 @@ def lens_weather(rng: np.random.Generator, size, lighting: Lighting, exposed: fl
     """Drops on a lens in rain: their number grows with ``exposed`` (0..1, how much this
     camera faces the oncoming rain), so each camera gets its own; none without rain."""
     h, w = size
-    if lighting.rain_drops == 0:
+    if not lighting.raining:
         return LensWeather(np.zeros((0, 2)), np.zeros(0), np.zeros(0))
-    n = int(rng.poisson(1.0 + 5.0 * exposed))
-    big = rng.random() < 0.35 * (0.5 + exposed)
+    n = int(rng.poisson(0.5 + 3.0 * exposed))
     radii = h * rng.uniform(0.03, 0.09, n)
-    if big:
-        radii = np.append(radii, h * rng.uniform(0.15, 0.3))
-        n += 1
     centres = np.column_stack([rng.uniform(0, w, n), rng.uniform(0, h, n)])
     drift = rng.uniform(0.0, 0.6, n) * h / 10.0
     return LensWeather(centres, radii, drift)
 
 
 def apply_lens_weather(img: np.ndarray, weather: LensWeather, t: float) -> np.ndarray:
-    """Drops act as tiny wide-angle lenses out of focus: inside each disc the scene appears
-    inverted, minified and blurred (radiance ``(H, W, 3)`` in, same out)."""
+    """Drops on the lens window, far inside the focus distance: each is a soft, strongly
+    defocused blob through which the scene appears inverted, minified and blurred (a ball lens
+    seen out of focus: no sharp rim). Radiance ``(H, W, 3)`` in, same out."""
     if len(weather.radii) == 0:
         return img
     h, w = img.shape[:2]
-    blurred = cv2.GaussianBlur(img, (0, 0), max(1.0, h / 60))
+    blurred = cv2.GaussianBlur(img, (0, 0), max(1.0, h / 30))
     out = img.copy()
     for (cx, cy), r, dr in zip(weather.centres, weather.radii, weather.drift):
         cy_t = (cy + dr * t) % (h + 2 * r) - r
-        # only the drop's neighbourhood changes (alpha is 0 outside the disc, the rim < 1e-8 past 1.2 r)
-        rb = 1.2 * r
+        rb = 1.6 * r  # the defocused edge reaches ~1.5 r
         x0, x1 = max(int(np.floor(cx - rb)), 0), min(int(np.ceil(cx + rb)) + 1, w)
         y0, y1 = max(int(np.floor(cy_t - rb)), 0), min(int(np.ceil(cy_t + rb)) + 1, h)
         if x0 >= x1 or y0 >= y1:
             continue
         yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
-        d2 = ((xx - cx) ** 2 + (yy - cy_t) ** 2) / (r * r)
-        if not (d2 < 1.0).any():
+        d = np.sqrt(((xx - cx) ** 2 + (yy - cy_t) ** 2) / (r * r))
+        if not (d < 1.5).any():
             continue
-        # refraction: a ball-lens view of a ~3x larger, inverted neighbourhood
         mx = (cx - 2.5 * (xx - cx)).astype(np.float32)
         my = (cy_t - 2.5 * (yy - cy_t) - 0.5 * r).astype(np.float32)
         seen = cv2.remap(blurred, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
-        alpha = np.clip((1.0 - d2) * 4.0, 0, 1)[..., None].astype(np.float32)
-        rim = np.exp(-((np.sqrt(d2) - 0.92) ** 2) / 0.004)[..., None].astype(np.float32)
+        # smoothstep from 1 (inside 0.5 r) to 0 (1.5 r): the drop's edge blurred by the defocus
+        u = np.clip((1.5 - d), 0, 1)
+        alpha = (u * u * (3 - 2 * u))[..., None].astype(np.float32)
         box = out[y0:y1, x0:x1]
-        out[y0:y1, x0:x1] = (box * (1 - alpha) + (seen * 0.9) * alpha) * (1 - 0.35 * rim)
+        out[y0:y1, x0:x1] = box * (1 - alpha) + (seen * 0.92) * alpha
     return out
 
 
-def rain_streaks(img: np.ndarray, rng: np.random.Generator, K: np.ndarray, n_drops: int, exposure: float,
-                 velocity_cam: np.ndarray, brightness: float) -> np.ndarray:
-    """Falling drops close to the camera, smeared over the exposure into streaks.
+#: Camera aperture diameter (m): ~7.4 mm focal length (1266 px x 5.86 um) at ~f/1.8.
+_APERTURE_M = 0.004
 
-    Drops are sampled in the camera frustum at 0.5..8 m, falling at ~7 m/s (world down is
-    camera +y for these nearly level cameras) plus the relative motion of the camera
-    (``velocity_cam``, m/s in camera axes); each drop's start and end points are projected and
-    drawn as an anti-aliased line whose opacity falls with the streak length (the drop's light
-    is spread over it) and rises with proximity (bigger image). ``brightness``: radiance of a
-    drop (it refracts the bright sky).
+
+def rain_streaks(img: np.ndarray, rng: np.random.Generator, K: np.ndarray, rain_rate: float, exposure: float,
+                 velocity_cam: np.ndarray, drop_radiance: float) -> np.ndarray:
+    """Falling drops 0.3..4 m in front of the camera, imaged as Garg and Nayar (2004) model them.
+
+    Drops of diameter > 1 mm are drawn at the Marshall-Palmer density for ``rain_rate`` (mm/h;
+    smaller ones are sub-pixel here and part of the extinction), falling at their terminal
+    speed (~4-8 m/s) plus the camera's own motion (``velocity_cam``, m/s in camera axes). A drop
+    refracts a wide view of its surroundings, so its radiance is ``drop_radiance`` (the scene's
+    mean); it covers a pixel for only the time its image takes to cross it, so along its streak
+    it changes a pixel by ``d^2 / (width * length)`` of the difference (``d`` its image diameter,
+    ``width`` that blurred by the defocus of a lens focused at infinity, ``length`` the streak).
+    Most drops are therefore invisible, as in real frames; near ones in a short daylight exposure
+    are faint dots.
     """
-    if n_drops == 0:
+    if rain_rate <= 0:
         return img
     h, w = img.shape[:2]
-    z = rng.uniform(0.5, 8.0, n_drops)
-    u = rng.uniform(-0.1 * w, 1.1 * w, n_drops)
-    v = rng.uniform(-0.1 * h, 1.1 * h, n_drops)
+    z_near, z_far = 0.3, 4.0
+    hx, hy = 0.6 * w / K[0, 0], 0.6 * h / K[1, 1]  # half extents (per m of depth) of the widened frustum
+    volume = 4.0 * hx * hy * (z_far**3 - z_near**3) / 3.0
+    n = int(rng.poisson(_marshall_palmer_density(rain_rate) * volume))
+    if n == 0:
+        return img
+    lam = 4.1 * rain_rate ** -0.21  # 1/mm
+    diam = (1.0 + rng.exponential(1.0 / lam, n)) * 1e-3  # m
+    z = np.cbrt(rng.uniform(z_near**3, z_far**3, n))  # uniform in volume
+    u = rng.uniform(-0.1 * w, 1.1 * w, n)
+    v = rng.uniform(-0.1 * h, 1.1 * h, n)
     p0 = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
-    fall = np.array([0.8, 7.0, 0.0]) * rng.uniform(0.8, 1.2, (n_drops, 1))
-    p1 = p0 + (fall - velocity_cam[None]) * max(exposure, 0.004)
+    v_term = 9.65 - 10.3 * np.exp(-0.6 * diam * 1e3)  # Atlas et al. (1973), m/s
+    fall = np.column_stack([0.1 * v_term, v_term, np.zeros(n)])  # world down ~ camera +y (level cameras)
+    p1 = p0 + (fall - velocity_cam[None]) * exposure
     p1[:, 2] = np.maximum(p1[:, 2], 0.2)
     proj = lambda p: np.column_stack([K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2], K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]])
     a, b = proj(p0), proj(p1)
-    length = np.linalg.norm(b - a, axis=1) + 1.0
-    width_px = 0.003 * K[0, 0] / z  # a ~3 mm drop
-    alpha = np.clip(width_px / length * 4.0, 0.02, 0.6)
+    d_px = diam * K[0, 0] / z
+    blur_px = _APERTURE_M * K[0, 0] / z
+    width = np.maximum(np.hypot(d_px, blur_px), 1.0)
+    length = np.maximum(np.linalg.norm(b - a, axis=1), width)
+    alpha = np.clip(d_px**2 / (width * length), 0.0, 1.0)
+    visible = alpha > 1.0 / 512  # below a tenth of an 8-bit level
+    if not visible.any():
+        return img
+    # splat each streak as samples one pixel apart, then spread them over the streak's width
+    a, b, width, length, alpha = a[visible], b[visible], width[visible], length[visible], alpha[visible]
+    steps = np.minimum(np.ceil(length).astype(np.int64), 512)
+    owner = np.repeat(np.arange(len(steps)), steps)
+    frac = (np.arange(len(owner)) - np.repeat(np.cumsum(steps) - steps, steps) + 0.5) / steps[owner]
+    xy = a[owner] + (b - a)[owner] * frac[:, None]
+    deposit = (alpha * width * length / steps)[owner]  # alpha per pixel of a streak `width` wide
+    cls = np.digitize(width, (2.0, 4.0))[owner]  # width classes 1-2, 2-4, 4-8 px
     layer = np.zeros((h, w), np.float32)
-    for lvl in np.unique(np.round(alpha * 10) / 10):
-        sel = np.round(alpha * 10) / 10 == lvl
-        lines = [np.round(np.stack([a[i], b[i]]) * 16).astype(np.int32) for i in np.flatnonzero(sel)]
-        strength = np.zeros((h, w), np.float32)
-        cv2.polylines(strength, lines, False, 1.0, 1, cv2.LINE_AA, shift=4)
-        layer = np.maximum(layer, strength * float(lvl))
+    x0, y0 = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
+    fx, fy = xy[:, 0] - x0, xy[:, 1] - y0
+    for c, sigma in enumerate((0.6, 1.2, 2.4)):
+        acc = np.zeros((h + 2, w + 2), np.float64)
+        m = cls == c
+        for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+            xi, yi = x0[m] + dx + 1, y0[m] + dy + 1
+            ok = (xi >= 0) & (xi < w + 2) & (yi >= 0) & (yi < h + 2)
+            np.add.at(acc, (yi[ok], xi[ok]), (deposit[m] * wgt[m])[ok])
+        if m.any():
+            # a blurred line of `deposit` per unit length peaks at deposit / (sigma sqrt(2 pi)) ~ alpha
+            layer += cv2.GaussianBlur(acc[1:-1, 1:-1].astype(np.float32), (0, 0), sigma)
+    layer = np.clip(layer, 0.0, 1.0)
     layer = layer[..., None]
-    return img * (1 - layer) + brightness * layer
+    return img * (1 - layer) + np.float32(drop_radiance) * layer
 
 
 # ----------------------------------------------------------------------------- the camera
 @dataclass(frozen=True)
 class SensorModel:
-    """A rolling-automotive-like CMOS camera (values per pixel of the *output* image).
+    """The nuScenes camera (Basler acA1600-60gc: Sony IMX174, 5.86 um pixels, 12-bit) binned to the
+    output size: an output pixel sums ``binning`` sensor pixels (1600x900 / H x W), so its signal,
+    full well and read-noise variance are ``binning`` times a sensor pixel's. The ISP's noise
+    reduction works at sensor scale; what remains of it at output scale is this averaging, and a
+    chroma smoothing of ~1 output pixel (demosaicing and chroma NR over a few sensor pixels).
 
-    ``electrons_per_unit_ms``: photo-electrons per ms of exposure for radiance 1 (a white
-    surface in sun); ``full_well`` in e-; ``read_noise`` e- rms; ``max_exposure`` s (a 12 Hz
-    camera cannot integrate much longer than ~1/25 s); ``max_gain`` analog gain (16x: automotive
-    sensors reach 16-30x at night, at the cost of amplified noise);
-    ``target`` mean linear level the auto-exposure aims for (fraction of full scale).
+    Per sensor pixel: ``electrons_per_unit_ms`` photo-electrons per ms at radiance 1 (a white
+    surface in sun imaged at ~f/1.8: ~6 klx on the sensor, ~4e15 e-/s/m2/lux per colour channel
+    at QE ~0.5, 34 um2 per pixel), ``full_well`` e- (IMX174: ~32 ke-), ``read_noise`` e- rms
+    (~7 e-); ``max_exposure`` s (nuScenes: exposure capped at 20 ms), ``min_exposure`` s,
+    ``max_gain`` analog gain (IMX174: 24 dB ~ 16x); ``target`` the mean linear level
+    auto-exposure aims for (18 % grey).
     """
 
-    electrons_per_unit_ms: float = 6000.0
-    full_well: float = 9000.0
-    read_noise: float = 4.0
-    max_exposure: float = 0.040
-    min_exposure: float = 0.0002
+    electrons_per_unit_ms: float = 3.0e5
+    full_well: float = 32000.0
+    read_noise: float = 7.0
+    max_exposure: float = 0.020
+    min_exposure: float = 0.00002
     max_gain: float = 16.0
-    adc_bits: int = 10
-    target: float = 0.20
+    adc_bits: int = 12
+    target: float = 0.18
     jpeg_quality: int = 90
+    binning: float = 25.0
+
+    @classmethod
+    def for_size(cls, size) -> SensorModel:
+        """The sensor binned to output size ``(H, W)`` (from nuScenes' native 900 x 1600)."""
+        h, w = int(size[0]), int(size[1])
+        return cls(binning=(900.0 / h) * (1600.0 / w))
 
 
 def auto_exposure(radiance: np.ndarray, sensor: SensorModel) -> tuple:
@@ -237,16 +360,26 @@ def auto_exposure(radiance: np.ndarray, sensor: SensorModel) -> tuple:
 
     Metering uses the median-weighted mean of a downsampled luminance (bright lamps do not
     dominate). Exposure is used up first (to ``max_exposure``), then gain (to ``max_gain``);
-    past both the image stays dark, as a real camera at night does.
+    past both the image stays dark, as a real camera at night does. Highlight protection: the
+    brightest :data:`HIGHLIGHT_QUANTILE` of the pixels may clip, no more (lamps and head lamps,
+    a fraction of a percent of a night frame, saturate; a lit shopfront filling the view does not).
     """
     lum = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     small = cv2.resize(lum, (16, 8), interpolation=cv2.INTER_AREA)
-    meter = float(0.5 * np.mean(np.minimum(small, 4 * np.median(small) + 1e-6)) + 0.5 * np.median(small))
-    meter = max(meter, 1e-7)
-    needed = sensor.target * sensor.full_well / (sensor.electrons_per_unit_ms * 1000.0 * meter)  # s at gain 1
+    meter = float(0.5 * np.mean(np.minimum(small, 4 * np.median(small) + 1e-9)) + 0.5 * np.median(small))
+    meter = max(meter, 1e-12)
+    rate = sensor.electrons_per_unit_ms * 1000.0  # e- per s at radiance 1, per sensor pixel
+    needed = sensor.target * sensor.full_well / (rate * meter)  # s at gain 1
+    bright = float(np.quantile(lum, 1.0 - HIGHLIGHT_QUANTILE))
+    if bright > 0:
+        needed = min(needed, sensor.full_well / (rate * bright))
     exposure = float(np.clip(needed, sensor.min_exposure, sensor.max_exposure))
     gain = float(np.clip(needed / exposure, 1.0, sensor.max_gain))
     return exposure, gain
+
+
+#: Share of a frame's pixels auto-exposure lets clip (see :func:`auto_exposure`).
+HIGHLIGHT_QUANTILE = 0.01
 
 
 def motion_blur(img: np.ndarray, flow: np.ndarray) -> np.ndarray:
@@ -272,53 +405,77 @@ def _srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(np.maximum(x, 0.0031308), 1 / 2.4) - 0.055)
 
 
+#: Core radius (px at 320 px width) and exponent of the lens's point-spread tail, a Moffat
+#: profile (1 + (r / r0)^2)^-1.5 whose energy falls off as 1 / r like measured veiling glare.
+_GLARE_R0 = 1.2
+_GLARE_SIGMAS = (1.0, 3.0, 9.0, 27.0, 81.0)  # in units of r0
+
+
+def _glare_weights() -> np.ndarray:
+    """Weights of the Gaussians (:data:`_GLARE_SIGMAS`) that sum to the Moffat tail: each takes
+    the Moffat's energy between geometric midpoints of consecutive sigmas (the last, the rest)."""
+    s = np.asarray(_GLARE_SIGMAS)
+    edges = np.concatenate([[0.0], np.sqrt(s[:-1] * s[1:]) * 1.18, [np.inf]])
+    cdf = 1.0 - 1.0 / np.sqrt(1.0 + edges**2)
+    return np.diff(cdf)
+
+
+def glare(radiance: np.ndarray, fraction: float) -> np.ndarray:
+    """The optics' point-spread function applied to radiance ``(H, W, 3)``: ``1 - fraction`` of
+    the light where it belongs, ``fraction`` (ISO 9358 veiling glare indices of clean lenses:
+    1-5 %; more through a wet window) in a heavy-tailed halo, so a street lamp or head lamp
+    blooms into the dark around it and a bright sky lifts nearby shadows. Wide Gaussians are
+    computed on a reduced image (they are smooth)."""
+    if fraction <= 0:
+        return radiance
+    h, w = radiance.shape[:2]
+    r0 = _GLARE_R0 * w / 320.0
+    halo = np.zeros_like(radiance)
+    for sigma, weight in zip(_GLARE_SIGMAS, _glare_weights()):
+        sig = sigma * r0
+        scale = int(max(1, min(sig // 2, min(h, w) // 8)))
+        if scale > 1:
+            small = cv2.resize(radiance, (max(w // scale, 2), max(h // scale, 2)), interpolation=cv2.INTER_AREA)
+            blurred = cv2.GaussianBlur(small, (0, 0), sig / scale, borderType=cv2.BORDER_REFLECT)
+            blurred = cv2.resize(blurred, (w, h), interpolation=cv2.INTER_LINEAR)
+        else:
+            blurred = cv2.GaussianBlur(radiance, (0, 0), sig, borderType=cv2.BORDER_REFLECT)
+        halo += np.float32(weight) * blurred
+    return radiance * np.float32(1 - fraction) + halo * np.float32(fraction)
+
+
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,
-           veiling_glare: float) -> np.ndarray:
+           glare_fraction: float) -> np.ndarray:
     """Radiance ``(H, W, 3)`` -> 8-bit RGB image ``(H, W, 3)`` uint8, as the camera records it.
 
-    Optics: a small fraction ``veiling_glare`` of the light is scattered into a wide halo
-    (contrast loss, blooming round lamps). Sensor: Poisson photon noise on the expected
-    electrons, Gaussian read noise, full-well clipping, analog ``gain``, ``adc_bits`` ADC.
-    ISP: black level, denoising whose strength follows the noise level the ISP knows from
-    its gain (bilateral-like edge-preserving filter + chroma smoothing), white balance-free
-    sRGB tone curve, 8-bit output (JPEG is applied by the writer).
+    Optics: :func:`glare`. Sensor (per output pixel, ``binning`` sensor pixels): Poisson photon
+    noise on the expected electrons, Gaussian read noise, full-well clipping, analog ``gain``,
+    ``adc_bits`` ADC. ISP: black level, chroma smoothing of ~1 px at high gain (the luma noise
+    reduction of the ISP works at sensor scale, where the binning to output size has already
+    averaged it), sRGB tone curve, 8-bit output (JPEG is applied by the writer).
     """
-    h, w = radiance.shape[:2]
-    if veiling_glare > 0:
-        # the halo is smooth: compute it at 1/8 resolution
-        small = cv2.resize(radiance, (max(w // 8, 4), max(h // 8, 4)), interpolation=cv2.INTER_AREA)
-        halo = cv2.resize(cv2.GaussianBlur(small, (0, 0), max(h, w) / 96), (w, h), interpolation=cv2.INTER_LINEAR)
-        radiance = radiance * (1 - veiling_glare) + halo * veiling_glare
-    electrons = radiance * (sensor.electrons_per_unit_ms * 1000.0 * exposure)
-    electrons = np.minimum(electrons, 4 * sensor.full_well)
-    electrons = electrons.astype(np.float32)
+    radiance = glare(radiance, glare_fraction)
+    b = sensor.binning
+    full_well = sensor.full_well * b
+    electrons = radiance * (sensor.electrons_per_unit_ms * b * 1000.0 * exposure)
+    electrons = np.minimum(electrons, 4 * full_well).astype(np.float32)
     # photon noise: exact Poisson where counts are low, its Gaussian limit elsewhere (same law
     # to < 1 % above ~50 e-, and an order of magnitude faster)
     noisy = electrons + np.sqrt(electrons) * rng.standard_normal(electrons.shape, dtype=np.float32)
     low = electrons < 50.0
     if low.any():
         noisy[low] = rng.poisson(electrons[low].astype(np.float64)).astype(np.float32)
-    noisy += sensor.read_noise * rng.standard_normal(noisy.shape, dtype=np.float32)
-    noisy = np.clip(noisy, 0, sensor.full_well)
+    noisy += np.float32(sensor.read_noise * np.sqrt(b)) * rng.standard_normal(noisy.shape, dtype=np.float32)
+    noisy = np.clip(noisy, 0, full_well)
     levels = 2**sensor.adc_bits - 1
-    dn = np.round(np.clip(noisy * gain / sensor.full_well, 0, 1) * levels) / levels  # linear, 0..1
-    # ---- ISP: denoise in proportion to the expected noise (photon + read) at this gain
-    sigma_lin = gain * np.sqrt(sensor.target * sensor.full_well * 0.25 + sensor.read_noise**2) / sensor.full_well
-    img = dn.astype(np.float32)
-    if gain > 1.5:
-        # luma/chroma split: chroma noise is smoothed hard, luma edge-preserving
+    img = (np.round(np.clip(noisy * gain / full_well, 0, 1) * levels) / levels).astype(np.float32)  # linear
+    if gain > 4:
         ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)
-        y = ycc[..., 0]
-        strength = float(np.clip(sigma_lin * 4.0, 0.01, 0.5))
-        y = cv2.bilateralFilter(y, 5, strength, 2.0)
-        if gain > 4:
-            y = cv2.bilateralFilter(y, 5, strength, 2.0)
-        ycc[..., 0] = y
-        ycc[..., 1] = cv2.GaussianBlur(ycc[..., 1], (0, 0), 1.5)
-        ycc[..., 2] = cv2.GaussianBlur(ycc[..., 2], (0, 0), 1.5)
+        ycc[..., 1] = cv2.GaussianBlur(ycc[..., 1], (0, 0), 1.0)
+        ycc[..., 2] = cv2.GaussianBlur(ycc[..., 2], (0, 0), 1.0)
         img = cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB)
     # black level with a little crush (sensor offset calibration), then the tone curve
-    black = 0.004 * min(gain, 4.0)
+    black = 0.002 * min(gain, 4.0)
     img = np.clip((img - black) / (1 - black), 0, 1)
     out = _srgb(img)
     return np.clip(np.round(out * 255.0), 0, 255).astype(np.uint8)

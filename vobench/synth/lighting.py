@@ -11,10 +11,10 @@ import numpy as np
 
 from vobench.synth.raycast import SurfaceHits
 from vobench.synth.shading import Materials, materials, sample_shadow_map, view_geometry
-from vobench.synth.textures import fbm
+from vobench.synth.textures import _band, fbm
 from vobench.synth.world import LAMP_HEAD, World
 
-__all__ = ["radiance"]
+__all__ = ["SurfaceShading", "radiance", "low_beam_intensity"]
 
 
 def _sky(lighting, dirs) -> np.ndarray:
@@ -35,27 +35,68 @@ def _sky(lighting, dirs) -> np.ndarray:
     return sky.astype(np.float32)
 
 
-def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None, reflection=None) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class SurfaceShading:
+    """What every pixel of a traced frame looks like before any light falls on it, shared by the
+    renders of one route under every condition: the view geometry (``dist``, ``unit``,
+    ``cos_inc``, ``fp``: :func:`~vobench.synth.shading.view_geometry`) and the dry
+    :class:`~vobench.synth.shading.Materials` (lit windows for the route's ``lit_fraction``)."""
+
+    dist: np.ndarray
+    unit: np.ndarray
+    cos_inc: np.ndarray
+    fp: np.ndarray
+    mat: Materials
+
+    @classmethod
+    def of(cls, world: World, hits: SurfaceHits, pixel_angle: float, lit_fraction: float) -> SurfaceShading:
+        probe = _Probe(pixel_angle=pixel_angle, wet=0.0, window_lit_fraction=lit_fraction)
+        dist, unit, cos_inc, fp = view_geometry(hits, probe)
+        return cls(dist, unit, cos_inc, fp, materials(world, hits, probe, fp))
+
+
+@dataclass(frozen=True)
+class _Probe:
+    """The three lighting fields the materials read (they do not depend on the light itself)."""
+
+    pixel_angle: float
+    wet: float
+    window_lit_fraction: float
+
+
+#: Wet porous surfaces (asphalt, paving) lose ~45 % of their diffuse albedo: water fills the pores.
+_WET_DARKENING = 0.45
+
+
+def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None, reflection=None,
+             shading: SurfaceShading | None = None) -> np.ndarray:
     """Linear scene radiance ``(H, W, 3)`` float32 of a traced frame under ``lighting``.
 
-    The steps, in order (each a function below; the float32 operations are those of the one-piece
-    version this was split from, so images are bit-identical): view geometry and pixel
-    footprints, materials, sun + sky irradiance, street lamps, headlights, reflected light plus
-    emission and glowing lamp heads, glass and wet-ground reflections, sky pixels, fog.
+    The steps, in order (each a function below): view geometry and pixel footprints, materials,
+    sun + sky irradiance, street lamps, headlights, reflected light plus emission (lit windows,
+    other cars' head and tail lamps) and glowing lamp heads, glass and wet-ground reflections,
+    sky pixels, fog.
 
     Args:
-        world: the scene.
+        world: the scene (at this frame's time: traffic boxes included).
         hits: :func:`trace` output.
         lighting: a :class:`vobench.synth.conditions.Lighting`.
         ego_pose: ``(4, 4)`` world <- ego at this frame (headlights are mounted on the ego).
         smap: :func:`shadow_map` for ``lighting.sun_dir`` (None: no sun shadows).
         reflection: optional ``(H, W, 3)`` radiance seen in the mirror direction (wet road).
+        shading: the frame's :class:`SurfaceShading` when it was computed already (it is the
+            same under every condition); None computes it.
     """
     h, w = hits.shape
     n = h * w
     surf = hits.surface
-    dist, unit, cos_inc, fp = view_geometry(hits, lighting)
-    mat = materials(world, hits, lighting, fp)
+    if shading is None:
+        shading = SurfaceShading.of(world, hits, lighting.pixel_angle, lighting.window_lit_fraction)
+    dist, unit, cos_inc, fp, mat = shading.dist, shading.unit, shading.cos_inc, shading.fp, shading.mat
+    albedo = mat.albedo
+    if lighting.wet > 0 and mat.ground.size:
+        albedo = albedo.copy()
+        albedo[mat.ground] *= np.float32(1.0 - _WET_DARKENING * lighting.wet)
     irr = _sun_sky_irradiance(hits, lighting, smap, mat.ground)
     solid_idx = np.flatnonzero(surf >= 0)
     lamps_on = lighting.lamp_intensity > 0 and len(world.lamps)
@@ -66,7 +107,9 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
         irr[solid_idx] += _lamp_irradiance(world, hits, lighting, pts)
     if headlights_on:
         irr[solid_idx] += _headlight_irradiance(hits, lighting, ego_pose, pts)
-    out = mat.albedo * irr + mat.emission * lighting.emission_scale
+    out = albedo * irr + mat.emission * np.float32(lighting.emission_scale)
+    if lighting.car_lights and world.velocity is not None:
+        _car_lamps(out, world, hits, lighting, fp)
     if lighting.lamp_intensity > 0:
         _glowing_lamp_heads(out, mat.kind, hits.normals, lighting)
     # specular reflection: glass always (sky mirror), wet ground in rain (Fresnel, Schlick)
@@ -82,6 +125,45 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     if np.isfinite(lighting.fog_distance):
         out = _aerial_perspective(out, dist, surf, lighting)
     return out.reshape(h, w, 3)
+
+
+def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
+    """Head lamps (front face) and tail lamps (rear face) of the moving cars, in place: two lamps
+    0.08-0.38 m in from each side, 0.55-0.75 m high in front (warm white, :attr:`car_lamp`) and
+    0.05-0.35 m in, 0.75-0.95 m high at the rear (red, :attr:`tail_lamp`), box-filtered over each
+    pixel's footprint so a distant lamp covers a fraction of its pixel."""
+    code = hits.surface - 1
+    k = np.where(code >= 0, code // 3, 0)
+    face = code % 3
+    moving = np.zeros(len(world.boxes), bool)
+    moving[: len(world.velocity)] = np.any(world.velocity != 0.0, axis=1)
+    sel = np.flatnonzero((code >= 0) & (face < 2) & moving[k])
+    if sel.size == 0:
+        return
+    kb, fb = k[sel], face[sel]
+    vel = world.velocity[kb]
+    axis = np.argmax(np.abs(vel), axis=1)
+    sel_face = fb == axis  # the pixel is on the front or rear face
+    sel, kb, fb, vel, axis = sel[sel_face], kb[sel_face], fb[sel_face], vel[sel_face], axis[sel_face]
+    if sel.size == 0:
+        return
+    nrm = hits.normals[sel]
+    front = np.take_along_axis(nrm, axis[:, None], 1)[:, 0] * np.take_along_axis(vel, axis[:, None], 1)[:, 0] > 0
+    box = world.boxes[kb]
+    p = hits.points[sel]
+    across_axis = 1 - axis  # the face's horizontal coordinate
+    x = np.take_along_axis(p, across_axis[:, None], 1)[:, 0]
+    lo = np.take_along_axis(box, across_axis[:, None], 1)[:, 0]
+    hi = np.take_along_axis(box, (across_axis + 3)[:, None], 1)[:, 0]
+    edge = np.minimum(x - lo, hi - x).astype(np.float32)  # distance in from the nearer side (m)
+    z = p[:, 2].astype(np.float32)
+    f = fp[sel].astype(np.float32)
+    head = _band(edge, f, 0.08, 0.38) * _band(z, f, 0.55, 0.75)
+    tail = _band(edge, f, 0.05, 0.35) * _band(z, f, 0.75, 0.95)
+    white, red = np.array([1.0, 0.95, 0.85], np.float32), np.array([1.0, 0.04, 0.02], np.float32)
+    lamp = np.where(front[:, None], (np.float32(lighting.car_lamp) * head)[:, None] * white,
+                    (np.float32(lighting.tail_lamp) * tail)[:, None] * red)
+    out[sel] += lamp.astype(np.float32)
 
 
 def _sun_sky_irradiance(hits: SurfaceHits, lighting, smap, g) -> np.ndarray:
@@ -134,24 +216,47 @@ def _lamp_irradiance(world: World, hits: SurfaceHits, lighting, pts: _SolidPoint
     return (np.float32(lighting.lamp_intensity) * e)[:, None] * lighting.lamp_colour[None]
 
 
+#: Low-beam photometry (ECE R112): the cut-off 0.57 deg below the horizontal, sharp over ~0.2 deg (<= 625 cd at HV);
+#: the beam's peak ~1.5 deg down, falling to ~5 % of it in the near field; full width +-10 deg,
+#: fading over another ~12 deg to each side.
+_CUTOFF_DEG, _CUTOFF_SOFT_DEG = 0.57, 0.1
+_PEAK_DOWN_DEG, _PEAK_SPREAD_DEG, _NEAR_FLOOR = 1.5, 3.5, 0.05
+_HALF_WIDTH_DEG, _SIDE_FADE_DEG = 10.0, 12.0
+
+
+def low_beam_intensity(down_deg, side_deg, peak: float, glare: float):
+    """Intensity of one low-beam lamp (same units as ``peak``) toward directions ``down_deg``
+    below the lamp's horizontal and ``side_deg`` to its side (arrays, degrees)."""
+    down = np.asarray(down_deg, dtype=np.float32)
+    side = np.abs(np.asarray(side_deg, dtype=np.float32))
+    below = peak * (_NEAR_FLOOR + (1 - _NEAR_FLOOR) * np.exp(-(((down - _PEAK_DOWN_DEG) / _PEAK_SPREAD_DEG) ** 2)))
+    width = np.where(side <= _HALF_WIDTH_DEG, 1.0, np.exp(-(((side - _HALF_WIDTH_DEG) / _SIDE_FADE_DEG) ** 2)))
+    cut = 0.5 + 0.5 * np.tanh((down - _CUTOFF_DEG) / (2 * _CUTOFF_SOFT_DEG))  # a logistic step
+    return ((glare + (below - glare) * cut) * width).astype(np.float32)
+
+
 def _headlight_irradiance(hits: SurfaceHits, lighting, ego_pose, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the ego's headlights: two forward cones."""
+    """``(n_solid, 3)`` irradiance of the ego's two low beams (:func:`low_beam_intensity`),
+    mounted 0.7 m high, 3.7 m ahead of the rear axle, 0.75 m either side."""
     px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
     T = np.asarray(ego_pose)
+    r = T[:3, :3].astype(np.float32)
     e = np.zeros(px.shape[0], np.float32)
-    cos_cut = np.float32(np.cos(np.radians(24)))
     for side in (-0.75, 0.75):
         src = (T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3] - hits.centre).astype(np.float32)
-        axis = T[:3, :3] @ np.array([1.0, 0.0, -0.06])
-        axis = (axis / np.linalg.norm(axis)).astype(np.float32)
         dx, dy, dz = px - src[0], py - src[1], pz - src[2]
         r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
         inv_r = 1.0 / np.sqrt(r2)
-        cos_a = (dx * axis[0] + dy * axis[1] + dz * axis[2]) * inv_r
-        cone = np.clip((cos_a - cos_cut) / (1 - cos_cut), 0, 1) ** np.float32(1.2)
+        # the direction in the ego frame: forward x, left y, up z
+        fx = (dx * r[0, 0] + dy * r[1, 0] + dz * r[2, 0]) * inv_r
+        fy = (dx * r[0, 1] + dy * r[1, 1] + dz * r[2, 1]) * inv_r
+        fz = (dx * r[0, 2] + dy * r[1, 2] + dz * r[2, 2]) * inv_r
+        down = np.degrees(np.arctan2(-fz, np.hypot(fx, fy)))
+        aside = np.degrees(np.arctan2(fy, fx))
+        intensity = low_beam_intensity(down, aside, lighting.headlight_peak, lighting.headlight_glare) * (fx > 0)
         cos_n = np.maximum(-(dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        e += cone * cos_n * inv_r * inv_r
-    return np.float32(lighting.headlight_intensity) * e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
+        e += intensity * cos_n * inv_r * inv_r
+    return e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
 
 
 def _glowing_lamp_heads(out, kind, nrm, lighting) -> None:

@@ -1,4 +1,5 @@
-"""The procedural city around a route: streets, buildings, parked cars, poles and street lamps.
+"""The procedural city around a route: streets, buildings, parked cars, poles and street lamps, and
+the oncoming traffic that drives through it (:class:`Traffic`, :meth:`World.at`).
 
 Every solid is an axis-aligned box (the route runs on a Manhattan layout, see
 :mod:`vobench.synth.route`), which keeps ray casting cheap and exact. Street cross-section,
@@ -10,6 +11,7 @@ Frames: world ``x, y`` horizontal, ``z`` up, metres, float64.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +26,9 @@ __all__ = [
     "PARKING_EDGE",
     "PAVEMENT_EDGE",
     "World",
+    "Traffic",
     "build_world",
+    "plan_traffic",
 ]
 
 BUILDING, CAR, POLE, LAMP_HEAD = 0, 1, 2, 3
@@ -59,6 +63,9 @@ class World:
         crossings: ``(C, 2)`` float64 intersection centres.
         lamps: ``(L, 3)`` float64 positions of the street lamps' light sources.
         seed: the world's texture seed.
+        velocity: ``(K, 2)`` float64 horizontal velocity (m/s) of every box: zero for the static
+            city, the car's velocity for the traffic boxes :meth:`at` appends (None: all static).
+        traffic: the oncoming traffic of the route (None: none).
     """
 
     boxes: np.ndarray
@@ -70,6 +77,128 @@ class World:
     crossings: np.ndarray
     lamps: np.ndarray
     seed: int
+    velocity: np.ndarray | None = None
+    traffic: Traffic | None = None
+
+    @property
+    def n_static(self) -> int:
+        """Number of static boxes (the first ``n_static`` rows of :attr:`boxes`)."""
+        return len(self.boxes) if self.velocity is None else int(np.sum(~self.moving))
+
+    @property
+    def moving(self) -> np.ndarray:
+        """``(K,)`` bool: boxes that move (traffic)."""
+        if self.velocity is None:
+            return np.zeros(len(self.boxes), bool)
+        return np.any(self.velocity != 0.0, axis=1)
+
+    def at(self, t: float, ego_xy=None) -> World:
+        """The world at route time ``t`` (s): the static city plus the traffic cars where they are
+        then (their boxes appended, kind :data:`CAR`, with their velocity). A car is left out
+        while its footprint would overlap a static box, another car or the ego (within 5 m of
+        ``ego_xy``, the rear axle), so the boxes stay disjoint, as ray casting needs."""
+        if self.traffic is None or len(self.traffic.lane_c) == 0:
+            return self
+        fps, vel = self.traffic.footprints(t)
+        keep = np.ones(len(fps), bool)
+        static = self.boxes[:, [0, 1, 3, 4]]
+        for i, fp in enumerate(fps):
+            if _overlaps(fp, static, margin=0.3) or (ego_xy is not None and _overlaps(
+                    fp, [[ego_xy[0] - 5.0, ego_xy[1] - 5.0, ego_xy[0] + 5.0, ego_xy[1] + 5.0]])):
+                keep[i] = False
+            elif _overlaps(fp, fps[:i][keep[:i]], margin=0.3):
+                keep[i] = False
+        tr = self.traffic
+        idx = np.flatnonzero(keep)
+        new = np.column_stack([fps[idx, 0], fps[idx, 1], np.zeros(len(idx)), fps[idx, 2], fps[idx, 3], tr.height[idx]])
+        n = len(self.boxes)
+        return dataclasses.replace(
+            self, boxes=np.concatenate([self.boxes, new]), kind=np.concatenate([self.kind, np.full(len(idx), CAR)]),
+            albedo=np.concatenate([self.albedo, tr.paint[idx]]),
+            facade=np.concatenate([self.facade, np.zeros((len(idx), 4), np.float32)]),
+            box_seed=np.concatenate([self.box_seed, tr.seed[idx]]),
+            velocity=np.concatenate([np.zeros((n, 2)), vel[idx]]), traffic=None)
+
+
+@dataclass(frozen=True, eq=False)
+class Traffic:
+    """Oncoming cars: each drives at constant speed along the far lane of a street the route uses
+    (the side opposite the ego's direction of travel there), wrapping round at the street's ends.
+
+    Attributes (per car, ``(M,)``): ``axis`` street axis (0: along x), ``lane_c`` lateral
+    coordinate of its lane centre (m, world), ``a0`` along-position at t = 0 (m), ``speed``
+    (m/s, signed along the axis), ``a_min``/``a_max`` the street's extent, ``length``, ``width``,
+    ``height`` (m), ``paint`` ``(M, 3)`` linear albedo, ``seed`` texture seeds.
+    """
+
+    axis: np.ndarray
+    lane_c: np.ndarray
+    a0: np.ndarray
+    speed: np.ndarray
+    a_min: np.ndarray
+    a_max: np.ndarray
+    length: np.ndarray
+    width: np.ndarray
+    height: np.ndarray
+    paint: np.ndarray
+    seed: np.ndarray
+
+    def footprints(self, t: float) -> tuple:
+        """``(footprints (M, 4) [x0, y0, x1, y1], velocity (M, 2) m/s)`` at time ``t`` (s)."""
+        span = self.a_max - self.a_min
+        centre = self.a_min + np.mod(self.a0 + self.speed * t - self.a_min, span)
+        lo_a, hi_a = centre - self.length / 2, centre + self.length / 2
+        lo_l, hi_l = self.lane_c - self.width / 2, self.lane_c + self.width / 2
+        along_x = self.axis == 0
+        fps = np.where(along_x[:, None], np.column_stack([lo_a, lo_l, hi_a, hi_l]),
+                       np.column_stack([lo_l, lo_a, hi_l, hi_a]))
+        vel = np.where(along_x[:, None], np.column_stack([self.speed, 0 * self.speed]),
+                       np.column_stack([0 * self.speed, self.speed]))
+        return fps, vel
+
+
+def plan_traffic(route: Route, rng: np.random.Generator) -> Traffic:
+    """Oncoming traffic on every street of ``route``: on each of the two far-side lanes a queue
+    of cars 25..90 m apart (a random headway per street), 7..13 m/s (a speed per lane), with
+    nuScenes-like car sizes and paints. The ego's direction of travel on a street is read from
+    the route's own geometry; streets it only crosses get none (such cars would drive through the
+    ego at the crossing: there are no traffic signals to stop them)."""
+    from vobench.synth.route import LANE_WIDTH
+
+    xy, yaw = route.xy_table, route.yaw_table
+    cols = {k: [] for k in ("axis", "lane_c", "a0", "speed", "a_min", "a_max", "length", "width", "height",
+                            "paint", "seed")}
+    for st in route.streets:
+        along = xy[:, 0] if st.axis == 0 else xy[:, 1]
+        lat = (xy[:, 1] if st.axis == 0 else xy[:, 0]) - st.c
+        on = (np.abs(lat) < 7.0) & (along > st.a_min) & (along < st.a_max)
+        dir_along = np.cos(yaw) if st.axis == 0 else np.sin(yaw)
+        on &= np.abs(dir_along) > 0.9
+        if not on.any():
+            continue  # a street the route only crosses: its traffic would cross the ego's path
+        ego_dir = float(np.sign(np.mean(dir_along[on])))
+        ego_side = float(np.sign(np.mean(lat[on]))) or 1.0
+        headway = float(rng.uniform(25.0, 90.0))
+        span = st.a_max - st.a_min
+        for lane in (0.5, 1.5):
+            speed = -ego_dir * float(rng.uniform(7.0, 13.0))
+            n = max(int(span / headway), 1)
+            starts = st.a_min + (np.arange(n) + rng.uniform(0.2, 0.8, n)) * (span / n)
+            for a0 in starts:
+                cols["axis"].append(st.axis)
+                cols["lane_c"].append(st.c - ego_side * lane * LANE_WIDTH)
+                cols["a0"].append(a0)
+                cols["speed"].append(speed)
+                cols["a_min"].append(st.a_min)
+                cols["a_max"].append(st.a_max)
+                cols["length"].append(float(rng.uniform(3.9, 5.0)))
+                cols["width"].append(float(rng.uniform(1.75, 1.95)))
+                cols["height"].append(float(rng.uniform(1.4, 1.8)))
+                cols["paint"].append(_CAR_PAINT[rng.integers(len(_CAR_PAINT))])
+                cols["seed"].append(int(rng.integers(1, 2**31 - 1)))
+    f64 = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items() if k not in ("axis", "paint", "seed")}
+    return Traffic(axis=np.asarray(cols["axis"], dtype=np.int64), paint=np.asarray(cols["paint"], np.float32).reshape(-1, 3),
+                   seed=np.asarray(cols["seed"], dtype=np.uint32), **f64)
 
 
 def _overlaps(box, others, margin=0.0) -> bool:

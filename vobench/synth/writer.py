@@ -10,7 +10,7 @@ The annotation tables (category, attribute, visibility, instance, sample_annotat
 written empty and ``map`` lists every log, so the official devkit can open the folder too.
 
 Extra files (not nuScenes tables): ``v1.0-synth/vobench_splits.json`` (split -> scene names,
-stratified by condition), ``ground_truth/<scene>.txt`` (TUM, ego poses at every camera
+by route: every render of a route in one split), ``ground_truth/<scene>.txt`` (TUM, ego poses at every camera
 timestamp, quaternion x,y,z,w as TUM requires) and ``vobench_synth.json`` (the generation
 arguments).
 """
@@ -40,7 +40,7 @@ __all__ = [
     "scene_records",
     "write_image",
     "write_tables",
-    "stratified_splits",
+    "route_splits",
 ]
 
 #: Version folder name of a synthetic dataset.
@@ -171,28 +171,24 @@ def scene_records(scene: Scene) -> dict:
             "ego_pose": egos, "calibrated_sensor": cal, "frames": frames}
 
 
-def stratified_splits(names_by_condition: dict, fractions=(0.6, 0.15, 0.25)) -> dict:
-    """``{"train": [...], "val": [...], "test": [...]}`` with every condition in every split
-    whenever it has at least 3 scenes; proportions ``fractions`` (train, val, test) per condition.
+def route_splits(scenes_by_route: dict, fractions=(0.47, 0.13, 0.40)) -> dict:
+    """``{"train": [...], "val": [...], "test": [...]}`` of scene names, every render of a route in
+    the same split (a route seen in training is never tested); ``fractions`` (train, val, test)
+    of the routes, at least one test route from 2 routes and one val route from 3.
 
-    Within a condition scenes are taken in order: the last ones go to test, the ones before
-    to val, the rest to train (scenes are independent draws, so order is as good as random).
+    Routes are taken in order (the last ones to test, the ones before to val, the rest to train):
+    they are independent draws, so order is as good as random.
     """
-    out = {"train": [], "val": [], "test": []}
-    for cond in sorted(names_by_condition):
-        names = list(names_by_condition[cond])
-        n = len(names)
-        if n >= 3:
-            n_test = max(1, int(round(fractions[2] * n)))
-            n_val = max(1, int(round(fractions[1] * n)))
-            n_val = min(n_val, n - n_test - 1)
-        else:
-            n_test, n_val = (1 if n >= 2 else 0), 0
-        n_train = n - n_test - n_val
-        out["train"] += names[:n_train]
-        out["val"] += names[n_train:n_train + n_val]
-        out["test"] += names[n_train + n_val:]
-    return {k: sorted(v) for k, v in out.items()}
+    routes = sorted(scenes_by_route)
+    n = len(routes)
+    if n >= 3:
+        n_test = max(1, int(round(fractions[2] * n)))
+        n_val = min(max(1, int(round(fractions[1] * n))), n - n_test - 1)
+    else:
+        n_test, n_val = (1 if n >= 2 else 0), 0
+    n_train = n - n_test - n_val
+    parts = {"train": routes[:n_train], "val": routes[n_train:n_train + n_val], "test": routes[n_train + n_val:]}
+    return {k: sorted(name for r in v for name in scenes_by_route[r]) for k, v in parts.items()}
 
 
 def _dump(rows) -> str:
