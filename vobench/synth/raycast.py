@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from vobench.synth.world import World
 
@@ -41,57 +42,133 @@ class SurfaceHits:
     shape: tuple
 
 
-def _cast_level(world: World, centre, r_wl, k_l, shape, candidates: np.ndarray, no_ground: bool = False) -> np.ndarray:
-    """Surface code ``(H_l, W_l)`` of a level camera (see :class:`SurfaceHits`)."""
-    hl, wl = shape
-    boxes = world.boxes[candidates]
-    xu = (np.arange(wl) - k_l[0, 2]) / k_l[0, 0]
-    dirs = r_wl[:2, 0][None, :] * xu[:, None] + r_wl[:2, 2][None, :]  # (W_l, 2) horizontal ray per column
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / dirs
-        t0 = (boxes[None, :, 0:2] - centre[None, None, :2]) * inv[:, None, :]  # (W, K, 2)
-        t1 = (boxes[None, :, 3:5] - centre[None, None, :2]) * inv[:, None, :]
-    tmin, tmax = np.minimum(t0, t1), np.maximum(t0, t1)
-    enter_axis = (tmin[..., 1] > tmin[..., 0]).astype(np.int64)  # 0: x-face, 1: y-face
-    t_enter = np.max(tmin, axis=-1)
-    t_exit = np.min(tmax, axis=-1)
-    valid = (t_exit > np.maximum(t_enter, 0.0)) & (t_enter < _MAX_RANGE) & np.isfinite(t_enter)
-    t_enter = np.where(valid, np.maximum(t_enter, 0.0), np.inf)
-    n_keep = min(_CANDIDATES, boxes.shape[0])
-    n_valid = int(np.max(np.sum(np.isfinite(t_enter), axis=1))) if t_enter.size else 0
-    n_keep = min(n_keep, n_valid)
-    order = np.argsort(t_enter, axis=1, kind="stable")[:, :n_keep]  # (W, n), nearest first
-    te = np.take_along_axis(t_enter, order, 1).astype(np.float32)
-    tx = np.take_along_axis(t_exit, order, 1).astype(np.float32)
-    ax = np.take_along_axis(enter_axis, order, 1)
-    z0, z1 = boxes[order, 2].astype(np.float32), boxes[order, 5].astype(np.float32)
-    codes = (1 + 3 * candidates[order] + ax).astype(np.int32)  # wall code per (column, candidate)
-    top_codes = (1 + 3 * candidates[order] + 2).astype(np.int32)
-    m = ((np.arange(hl) - k_l[1, 2]) / k_l[1, 1]).astype(np.float32)[:, None]  # (H, 1) downward slope
-    cz = np.float32(centre[2])
-    # background: ground below the horizon, sky above
-    ground = (m[:, 0] > 0) & (not no_ground)
-    code = np.broadcast_to(np.where(ground, 0, -1).astype(np.int32)[:, None], (hl, wl)).copy()
-    # painter's order: footprints are disjoint, so along a column's ray the boxes' [enter, exit]
-    # intervals are disjoint and sorted by entry; drawing far to near leaves the nearest hit
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        inv_m = np.where(m != 0, 1.0 / m, np.inf).astype(np.float32)
-        for j in range(n_keep - 1, -1, -1):
-            tej = te[:, j][None]
-            fin = np.isfinite(tej)
-            if not fin.any():
+@njit(cache=True, error_model="numpy")
+def _pixel_rays(k_inv, r_wc, r_wl, k, h, w, rays, ul, vl):
+    """World rays (camera z = 1) of every pixel into ``rays`` (N, 3), their level-camera image
+    coordinates into ``ul, vl`` (N,); returns the level image's bounds ``(u_min, u_max, v_min, v_max)``
+    and the cosine of the widest horizontal angle off the level camera's axis."""
+    u_min, u_max, v_min, v_max, cos_min = np.inf, -np.inf, np.inf, -np.inf, np.inf
+    for r in range(h):
+        for c in range(w):
+            i = r * w + c
+            cx = k_inv[0, 0] * c + k_inv[0, 1] * r + k_inv[0, 2]
+            cy = k_inv[1, 0] * c + k_inv[1, 1] * r + k_inv[1, 2]
+            cz = k_inv[2, 0] * c + k_inv[2, 1] * r + k_inv[2, 2]
+            for a in range(3):
+                rays[i, a] = r_wc[a, 0] * cx + r_wc[a, 1] * cy + r_wc[a, 2] * cz
+            lx = rays[i, 0] * r_wl[0, 0] + rays[i, 1] * r_wl[1, 0] + rays[i, 2] * r_wl[2, 0]
+            ly = rays[i, 0] * r_wl[0, 1] + rays[i, 1] * r_wl[1, 1] + rays[i, 2] * r_wl[2, 1]
+            lz = rays[i, 0] * r_wl[0, 2] + rays[i, 1] * r_wl[1, 2] + rays[i, 2] * r_wl[2, 2]
+            ul[i] = k[0, 0] * lx / lz + k[0, 2]
+            vl[i] = k[1, 1] * ly / lz + k[1, 2]
+            u_min, u_max = min(u_min, ul[i]), max(u_max, ul[i])
+            v_min, v_max = min(v_min, vl[i]), max(v_max, vl[i])
+            cos_min = min(cos_min, lz / np.sqrt(lx * lx + lz * lz))
+    return u_min, u_max, v_min, v_max, cos_min
+
+
+@njit(cache=True, error_model="numpy")
+def _column_candidates(boxes, cand, centre, dir_x, dir_y, n_max):
+    """Per level column ``j`` (horizontal ray ``(dir_x[j], dir_y[j])`` from ``centre``), the boxes
+    ``cand`` its ray meets within range, nearest entry first (at most ``n_max``, ties in ``cand``
+    order): returns their count ``(W,)``, entry and exit ray parameters ``(W, n_max)`` float32,
+    entered face axis (0: x, 1: y) and box index ``(W, n_max)``."""
+    wl = dir_x.shape[0]
+    count = np.zeros(wl, np.int64)
+    t_in = np.full((wl, n_max), np.inf, np.float32)
+    t_out = np.full((wl, n_max), np.inf, np.float32)
+    axis = np.zeros((wl, n_max), np.int64)
+    box = np.zeros((wl, n_max), np.int64)
+    t_in64 = np.empty(n_max)
+    for j in range(wl):
+        inv_x, inv_y = 1.0 / dir_x[j], 1.0 / dir_y[j]
+        n = 0
+        for q in range(cand.shape[0]):
+            b = cand[q]
+            tx0, tx1 = (boxes[b, 0] - centre[0]) * inv_x, (boxes[b, 3] - centre[0]) * inv_x
+            ty0, ty1 = (boxes[b, 1] - centre[1]) * inv_y, (boxes[b, 4] - centre[1]) * inv_y
+            if np.isnan(tx0) or np.isnan(tx1) or np.isnan(ty0) or np.isnan(ty1):
+                continue  # a ray along a face's plane: no valid entry (as numpy's NaN-propagating min/max)
+            tmin_x, tmax_x = min(tx0, tx1), max(tx0, tx1)
+            tmin_y, tmax_y = min(ty0, ty1), max(ty0, ty1)
+            t_enter, t_exit = max(tmin_x, tmin_y), min(tmax_x, tmax_y)
+            if not (t_exit > max(t_enter, 0.0) and t_enter < _MAX_RANGE and np.isfinite(t_enter)):
                 continue
-            z_enter = cz - tej * m
-            wall = (z_enter >= z0[:, j][None]) & (z_enter <= z1[:, j][None]) & fin
-            code = np.where(wall, codes[:, j][None], code)
-            above = cz > z1[:, j]
-            below = cz < z0[:, j]
-            if above.any() or below.any():
-                # ray descending onto the top of a low box, or rising into the underside of a high one
-                t_cap = np.where(above[None], (cz - z1[:, j][None]) * inv_m, (cz - z0[:, j][None]) * inv_m)
-                cap = (above[None] & (m > 0) | below[None] & (m < 0)) & (t_cap >= tej) & (t_cap <= tx[:, j][None]) & ~wall & fin
-                code = np.where(cap, top_codes[:, j][None], code)
-    return code.astype(np.int32)
+            t_enter = max(t_enter, 0.0)
+            if n == n_max and t_enter >= t_in64[n - 1]:
+                continue
+            # insertion into the sorted list (strictly greater moves: equal entries keep their order)
+            p = n if n < n_max else n_max - 1
+            while p > 0 and t_in64[p - 1] > t_enter:
+                if p < n_max:
+                    t_in64[p], t_out[j, p], axis[j, p], box[j, p] = (t_in64[p - 1], t_out[j, p - 1],
+                                                                      axis[j, p - 1], box[j, p - 1])
+                p -= 1
+            t_in64[p], t_out[j, p] = t_enter, np.float32(t_exit)
+            axis[j, p], box[j, p] = 1 if tmin_y > tmin_x else 0, b
+            n = min(n + 1, n_max)
+        count[j] = n
+        for p in range(n):
+            t_in[j, p] = np.float32(t_in64[p])
+    return count, t_in, t_out, axis, box
+
+
+@njit(cache=True, error_model="numpy")
+def _surfaces(boxes, centre, rays, ul, vl, u0, v0, wl, hl, cy, fy, count, t_in, t_out, axis, box, no_ground,
+              no_boxes, surface, depth, points, normals):
+    """Surface code of every pixel (nearest-neighbour lookup of its level-camera pixel ``ul - u0,
+    vl - v0``, cast along that level column's candidates, nearest first), then the exact
+    intersection of its own ray with that surface's plane: fills ``surface, depth, points, normals``.
+    ``no_boxes``: an empty world, whose ground is exactly where the pixel's own ray descends."""
+    cz = np.float32(centre[2])
+    for i in range(rays.shape[0]):
+        iu = min(max(np.int64(np.rint(ul[i] - u0)), 0), wl - 1)
+        iv = min(max(np.int64(np.rint(vl[i] - v0)), 0), hl - 1)
+        m = np.float32((iv - cy) / fy)  # downward slope of the level row
+        code = 0 if ((rays[i, 2] < 0 if no_boxes else m > 0) and not no_ground) else -1
+        inv_m = np.float32(1) / m if m != 0 else np.float32(np.inf)
+        for p in range(count[iu]):
+            te, b = t_in[iu, p], box[iu, p]
+            z0, z1 = np.float32(boxes[b, 2]), np.float32(boxes[b, 5])
+            z_enter = cz - te * m
+            if z_enter >= z0 and z_enter <= z1:
+                code = 1 + 3 * b + axis[iu, p]
+                break
+            # ray descending onto the top of a low box, or rising into the underside of a high one
+            above, below = cz > z1, cz < z0
+            if (above and m > 0) or (below and m < 0):
+                t_cap = (cz - z1) * inv_m if above else (cz - z0) * inv_m
+                if t_cap >= te and t_cap <= t_out[iu, p]:
+                    code = 1 + 3 * b + 2
+                    break
+        # exact intersection of the pixel's own ray with its surface's plane
+        d = np.inf
+        sgn = 1.0
+        face = 0
+        if code > 0:
+            b, face = (code - 1) // 3, (code - 1) % 3
+            lo, hi = boxes[b, face], boxes[b, face + 3]
+            plane = lo if centre[face] < lo else hi
+            sgn = -1.0 if centre[face] < lo else 1.0
+            d = (plane - centre[face]) / rays[i, face]
+        elif code == 0:
+            d = -centre[2] / rays[i, 2]
+        if code >= 0 and not d > 0:
+            # rare grazing misses of the nearest-neighbour lookup: sky (they are sub-pixel slivers)
+            code, d = -1, np.inf
+        surface[i], depth[i] = code, d
+        scale = d if np.isfinite(d) else 1e4
+        for a in range(3):
+            points[i, a] = centre[a] + rays[i, a] * scale
+            normals[i, a] = 0.0
+        if code == 0:
+            normals[i, 2] = 1.0
+        elif code > 0:
+            normals[i, face] = sgn
+        else:
+            norm = np.sqrt(rays[i, 0] ** 2 + rays[i, 1] ** 2 + rays[i, 2] ** 2)
+            for a in range(3):
+                normals[i, a] = np.float32(-rays[i, a] / norm)
 
 
 def trace(world: World, T_world_cam, K, size, no_ground: bool = False) -> SurfaceHits:
@@ -102,67 +179,40 @@ def trace(world: World, T_world_cam, K, size, no_ground: bool = False) -> Surfac
     """
     h, w = int(size[0]), int(size[1])
     T = np.asarray(T_world_cam, dtype=np.float64)
-    r_wc, centre = T[:3, :3], T[:3, 3]
+    K = np.asarray(K, dtype=np.float64)
+    r_wc, centre = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
     fwd = r_wc[:, 2].copy()
     fwd[2] = 0.0
     fwd /= np.linalg.norm(fwd)
     r_wl = np.column_stack([[fwd[1], -fwd[0], 0.0], [0.0, 0.0, -1.0], fwd])  # level: x right, y down, z fwd
-    # pixel rays of the real camera
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    pix = np.stack([u.ravel(), v.ravel(), np.ones(h * w)], axis=1)
-    rays_cam = pix @ np.linalg.inv(K).T  # camera z = 1
-    rays = rays_cam @ r_wc.T  # world
-    # the same rays in the level camera (K_l = K shifted so the whole image fits)
-    lev = rays @ r_wl  # level camera coordinates
-    ul = K[0, 0] * lev[:, 0] / lev[:, 2] + K[0, 2]
-    vl = K[1, 1] * lev[:, 1] / lev[:, 2] + K[1, 2]
-    u0, v0 = np.floor(ul.min()) - 1, np.floor(vl.min()) - 1
-    wl, hl = int(np.ceil(ul.max() - u0)) + 2, int(np.ceil(vl.max() - v0)) + 2
+    # pixel rays of the real camera, and the same rays in the level camera (K_l = K shifted so the
+    # whole image fits)
+    n = h * w
+    rays, ul, vl = np.empty((n, 3)), np.empty(n), np.empty(n)
+    u_min, u_max, v_min, v_max, half_fov_cos = _pixel_rays(np.linalg.inv(K), r_wc, r_wl, K, h, w, rays, ul, vl)
+    u0, v0 = np.floor(u_min) - 1, np.floor(v_min) - 1
+    wl, hl = int(np.ceil(u_max - u0)) + 2, int(np.ceil(v_max - v0)) + 2
     k_l = K.copy()
     k_l[0, 2] -= u0
     k_l[1, 2] -= v0
     # candidate boxes: within range and not entirely behind the camera
-    bx = world.boxes
+    bx = np.ascontiguousarray(world.boxes, dtype=np.float64)
     nearest = np.stack([np.clip(centre[0], bx[:, 0], bx[:, 3]), np.clip(centre[1], bx[:, 1], bx[:, 4])], 1)
     dist = np.hypot(nearest[:, 0] - centre[0], nearest[:, 1] - centre[1])
     corners = np.stack([bx[:, [0, 1]], bx[:, [3, 1]], bx[:, [0, 4]], bx[:, [3, 4]]], 1) - centre[None, None, :2]
-    half_fov_cos = np.min(lev[:, 2] / np.linalg.norm(lev[:, [0, 2]], axis=1))
     cosang = (corners @ fwd[:2]) / np.maximum(np.linalg.norm(corners, axis=2), 1e-9)
-    in_view = (cosang.max(axis=1) > half_fov_cos - 0.35) | (dist < 3.0)
+    in_view = (cosang.max(axis=1, initial=-np.inf) > half_fov_cos - 0.35) | (dist < 3.0)
     candidates = np.flatnonzero((dist < _MAX_RANGE) & in_view)
-    if candidates.size == 0:
-        candidates = np.array([0]) if len(bx) else np.zeros(0, dtype=np.int64)
-    if candidates.size:
-        code_l = _cast_level(world, centre, r_wl, k_l, (hl, wl), candidates, no_ground)
-        iu = np.clip(np.rint(ul - u0).astype(np.int64), 0, wl - 1)
-        iv = np.clip(np.rint(vl - v0).astype(np.int64), 0, hl - 1)
-        surface = code_l[iv, iu]
-    else:
-        surface = np.where((rays[:, 2] < 0) & (not no_ground), 0, -1).astype(np.int32)
-    # exact intersection of each real ray with its surface's plane
-    k = np.maximum(surface - 1, 0) // 3
-    face = np.maximum(surface - 1, 0) % 3
-    is_box = surface > 0
-    lo = bx[k, face] if len(bx) else np.zeros(h * w)
-    hi = bx[k, face + 3] if len(bx) else np.zeros(h * w)
-    c_axis = centre[face]
-    plane = np.where(c_axis < lo, lo, hi)
-    ray_axis = np.take_along_axis(rays, face[:, None], 1)[:, 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_box = (plane - c_axis) / ray_axis
-        t_ground = -centre[2] / rays[:, 2]
-    depth = np.where(is_box, t_box, np.where(surface == 0, t_ground, np.inf))
-    bad = ~(depth > 0) & (surface >= 0)
-    # rare grazing misses of the nearest-neighbour lookup: treat as sky (they are sub-pixel slivers)
-    depth[bad] = np.inf
-    surface = np.where(bad, -1, surface).astype(np.int32)
-    finite = np.isfinite(depth)
-    points = centre + rays * np.where(finite, depth, 1e4)[:, None]
-    normals = np.zeros((h * w, 3), dtype=np.float32)
-    normals[surface == 0, 2] = 1.0
-    box_pix = np.flatnonzero(surface > 0)
-    sgn = np.where(centre[face[box_pix]] < lo[box_pix], -1.0, 1.0).astype(np.float32)
-    normals[box_pix, face[box_pix]] = sgn
-    sky = surface < 0
-    normals[sky] = (-rays[sky] / np.linalg.norm(rays[sky], axis=1, keepdims=True)).astype(np.float32)
+    if candidates.size == 0 and len(bx):
+        candidates = np.array([0])
+    # one horizontal ray per level column, and the boxes it meets, nearest first
+    xu = (np.arange(wl) - k_l[0, 2]) / k_l[0, 0]
+    boxes = bx if len(bx) else np.zeros((1, 6))
+    count, t_in, t_out, axis, box = _column_candidates(boxes, candidates.astype(np.int64), centre,
+                                                       r_wl[0, 0] * xu + r_wl[0, 2], r_wl[1, 0] * xu + r_wl[1, 2],
+                                                       _CANDIDATES)
+    surface, depth = np.empty(n, np.int32), np.empty(n)
+    points, normals = np.empty((n, 3)), np.empty((n, 3), np.float32)
+    _surfaces(boxes, centre, rays, ul, vl, u0, v0, wl, hl, k_l[1, 2], k_l[1, 1], count, t_in, t_out, axis, box,
+              bool(no_ground), len(bx) == 0, surface, depth, points, normals)
     return SurfaceHits(surface, depth, points, rays, normals, centre, (h, w))

@@ -10,9 +10,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from vobench.synth.raycast import SurfaceHits
-from vobench.synth.textures import _band, _hash, _periodic, box_pulse, fbm
+from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s
 from vobench.synth.world import BUILDING, CAR, PARKING_EDGE, PAVEMENT_EDGE, World
 
 __all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "view_geometry"]
@@ -57,88 +58,108 @@ def sample_shadow_map(smap, xy) -> np.ndarray:
     return out.ravel()
 
 
-def _ground_albedo(world: World, p, fp, wet: float):
-    """Albedo (N, 3) of ground points ``p`` (N, 3) with footprints ``fp`` (m), and a road mask."""
-    n = p.shape[0]
-    x, y = p[:, 0], p[:, 1]
-    seed = world.seed
-    st = world.streets
-    along = np.where(st[None, :, 0] == 0, x[:, None], y[:, None])
-    lat = np.where(st[None, :, 0] == 0, y[:, None], x[:, None]) - st[None, :, 1]
-    inside = (along >= st[None, :, 2]) & (along <= st[None, :, 3])
-    alat = np.abs(lat)
-    on_road = inside & (alat <= PARKING_EDGE)
-    on_band = inside & (alat <= PAVEMENT_EDGE)
-    road_any = on_road.any(1)
-    band_any = on_band.any(1)
-    # asphalt: aggregate speckle + tar patches
-    grain = fbm(x, y, fp, seed + 11, 0.6, 4)
-    patches = fbm(x, y, fp, seed + 13, 9.0, 2)
-    cracks = fbm(x * 3.0, y * 3.0, fp * 3.0, seed + 15, 1.0, 3)
-    asphalt = 0.085 * (0.35 + 1.3 * grain) * (0.7 + 0.6 * patches) * (1.0 - 0.6 * np.clip((cracks - 0.62) * 8, 0, 1))
-    # repair patches: rectangles of newer (darker) or older (paler) asphalt with sharp edges,
-    # at most one per 5 m x 3 m cell of the world grid
-    cell_x, cell_y = np.floor(x / 5.0), np.floor(y / 3.0)
-    h1 = _hash(cell_x, cell_y, seed + 21)
-    h2 = _hash(cell_x, cell_y, seed + 22)
-    patch = _band(x - 5.0 * cell_x, fp, 0.4, 0.9 + 3.6 * h2) * _band(y - 3.0 * cell_y, fp, 0.3, 1.2 + 1.5 * h1) * (h1 < 0.35)
-    asphalt = asphalt * (1.0 + patch * np.where(h2 > 0.5, -0.4, 0.45))
-    # pavement: 0.6 m tiles with dark joints and per-tile tone
-    ref = np.argmax(on_band, axis=1)
-    a_ref = np.take_along_axis(along, ref[:, None], 1)[:, 0]
-    l_ref = np.take_along_axis(lat, ref[:, None], 1)[:, 0]
-    tile = 0.6
-    joints = box_pulse(a_ref, fp, tile, 0.0, 0.04) + box_pulse(l_ref, fp, tile, 0.0, 0.04)
-    tone = _hash(np.floor(a_ref / tile), np.floor(l_ref / tile), seed + 17)
-    tone_fade = np.clip(tile / np.maximum(fp, 1e-6) - 1.0, 0, 1).astype(np.float32)
-    paving = (0.26 + 0.12 * ((tone - 0.5) * tone_fade)) * (1.0 - 0.5 * np.clip(joints, 0, 1)) * (0.8 + 0.4 * grain)
-    kerb = _band(np.abs(l_ref), fp, PARKING_EDGE - 0.05, PARKING_EDGE + 0.22)
-    paving = paving * (1 - kerb) + 0.42 * kerb
-    # bare ground between buildings
-    dirt = 0.11 * (0.5 + fbm(x, y, fp, seed + 19, 3.0, 3))
-    grey = np.where(road_any, asphalt, np.where(band_any, paving, dirt)).astype(np.float32)
-    albedo = np.repeat(grey[:, None], 3, axis=1)
-    albedo[~band_any] *= np.array([0.9, 1.0, 0.7], np.float32)
-    # markings: only on a street's carriageway and away from any other street's band
-    count_band = on_band.sum(1)
-    own = on_road & (count_band[:, None] == 1)
-    cov = np.zeros(n, np.float32)
-    yellow = np.zeros(n, np.float32)
-    for s in range(st.shape[0]):
-        idx = np.flatnonzero(own[:, s])
-        if idx.size == 0:
-            continue
-        a, l, f = along[idx, s], lat[idx, s], fp[idx]
-        al = np.abs(l)
-        c = _band(al, f, 0.10, 0.25)  # double centre line
-        yellow[idx] = np.maximum(yellow[idx], c)
-        lane = _band(al, f, 3.5 - 0.075, 3.5 + 0.075) * box_pulse(a, f, 9.0, 0.0, 3.0)  # dashed
-        edge = _band(al, f, 6.85, 7.0)
-        m = np.maximum(lane, edge)
-        # zebra crossings on both arms of every intersection on this street
-        if len(world.streets):
-            cr = np.asarray([c_ for c_ in _crossings_of(world, s)])
-            if cr.size:
-                da = np.min(np.abs(a[:, None] - cr[None, :]), axis=1)
-                zebra = _band(da, f, PAVEMENT_EDGE + 1.0, PAVEMENT_EDGE + 4.0) * box_pulse(l, f, 1.2, 0.2, 0.6) * (al < 6.8)
-                stop = _band(da, f, PAVEMENT_EDGE + 4.8, PAVEMENT_EDGE + 5.2) * (al < 6.8)
-                m = np.maximum(m, np.maximum(zebra, stop))
-        cov[idx] = np.maximum(cov[idx], m)
-    wear = 0.75 + 0.25 * grain
-    paint = np.array([0.62, 0.62, 0.6], np.float32) * wear[:, None]
-    ypaint = np.array([0.55, 0.42, 0.08], np.float32) * wear[:, None]
-    albedo = albedo * (1 - cov - yellow)[:, None] + paint * cov[:, None] + ypaint * yellow[:, None]
-    if wet > 0:
-        # water darkens porous surfaces (it fills the pores: less diffuse scattering)
-        albedo *= np.float32(1.0 - 0.45 * wet)
-    return albedo, road_any
+# float32 constants of the material kernels (numpy's float32 rounding of the Python literals it met)
+_F = np.float32
+_PAINT = np.array([0.62, 0.62, 0.6], np.float32)
+_YELLOW_PAINT = np.array([0.55, 0.42, 0.08], np.float32)
+_DIRT_TINT = np.array([0.9, 1.0, 0.7], np.float32)
+_BLIND_TINT = np.array([0.9, 0.95, 1.0], np.float32)
+_WARM = np.array([1.0, 0.75, 0.45], np.float32)
+# street cross-section limits (m from the centre line) met as float64
+_KERB_LO, _KERB_HI = PARKING_EDGE - 0.05, PARKING_EDGE + 0.22
+_LANE_LO, _LANE_HI = 3.5 - 0.075, 3.5 + 0.075
+_ZEBRA_LO, _ZEBRA_HI = PAVEMENT_EDGE + 1.0, PAVEMENT_EDGE + 4.0
+_STOP_LO, _STOP_HI = PAVEMENT_EDGE + 4.8, PAVEMENT_EDGE + 5.2
+
+
+@njit(cache=True, error_model="numpy")
+def _u32(seed):
+    """A texture seed as the hash takes it (low 32 bits, uint64)."""
+    return np.uint64(seed & 0xFFFFFFFF)
+
+
+@njit(cache=True, error_model="numpy")
+def _ground_pixel(xi, yi, f, streets, cross, n_cross, seed, wet_scale, albedo, i):
+    """Albedo of the ground point ``xi, yi`` (float32, m) with footprint ``f`` (float32, m) into
+    ``albedo[i]``; returns whether it is on a carriageway. ``cross[s, :n_cross[s]]``: crossings along
+    street ``s``; ``wet_scale`` (float32) darkens everything (1: dry)."""
+    n_st = streets.shape[0]
+    # which streets' carriageway (road) and band (road + parking + pavement) the point is on
+    road_any, band_any, n_band, ref, own = False, False, 0, -1, -1
+    for s in range(n_st):
+        along = xi if streets[s, 0] == 0 else yi
+        lat = (yi if streets[s, 0] == 0 else xi) - streets[s, 1]
+        if along >= streets[s, 2] and along <= streets[s, 3]:
+            alat = abs(lat)
+            if alat <= PARKING_EDGE:
+                road_any = True
+            if alat <= PAVEMENT_EDGE:
+                band_any = True
+                n_band += 1
+                if ref < 0:
+                    ref = s
+    if n_band == 1 and road_any:
+        own = ref  # markings: on one street's carriageway, away from any other street's band
+    if ref < 0:
+        ref = 0
+    a_ref = xi if streets[ref, 0] == 0 else yi
+    l_ref = (yi if streets[ref, 0] == 0 else xi) - streets[ref, 1]
+    grain = _fbm_s(xi, yi, f, seed + 11, 0.6, 4)
+    if road_any:
+        # asphalt: aggregate speckle + tar patches + cracks
+        patches = _fbm_s(xi, yi, f, seed + 13, 9.0, 2)
+        cracks = _fbm_s(xi * _F(3), yi * _F(3), f * _F(3), seed + 15, 1.0, 3)
+        asphalt = (_F(0.085) * (_F(0.35) + _F(1.3) * grain) * (_F(0.7) + _F(0.6) * patches)
+                   * (_F(1) - _F(0.6) * min(max((cracks - _F(0.62)) * _F(8), _F(0)), _F(1))))
+        # repair patches: rectangles of newer (darker) or older (paler) asphalt with sharp edges,
+        # at most one per 5 m x 3 m cell of the world grid
+        cell_x, cell_y = np.floor(xi / _F(5)), np.floor(yi / _F(3))
+        h1 = _hash_s(cell_x, cell_y, _u32(seed + 21))
+        h2 = _hash_s(cell_x, cell_y, _u32(seed + 22))
+        patch = (_band_s(xi - _F(5) * cell_x, f, _F(0.4), _F(0.9) + _F(3.6) * h2)
+                 * _band_s(yi - _F(3) * cell_y, f, _F(0.3), _F(1.2) + _F(1.5) * h1) * _F(h1 < _F(0.35)))
+        grey = _F(asphalt * (1.0 + patch * (-0.4 if h2 > _F(0.5) else 0.45)))
+    elif band_any:
+        # pavement: 0.6 m tiles with dark joints and per-tile tone, kerb stones
+        joints = _box_pulse_s(a_ref, f, _F(0.6), _F(0), _F(0.04)) + _box_pulse_s(l_ref, f, 0.6, 0.0, 0.04)
+        tone = _hash_s(np.floor(a_ref / _F(0.6)), np.floor(l_ref / 0.6), _u32(seed + 17))
+        tone_fade = min(max(_F(0.6) / max(f, _F(1e-6)) - _F(1), _F(0)), _F(1))
+        paving = ((_F(0.26) + _F(0.12) * ((tone - _F(0.5)) * tone_fade))
+                  * (_F(1) - _F(0.5) * min(max(joints, _F(0)), _F(1))) * (_F(0.8) + _F(0.4) * grain))
+        kerb = _band_s(abs(l_ref), f, _KERB_LO, _KERB_HI)
+        grey = paving * (_F(1) - kerb) + _F(0.42) * kerb
+    else:
+        # bare ground between buildings
+        grey = _F(0.11) * (_F(0.5) + _fbm_s(xi, yi, f, seed + 19, 3.0, 3))
+    cov, yellow = _F(0), _F(0)
+    if own >= 0:
+        a, al = a_ref, abs(l_ref)
+        yellow = _band_s(al, f, 0.10, 0.25)  # double centre line
+        lane = _band_s(al, f, _LANE_LO, _LANE_HI) * _box_pulse_s(a, f, _F(9), _F(0), _F(3))  # dashed
+        m = max(lane, _band_s(al, f, 6.85, 7.0))  # and the edge line
+        # zebra crossings and stop lines on both arms of every intersection on this street
+        if n_cross[own]:
+            da = np.inf
+            for c in range(n_cross[own]):
+                da = min(da, abs(a - cross[own, c]))
+            zebra = (_band_s(da, f, _ZEBRA_LO, _ZEBRA_HI) * _box_pulse_s(l_ref, f, 1.2, 0.2, 0.6)
+                     * _F(al < 6.8))
+            stop = _band_s(da, f, _STOP_LO, _STOP_HI) * _F(al < 6.8)
+            m = max(m, max(zebra, stop))
+        cov = m
+    wear = _F(0.75) + _F(0.25) * grain
+    keep = _F(1) - cov - yellow
+    for ch in range(3):
+        g = grey * _DIRT_TINT[ch] if not band_any else grey
+        albedo[i, ch] = (g * keep + _PAINT[ch] * wear * cov + _YELLOW_PAINT[ch] * wear * yellow) * wet_scale
+    return road_any
 
 
 def _crossings_of(world: World, s: int):
     st = world.streets[s]
     cr = world.crossings
     if cr.size == 0:
-        return []
+        return np.zeros(0)
     if st[0] == 0:
         sel = np.abs(cr[:, 1] - st[1]) < 1.0
         return cr[sel, 0]
@@ -146,111 +167,141 @@ def _crossings_of(world: World, s: int):
     return cr[sel, 1]
 
 
-def _box_albedo(world: World, hits: SurfaceHits, idx, fp, lit_fraction: float):
-    """Albedo (n, 3), emission (n, 3) and glass mask (n,) of box pixels ``idx``."""
-    code = hits.surface[idx] - 1
-    k, face = code // 3, code % 3
-    p = hits.points[idx].astype(np.float32)  # texture coordinates: float32 is ~0.1 mm at 1 km
-    kind = world.kind[k]
-    base = world.albedo[k]
-    albedo = base.copy()
-    emission = np.zeros_like(albedo)
-    glass = np.zeros(idx.size, np.float32)
-    h = np.where(face == 0, p[:, 1], p[:, 0])  # horizontal coordinate on vertical faces
-    z = p[:, 2]
-    seeds = world.box_seed[k].astype(np.int64)
-    # ---- buildings
-    b = np.flatnonzero((kind == BUILDING) & (face < 2))
-    if b.size:
-        hb, zb, f = h[b], z[b], fp[b]
-        fac = world.facade[k[b]]
-        floor_h, pitch, ww, wh = fac[:, 0], fac[:, 1], fac[:, 2], fac[:, 3]
-        noise = fbm(hb, zb, f, world.seed + 23, 1.5, 3)
-        stain = fbm(hb * 0.3, zb, f, world.seed + 29, 6.0, 2)
-        wall = 0.6 + 0.7 * noise - 0.25 * stain
-        # stone / cladding blocks: staggered courses, a tone per block and dark mortar joints
-        # (course height 0.45, 0.7 or 0.95 m per building; blocks twice as long as high)
-        blk_h = (0.45 + 0.25 * ((seeds[b] // 13) % 3)).astype(np.float32)
-        blk_w = 2.0 * blk_h
-        course = np.floor(zb / blk_h)
-        hs = hb + 0.5 * blk_w * (course % 2)
-        joints = _periodic(zb, f, blk_h, 0.05 / blk_h) + _periodic(hs, f, blk_w, 0.04 / blk_w)
-        tone = _hash(np.floor(hs / blk_w), course, world.seed + 39)
-        tone_fade = np.clip(blk_h / np.maximum(f, 1e-6) - 1.0, 0, 1)
-        wall = wall * (1.0 + 0.7 * (tone - 0.5) * tone_fade) * (1.0 - 0.55 * np.clip(joints, 0, 1))
-        has_win = pitch > 0
-        pitch_s = np.where(has_win, pitch, 1.0)
-        # per-building phase so windows of neighbours do not line up
-        phase = (seeds[b] % 997) / 997.0 * pitch_s
-        wx = _periodic(hb + phase, f, pitch_s, ww)
-        wz = _periodic(zb, f, floor_h, wh, start=0.3 * floor_h)
-        shop = zb < floor_h
-        wx = np.where(shop, _periodic(hb + phase, f, pitch_s * 2.0, 0.8), wx)
-        wz = np.where(shop, _band(zb, f, 0.4, 0.85 * floor_h), wz)
-        win = np.where(has_win, wx * wz, 0.0).astype(np.float32)
-        # window sills (light stone) with the shadow band they cast just below
-        sill_z = 0.3 * floor_h
-        sill = wx * _periodic(zb, f, floor_h, 0.07 / floor_h, start=sill_z - 0.07) * has_win * (~shop)
-        under = wx * _periodic(zb, f, floor_h, 0.12 / floor_h, start=sill_z - 0.19) * has_win * (~shop)
-        wall = wall * (1.0 + 0.7 * sill - 0.4 * under)
-        slab = np.where(has_win, _periodic(zb, f, floor_h, 0.18 / floor_h, start=0.0), 0.0).astype(np.float32)
-        wall = wall * (1.0 + 0.25 * slab)
-        cell = _hash(np.floor((hb + phase) / pitch_s), np.floor(zb / floor_h), world.seed + 31)
-        # mullions: each window is two panes with a light frame between them
-        mull = _periodic(hb + phase + 0.5 * pitch_s * (1 - ww), f, pitch_s, 0.06 / pitch_s, start=0.5 * pitch_s * ww - 0.03)
-        win = win * (1 - 0.8 * mull * (~shop))
-        # curtains / blinds drawn to a random height in each window
-        blind_h = _hash(np.floor((hb + phase) / pitch_s), np.floor(zb / floor_h), world.seed + 33)
-        zin = np.mod(zb - 0.3 * floor_h, floor_h) / np.maximum(wh * floor_h, 1e-3)
-        blind = np.where(zin > 1 - blind_h, 0.25 + 0.35 * cell, 0.02 + 0.06 * cell).astype(np.float32)
-        # shop signs: a band above the shopfront with a high-contrast lettering pattern
-        sign_band = _band(zb, f, floor_h - 0.15 - 0.7, floor_h - 0.15) * has_win
-        letters = _hash(np.floor(hb / 0.45), np.floor(zb / 0.35), world.seed + 35) > 0.45
-        letter_fade = np.clip(0.45 / np.maximum(f, 1e-6) - 1.0, 0, 1)
-        sign_val = 0.5 + (letters - 0.5) * letter_fade
-        a = base[b] * wall[:, None]
-        a = a * (1 - win)[:, None] + (blind[:, None] * np.array([0.9, 0.95, 1.0], np.float32)) * win[:, None]
-        sign_col = _FACADE_SIGNS[(seeds[b] // 7) % len(_FACADE_SIGNS)]
-        a = a * (1 - sign_band)[:, None] + (sign_col * sign_val[:, None]) * sign_band[:, None]
-        albedo[b] = a
-        glass[b] = win * (1 - sign_band)
-        if lit_fraction > 0:
-            lit = (_hash(np.floor((hb + phase) / pitch_s), np.floor(zb / floor_h), world.seed + 37) < lit_fraction)
-            warm = np.array([1.0, 0.75, 0.45], np.float32) * (0.5 + cell[:, None])
-            emission[b] = warm * (win * lit)[:, None]
-    # roofs
-    r = np.flatnonzero((kind == BUILDING) & (face == 2))
-    albedo[r] = np.float32(0.18)
-    # ---- cars: paint, glass band, dark wheels/bumpers
-    c = np.flatnonzero(kind == CAR)
-    if c.size:
-        bx = world.boxes[k[c]]
-        zc = z[c]
-        height = bx[:, 5]
-        win_band = (zc > 0.62 * height) & (face[c] < 2)
-        low = zc < 0.45
-        length_axis = np.where(bx[:, 3] - bx[:, 0] > bx[:, 4] - bx[:, 1], 0, 1)
-        along = np.where(length_axis == 0, hits.points[idx[c], 0], hits.points[idx[c], 1])
-        a0 = np.where(length_axis == 0, bx[:, 0], bx[:, 1])
-        a1 = np.where(length_axis == 0, bx[:, 3], bx[:, 4])
-        rel = (along - a0) / (a1 - a0)
-        wheel = low & (((rel > 0.12) & (rel < 0.3)) | ((rel > 0.7) & (rel < 0.88)))
-        shade = np.where(win_band, 0.03, np.where(wheel, 0.02, np.where(low, 0.5, 1.0))).astype(np.float32)
-        albedo[c] = np.where((win_band | wheel)[:, None], shade[:, None], base[c] * shade[:, None])
-        glass[c] = win_band.astype(np.float32)
-    # ---- lamp heads glow when the lamps are on (emission set by the caller's lighting)
-    return albedo, emission, glass, kind
+@njit(cache=True, error_model="numpy")
+def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, albedo, emission, glass, i):
+    """Albedo, emission and glass of a point of building ``k``'s wall into row ``i`` of the outputs:
+    horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m)."""
+    s_noise, s_stain = wseed + 23, wseed + 29
+    s_tone, s_cell, s_blind = _u32(wseed + 39), _u32(wseed + 31), _u32(wseed + 33)
+    s_letters, s_lit = _u32(wseed + 35), _u32(wseed + 37)
+    seed = np.int64(box_seed[k])
+    floor_h, pitch, ww, wh = facade[k, 0], facade[k, 1], facade[k, 2], facade[k, 3]
+    noise = _fbm_s(hb, zb, fi, s_noise, 1.5, 3)
+    stain = _fbm_s(hb * _F(0.3), zb, fi, s_stain, 6.0, 2)
+    wall = _F(0.6) + _F(0.7) * noise - _F(0.25) * stain
+    # stone / cladding blocks: staggered courses, a tone per block and dark mortar joints
+    # (course height 0.45, 0.7 or 0.95 m per building; blocks twice as long as high)
+    blk_h = _F(0.45 + 0.25 * ((seed // 13) % 3))
+    blk_w = _F(2) * blk_h
+    course = np.floor(zb / blk_h)
+    hs = hb + _F(0.5) * blk_w * (course % _F(2))
+    joints = (_periodic_s(zb, fi, blk_h, _F(0.05) / blk_h, _F(0))
+              + _periodic_s(hs, fi, blk_w, _F(0.04) / blk_w, _F(0)))
+    tone = _hash_s(np.floor(hs / blk_w), course, s_tone)
+    tone_fade = min(max(blk_h / max(fi, _F(1e-6)) - _F(1), _F(0)), _F(1))
+    wall = wall * (_F(1) + _F(0.7) * (tone - _F(0.5)) * tone_fade) * (_F(1) - _F(0.55) * min(max(joints, _F(0)), _F(1)))
+    has_win = pitch > 0
+    pitch_s = pitch if has_win else _F(1)
+    # per-building phase so windows of neighbours do not line up
+    phase = (seed % 997) / 997.0 * pitch_s
+    hp = hb + phase
+    shop = zb < floor_h
+    if shop:
+        wx = _periodic_s(hp, fi, pitch_s * _F(2), _F(0.8), _F(0))
+        wz = _band_s(zb, fi, _F(0.4), _F(0.85) * floor_h)
+    else:
+        wx = _periodic_s(hp, fi, pitch_s, ww, _F(0))
+        wz = _periodic_s(zb, fi, floor_h, wh, _F(0.3) * floor_h)
+    win = _F(wx * wz) if has_win else _F(0)
+    # window sills (light stone) with the shadow band they cast just below
+    sill, under, slab = _F(0), _F(0), _F(0)
+    if has_win:
+        sill_z = _F(0.3) * floor_h
+        if not shop:
+            sill = wx * _periodic_s(zb, fi, floor_h, _F(0.07) / floor_h, sill_z - _F(0.07))
+            under = wx * _periodic_s(zb, fi, floor_h, _F(0.12) / floor_h, sill_z - _F(0.19))
+        slab = _periodic_s(zb, fi, floor_h, _F(0.18) / floor_h, _F(0))
+    wall = wall * (_F(1) + _F(0.7) * sill - _F(0.4) * under)
+    wall = wall * (_F(1) + _F(0.25) * slab)
+    col, row = np.floor(hp / pitch_s), np.floor(zb / floor_h)
+    cell = _hash_s(col, row, s_cell)
+    # mullions: each window is two panes with a light frame between them
+    if not shop:
+        mull = _periodic_s(hp + _F(0.5) * pitch_s * (_F(1) - ww), fi, pitch_s, _F(0.06) / pitch_s,
+                           _F(0.5) * pitch_s * ww - _F(0.03))
+        win = win * (_F(1) - _F(0.8) * mull)
+    # curtains / blinds drawn to a random height in each window
+    blind_h = _hash_s(col, row, s_blind)
+    zin = np.mod(zb - _F(0.3) * floor_h, floor_h) / max(wh * floor_h, _F(1e-3))
+    blind = _F(0.25) + _F(0.35) * cell if zin > _F(1) - blind_h else _F(0.02) + _F(0.06) * cell
+    # shop signs: a band above the shopfront with a high-contrast lettering pattern
+    sign_band = _band_s(zb, fi, floor_h - _F(0.15) - _F(0.7), floor_h - _F(0.15)) * _F(has_win)
+    letters = _hash_s(np.floor(hb / _F(0.45)), np.floor(zb / _F(0.35)), s_letters) > _F(0.45)
+    letter_fade = min(max(_F(0.45) / max(fi, _F(1e-6)) - _F(1), _F(0)), _F(1))
+    sign_val = 0.5 + (letters - 0.5) * letter_fade
+    sign = (seed // 7) % _FACADE_SIGNS.shape[0]
+    lit = has_win and lit_fraction > 0 and _hash_s(col, row, s_lit) < lit_fraction
+    for ch in range(3):
+        a = base[k, ch] * wall
+        a = a * (_F(1) - win) + (blind * _BLIND_TINT[ch]) * win
+        albedo[i, ch] = a * (_F(1) - sign_band) + (_FACADE_SIGNS[sign, ch] * sign_val) * sign_band
+        emission[i, ch] = _WARM[ch] * (_F(0.5) + cell) * (win * _F(lit))
+    glass[i] = win * (_F(1) - sign_band)
+
+
+@njit(cache=True, error_model="numpy")
+def _materials_kernel(surface, points, fp, boxes, kind, base, facade, box_seed, streets, cross, n_cross, wseed,
+                      wet_scale, lit_fraction, albedo, emission, glass, road, kind_out):
+    """Materials of every pixel (see :func:`materials`); textures of float32 points and footprints."""
+    for i in range(surface.shape[0]):
+        s = surface[i]
+        for ch in range(3):
+            albedo[i, ch], emission[i, ch] = 0.0, 0.0
+        glass[i], road[i], kind_out[i] = 0.0, False, -1
+        if s == 0:
+            road[i] = _ground_pixel(np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(fp[i]), streets,
+                                    cross, n_cross, wseed, wet_scale, albedo, i)
+            continue
+        if s < 0:
+            continue
+        k, face = (s - 1) // 3, (s - 1) % 3
+        kd = kind[k]
+        kind_out[i] = kd
+        for ch in range(3):
+            albedo[i, ch] = base[k, ch]
+        if kd == BUILDING and face < 2:
+            hb = np.float32(points[i, 1]) if face == 0 else np.float32(points[i, 0])  # horizontal on the wall
+            _facade_pixel(hb, np.float32(points[i, 2]), np.float32(fp[i]), k, base, facade, box_seed, wseed,
+                          lit_fraction, albedo, emission, glass, i)
+        elif kd == BUILDING:  # roof
+            for ch in range(3):
+                albedo[i, ch] = 0.18
+        elif kd == CAR:
+            # paint, glass band, dark wheels/bumpers
+            zc = np.float32(points[i, 2])
+            win_band = zc > 0.62 * boxes[k, 5] and face < 2
+            low = zc < np.float32(0.45)
+            length_axis = 0 if boxes[k, 3] - boxes[k, 0] > boxes[k, 4] - boxes[k, 1] else 1
+            rel = (points[i, length_axis] - boxes[k, length_axis]) / (boxes[k, length_axis + 3] - boxes[k, length_axis])
+            wheel = low and ((rel > 0.12 and rel < 0.3) or (rel > 0.7 and rel < 0.88))
+            shade = np.float32(0.03 if win_band else (0.02 if wheel else (0.5 if low else 1.0)))
+            for ch in range(3):
+                albedo[i, ch] = shade if (win_band or wheel) else base[k, ch] * shade
+            glass[i] = np.float32(win_band)
+        # lamp heads and poles: their base colour (lamp heads glow by the caller's lighting)
+
+
+@njit(cache=True, error_model="numpy")
+def _view_kernel(rays, depth, normals, focal, dist, unit, cos_inc, fp):
+    for i in range(rays.shape[0]):
+        ray_len = np.sqrt(rays[i, 0] * rays[i, 0] + rays[i, 1] * rays[i, 1] + rays[i, 2] * rays[i, 2])
+        dist[i] = depth[i] * ray_len if np.isfinite(depth[i]) else np.inf
+        c = np.float32(0)
+        for a in range(3):
+            unit[i, a] = np.float32(rays[i, a] / ray_len)
+            c += unit[i, a] * normals[i, a]
+        cos_inc[i] = abs(c)
+        # pixel footprint on the surface (m): range / focal, stretched by the incidence angle
+        fp[i] = dist[i] / focal / max(cos_inc[i], np.float32(0.12)) if np.isfinite(dist[i]) else 1e3
 
 
 def view_geometry(hits: SurfaceHits, lighting):
-    """``(dist (n,) m, unit ray directions (n, 3) float32, |cos incidence| (n,), footprint (n,) m)``."""
-    ray_len = np.linalg.norm(hits.rays, axis=1)
-    dist = np.where(np.isfinite(hits.depth), hits.depth * ray_len, np.inf)
-    unit = (hits.rays / ray_len[:, None]).astype(np.float32)
-    # pixel footprint on the surface (m): range / focal, stretched by the incidence angle
-    focal = np.float32(1.0) / lighting.pixel_angle
-    cos_inc = np.abs(np.sum(unit * hits.normals, axis=1))
-    fp = np.where(np.isfinite(dist), dist / focal / np.maximum(cos_inc, 0.12), 1e3)
+    """``(dist (n,) m, unit ray directions (n, 3) float32, |cos incidence| (n,) float32, footprint (n,) m)``."""
+    n = hits.surface.shape[0]
+    dist, unit, cos_inc, fp = np.empty(n), np.empty((n, 3), np.float32), np.empty(n, np.float32), np.empty(n)
+    _view_kernel(np.ascontiguousarray(hits.rays, dtype=np.float64), np.ascontiguousarray(hits.depth, dtype=np.float64),
+                 np.ascontiguousarray(hits.normals, dtype=np.float32), np.float32(1.0) / lighting.pixel_angle,
+                 dist, unit, cos_inc, fp)
     return dist, unit, cos_inc, fp
 
 
@@ -269,19 +320,26 @@ class Materials:
 
 
 def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
+    """Materials of a traced frame under ``lighting`` (its wetness and lit-window fraction only),
+    with pixel footprints ``fp`` (n,) m from :func:`view_geometry`."""
     n = hits.surface.shape[0]
-    surf = hits.surface
-    albedo = np.zeros((n, 3), np.float32)
-    emission = np.zeros((n, 3), np.float32)
-    glass = np.zeros(n, np.float32)
-    g = np.flatnonzero(surf == 0)
-    road = np.zeros(n, bool)
-    if g.size:
-        albedo[g], road[g] = _ground_albedo(world, hits.points[g].astype(np.float32), fp[g].astype(np.float32),
-                                            lighting.wet)
-    b = np.flatnonzero(surf > 0)
-    kind = np.full(n, -1)
-    if b.size:
-        albedo[b], emission[b], glass[b], kind[b] = _box_albedo(world, hits, b, fp[b].astype(np.float32),
-                                                                lighting.window_lit_fraction)
-    return Materials(albedo, emission, glass, road, kind, g, b)
+    st = np.ascontiguousarray(world.streets, dtype=np.float64).reshape(-1, 4)
+    cross = [_crossings_of(world, s) for s in range(st.shape[0])]
+    n_cross = np.array([len(c) for c in cross], dtype=np.int64)
+    cr = np.zeros((st.shape[0], max(1, int(n_cross.max(initial=0)))))
+    for s, c in enumerate(cross):
+        cr[s, : len(c)] = c
+    # water darkens porous surfaces (it fills the pores: less diffuse scattering)
+    wet_scale = np.float32(1.0 - 0.45 * lighting.wet) if lighting.wet > 0 else np.float32(1.0)
+    k = max(len(world.boxes), 1)  # an empty world still gives the kernel typed (1, .) tables
+    pad = lambda a, shape, dtype: np.ascontiguousarray(a, dtype=dtype) if len(a) else np.zeros(shape, dtype)  # noqa: E731
+    albedo, emission = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
+    glass, road, kind = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, np.int64)
+    _materials_kernel(np.ascontiguousarray(hits.surface, dtype=np.int32), np.ascontiguousarray(hits.points, dtype=np.float64),
+                      np.ascontiguousarray(fp, dtype=np.float64), pad(world.boxes, (k, 6), np.float64),
+                      pad(world.kind, (k,), np.int64), pad(world.albedo, (k, 3), np.float32),
+                      pad(world.facade, (k, 4), np.float32), pad(world.box_seed, (k,), np.int64), st, cr, n_cross,
+                      int(world.seed), wet_scale, np.float32(lighting.window_lit_fraction), albedo, emission, glass,
+                      road, kind)
+    return Materials(albedo, emission, glass, road, kind, np.flatnonzero(hits.surface == 0),
+                     np.flatnonzero(hits.surface > 0))
