@@ -11,7 +11,7 @@ import numpy as np
 
 from vobench.synth.raycast import SurfaceHits
 from vobench.synth.shading import Materials, materials, sample_shadow_map, view_geometry
-from vobench.synth.textures import _band, fbm
+from vobench.synth.textures import fbm
 from vobench.synth.world import LAMP_HEAD, World
 
 __all__ = ["SurfaceShading", "radiance", "low_beam_intensity"]
@@ -125,6 +125,12 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     if np.isfinite(lighting.fog_distance):
         out = _aerial_perspective(out, dist, surf, lighting)
     return out.reshape(h, w, 3)
+
+
+def _band(x, width, lo: float, hi: float) -> np.ndarray:
+    """Box-filtered coverage (float32) of ``[lo, hi]`` by pixels of footprint ``width`` centred at ``x``."""
+    w = np.maximum(np.asarray(width, dtype=np.float32), np.float32(1e-6))
+    return (np.clip(np.minimum(x + w / 2, hi) - np.maximum(x - w / 2, lo), 0.0, None) / w).astype(np.float32)
 
 
 def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
