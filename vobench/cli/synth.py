@@ -4,6 +4,7 @@ its realism statistics (``--report DIR``)."""
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from vobench.errors import ConfigError
 
@@ -30,22 +31,51 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         help="comma-separated conditions, cycled over scenes")
     parser.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="dataset seed")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output does not depend on it)")
-    parser.add_argument("--report", metavar="DIR", help="print realism statistics of a synthetic dataset instead")
+    parser.add_argument("--report", metavar="DIR",
+                        help="instead of rendering: the realism report of the synthetic dataset DIR against real frames "
+                             "(markdown table on stdout; see vobench/synth/report.py for the metrics)")
+    parser.add_argument("--report-out", metavar="FILE", default=None,
+                        help="also write the report to FILE: .md (the table) or .json (every row and ratio)")
+    parser.add_argument("--report-window", type=int, default=10, metavar="N",
+                        help="consecutive frames measured per scene and camera for --report")
+    parser.add_argument("--report-scenes", type=int, default=None, metavar="N",
+                        help="at most N scenes per condition for --report, drawn with seed 0 (default: all)")
     parser.add_argument("--real", metavar="DIR", default=None,
-                        help="real nuScenes sample folder for --report (default: the shared scene-0061 excerpt)")
+                        help="real reference folder for --report, holding nuscenes/, acdc/ and kitti/ "
+                             "(default: the shared data folder, $VOBENCH_SHARED_DATA or ../shared/data); "
+                             "missing references are skipped with a note")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
     if args.report:
-        from vobench.synth.report import print_report, realism_report
-
-        print_report(realism_report(args.report, real_dir=args.real, progress=not args.quiet))
-        return 0
+        return _report(args)
     if not args.out:
         raise ConfigError("vobench synth: give --out DIR (or --report DIR)")
     from vobench.synth import generate
 
     generate(args.out, scenes=args.scenes, frames=args.frames, size=args.size, conditions=args.conditions,
              seed=args.seed, workers=args.workers, progress=not args.quiet)
+    return 0
+
+
+def _report(args) -> int:
+    import json
+
+    from vobench.formats import atomic_write_text
+    from vobench.synth.report import format_report, realism_report
+
+    out = Path(args.report_out) if args.report_out else None
+    if out is not None and out.suffix not in (".md", ".json"):
+        raise ConfigError(f"--report-out {out}: expected a .md or .json file")
+    if args.report_window < 2:
+        raise ConfigError(f"--report-window {args.report_window}: needs at least 2 consecutive frames")
+    if args.report_scenes is not None and args.report_scenes < 1:
+        raise ConfigError(f"--report-scenes {args.report_scenes}: needs at least 1 scene")
+    report = realism_report(args.report, real_dir=args.real, window=args.report_window,
+                            max_scenes=args.report_scenes, progress=not args.quiet)
+    text = format_report(report)
+    print(text, end="")
+    if out is not None:
+        atomic_write_text(out, text if out.suffix == ".md" else json.dumps(report.to_dict(), indent=1) + "\n")
     return 0
