@@ -170,7 +170,11 @@ def test_cli_report_writes_json_and_refuses_a_non_dataset(tiny, tmp_path, capsys
     assert main(["synth", "--report", str(tiny), "--report-window", "3", "--report-out", str(out), "--quiet",
                  "--real", str(tmp_path)]) == 0
     assert json.loads(out.read_text())["size"] == [32, 96]
-    assert "| synthetic | day | all |" in capsys.readouterr().out
+    shown = capsys.readouterr().out
+    assert "| synthetic | day | all |" in shown and "| synthetic | day | CAM_BACK |" not in shown
+    assert main(["synth", "--report", str(tiny), "--report-window", "3", "--report-all-cameras", "--quiet",
+                 "--real", str(tmp_path)]) == 0
+    assert "| synthetic | day | CAM_BACK |" in capsys.readouterr().out
     empty = tmp_path / "not_a_dataset"
     empty.mkdir()
     assert main(["synth", "--report", str(empty)]) == 2

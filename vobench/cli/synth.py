@@ -40,6 +40,9 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         help="consecutive frames measured per scene and camera for --report")
     parser.add_argument("--report-scenes", type=int, default=None, metavar="N",
                         help="at most N scenes per condition for --report, drawn with seed 0 (default: all)")
+    parser.add_argument("--report-all-cameras", action="store_true",
+                        help="--report shows every camera (default: CAM_FRONT and the pooled 'all' rows; "
+                             "the JSON of --report-out always holds every camera)")
     parser.add_argument("--real", metavar="DIR", default=None,
                         help="real reference folder for --report, holding nuscenes/, acdc/ and kitti/ "
                              "(default: the shared data folder, $VOBENCH_SHARED_DATA or ../shared/data); "
@@ -74,7 +77,7 @@ def _report(args) -> int:
         raise ConfigError(f"--report-scenes {args.report_scenes}: needs at least 1 scene")
     report = realism_report(args.report, real_dir=args.real, window=args.report_window,
                             max_scenes=args.report_scenes, progress=not args.quiet)
-    text = format_report(report)
+    text = format_report(report, cameras=None if args.report_all_cameras else ("CAM_FRONT", "all"))
     print(text, end="")
     if out is not None:
         atomic_write_text(out, text if out.suffix == ".md" else json.dumps(report.to_dict(), indent=1) + "\n")

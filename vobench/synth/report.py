@@ -614,8 +614,9 @@ _GROUPS = (("photometry", _PHOTOMETRIC),
 
 
 def format_report(report: RealismReport, cameras=("CAM_FRONT", "all")) -> str:
-    """The report as markdown: what was measured, then per metric group the absolute table
-    (synthetic rows of ``cameras``, every real row) and the ratio table. ``cameras=None``: all."""
+    """The report as markdown: what was measured, then per metric group the absolute table and
+    the ratio table. Of the multi-camera sources (synthetic, nuScenes) only the rows of
+    ``cameras`` are shown (``None``: every camera); the single-camera references always."""
     H, W = report.size
     head = {k: h for k, h, _ in METRICS}
     lines = [f"Realism report of `{report.dataset}`: grey images at {H}x{W} (every row), "
@@ -625,9 +626,12 @@ def format_report(report: RealismReport, cameras=("CAM_FRONT", "all")) -> str:
         lines.append(f"- real {src}: {desc}")
     for note in report.notes:
         lines.append(f"- note: {note}")
-    lines.append("- columns: " + "; ".join(f"{h} = {d}" for _, h, d in METRICS))
+    desc = {k: d for k, _, d in METRICS}
+    desc["track_len"] += f" (at most {report.window - 1}, the window's pairs)"
+    lines.append("- columns: " + "; ".join(f"{h} = {desc[k]}" for k, h, _ in METRICS))
     lines.append(f"- measured in {report.seconds:.0f} s")
-    rows = [r for r in report.rows if r.source != "synthetic" or cameras is None or r.camera in cameras]
+    multi = {r.source for r in report.rows if r.camera == "all"}  # sources with several cameras
+    rows = [r for r in report.rows if r.source not in multi or cameras is None or r.camera in cameras]
     for title, keys in _GROUPS:
         lines += ["", f"**{title}**", "",
                   "| source | condition | camera | n | " + " | ".join(head[k] for k in keys) + " |",
@@ -640,7 +644,7 @@ def format_report(report: RealismReport, cameras=("CAM_FRONT", "all")) -> str:
                       "| ratio | camera | " + " | ".join(head[k] for k in keys) + " |",
                       "|---|---|" + "---|" * len(keys)]
             for q in report.ratios:
-                if cameras is None or q.camera in cameras or q.numerator[0] != "synthetic":
+                if cameras is None or q.camera in cameras or q.numerator[0] not in multi:
                     lines.append(f"| {q.label} | {q.camera} | " + " | ".join(_fmt_ratio(q.values[k]) for k in keys) + " |")
     lines += ["", "n = images/consecutive pairs measured; - = does not apply (single frames have no "
               "tracking or spread) or a zero denominator."]
