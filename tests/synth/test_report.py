@@ -22,7 +22,7 @@ from vobench.synth.report import (
     track_lengths,
 )
 
-TINY = dict(scenes=2, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
+TINY = dict(scenes=4, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
 
 
 @pytest.fixture(scope="module")
@@ -134,8 +134,8 @@ def test_report_on_a_tiny_synthetic_dataset(tiny, tmp_path):
     assert {(r.condition, r.camera) for r in syn} >= {("day", "CAM_FRONT"), ("night", "all"), ("day", "all")}
     assert [r.condition for r in syn if r.camera == "all"] == ["day", "night"]
     front = rep.row("synthetic", "day", "CAM_FRONT")
-    assert (front.n_images, front.n_pairs) == (4, 3)  # one scene per condition, one window of 4
-    assert rep.row("synthetic", "night", "all").n_images == 24
+    assert (front.n_images, front.n_pairs) == (8, 6)  # two scenes per condition, one window of 4 each
+    assert rep.row("synthetic", "night", "all").n_images == 48
     assert set(front.values) == {k for k, _, _ in METRICS}
     assert front.values["klt"] is not None and 0 <= front.values["klt"] <= 1
     # the real references are absent here: skipped with a note each, no real rows
@@ -148,6 +148,10 @@ def test_report_on_a_tiny_synthetic_dataset(tiny, tmp_path):
     again = realism_report(tiny, real_dir=tmp_path, window=4)
     assert [r.values for r in again.rows] == [r.values for r in rep.rows]
     assert len(json.loads(json.dumps(rep.to_dict()))["rows"]) == len(rep.rows)
+    # at most one scene per condition: half the frames, the same draw for the same seed
+    one = realism_report(tiny, real_dir=tmp_path, window=4, max_scenes=1)
+    assert one.row("synthetic", "day", "CAM_FRONT").n_images == 4
+    assert one.to_dict()["rows"] == realism_report(tiny, real_dir=tmp_path, window=4, max_scenes=1).to_dict()["rows"]
     text = format_report(rep)
     assert "| synthetic | night | CAM_FRONT |" in text and "32x96" in text
 

@@ -49,7 +49,8 @@ Per consecutive-frame pair (:func:`pair_tracking`, :func:`pair_inliers`):
 ``fb_err``
     median forward-backward error (px) of the corners tracked both ways;
 ``inliers``
-    ORB matches (Hamming, cross-check) that are essential-matrix RANSAC inliers (1 px).
+    ORB matches (Hamming, cross-check) that are essential-matrix RANSAC inliers (1 px); a pair
+    whose essential matrix is degenerate (no parallax: the vehicle stands still) is left out.
 
 Per window of consecutive frames (:func:`track_lengths`): ``track_len``, the median number of
 frames a Shi-Tomasi corner of the window's first frame is tracked (forward-backward checked at each
