@@ -35,7 +35,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
 #: subcommand -> one example command line, shown as the subcommand's help epilog
 EXAMPLES: dict[str, str] = {
     "eval": "vobench eval results/orb/scene-0055/groundtruth.tum results/orb/scene-0055/estimate.tum --align sim3",
-    "synth": "vobench synth --out data/small --scenes 12 --frames 40",
+    "synth": "vobench synth --out data/small --routes 4 --frames 40",
     "data": "vobench data list data/default",
     "run": "vobench run --method ekf",
     "table": "vobench table --split night",

@@ -162,9 +162,9 @@ def _why_empty(dataset, split: str) -> str:
             cond = dataset.condition_of(name)
             by_condition[cond] = by_condition.get(cond, 0) + 1
         per = ", ".join(f"{c} {n}" for c, n in sorted(by_condition.items()))
-        return (f"this synthetic set of {len(names)} scenes ({per}) is too small for it: `vobench synth` gives "
-                f"each condition's scenes to test from 2 scenes of that condition and to val from 3; render "
-                f"more scenes (e.g. `vobench synth --scenes 12`)")
+        return (f"this synthetic set of {len(names)} scenes ({per}) is too small for it: `vobench synth` splits "
+                f"by route and gives a route to test from 2 routes and to val from 3; render more routes "
+                f"(e.g. `vobench synth --routes 4`)")
     if split in custom:
         return f"its split file lists no scene of this folder under {split!r}"
     return (f"none of the folder's {len(names)} scenes is in the official nuScenes {split!r} list "

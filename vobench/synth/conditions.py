@@ -361,7 +361,7 @@ def auto_exposure(radiance: np.ndarray, sensor: SensorModel) -> tuple:
     Metering uses the median-weighted mean of a downsampled luminance (bright lamps do not
     dominate). Exposure is used up first (to ``max_exposure``), then gain (to ``max_gain``);
     past both the image stays dark, as a real camera at night does. Highlight protection: the
-    brightest :data:`HIGHLIGHT_QUANTILE` of the pixels may clip, no more (lamps and head lamps,
+    brightest :data:`HIGHLIGHT_QUANTILE` (0.5 %) of the pixels may clip, no more (lamps and head lamps,
     a fraction of a percent of a night frame, saturate; a lit shopfront filling the view does not).
     """
     lum = radiance @ np.array([0.2126, 0.7152, 0.0722], np.float32)
@@ -379,7 +379,7 @@ def auto_exposure(radiance: np.ndarray, sensor: SensorModel) -> tuple:
 
 
 #: Share of a frame's pixels auto-exposure lets clip (see :func:`auto_exposure`).
-HIGHLIGHT_QUANTILE = 0.01
+HIGHLIGHT_QUANTILE = 0.005
 
 
 def motion_blur(img: np.ndarray, flow: np.ndarray) -> np.ndarray:

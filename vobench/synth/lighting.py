@@ -206,8 +206,13 @@ class _SolidPoints:
         return cls(rel[:, 0], rel[:, 1], rel[:, 2], nrm_s[:, 0], nrm_s[:, 1], nrm_s[:, 2])
 
 
+_LAMP_FLAT_COS_INV = 1.0 / np.cos(np.radians(75.0))
+
+
 def _lamp_irradiance(world: World, hits: SurfaceHits, lighting, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the street lamps: point lights, downward cosine lobe, inverse square."""
+    """``(n_solid, 3)`` irradiance of the street lamps: point lights of a full cut-off luminaire's
+    wide distribution (the peak intensity from the nadir out to ~75 deg, where road luminaires put
+    their batwing maximum, falling to zero at the horizontal: no light above it), inverse square."""
     px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
     e = np.zeros(px.shape[0], np.float32)
     # lamps farther than ~45 m add < 1 % of a near lamp's light: use the 10 nearest
@@ -217,8 +222,8 @@ def _lamp_irradiance(world: World, hits: SurfaceHits, lighting, pts: _SolidPoint
         r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
         inv_r = 1.0 / np.sqrt(r2)
         cos_n = np.maximum((dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        lobe = np.maximum(dz * inv_r, 0)  # emitted mostly downwards: lobe ** 1.5
-        e += lobe * np.sqrt(lobe) * cos_n * inv_r * inv_r
+        lobe = np.minimum(np.maximum(dz * inv_r, 0) * np.float32(_LAMP_FLAT_COS_INV), 1)  # min(1, cos / cos 75deg)
+        e += lobe * cos_n * inv_r * inv_r
     return (np.float32(lighting.lamp_intensity) * e)[:, None] * lighting.lamp_colour[None]
 
 

@@ -145,6 +145,8 @@ def make_scene(seed: int, route: int, condition: str, n_frames: int, size, index
     path = plan_route(rng, duration)
     world = build_world(path, rng)
     world = dataclasses.replace(world, traffic=plan_traffic(path, rng))
+    lit_fraction = float(rng.uniform(0.1, 0.3))
+    night_rain = bool(rng.random() < NIGHT_RAIN_FRACTION)
     rig = camera_rig(size)
     t0 = _LOG_EPOCH_US + int(route) * 3_600_000_000 + int(rng.integers(0, 1_000_000))
     camera_us, camera_frame = {}, {}
@@ -154,8 +156,6 @@ def make_scene(seed: int, route: int, condition: str, n_frames: int, size, index
         keep = key | (rng.random(n_frames) >= DROP_PROBABILITY)
         camera_us[cam.channel] = (t0 + grid + FIRE_OFFSETS_US[cam.channel] + jitter)[keep].astype(np.int64)
         camera_frame[cam.channel] = np.flatnonzero(keep)
-    lit_fraction = float(rng.uniform(0.1, 0.3))
-    night_rain = bool(rng.random() < NIGHT_RAIN_FRACTION)
     if condition not in _CONDITION_CODE:
         raise ConfigError(f"unknown condition {condition!r}; expected one of {', '.join(_CONDITION_CODE)}")
     crng = np.random.default_rng([int(seed), int(route), _CONDITION_CODE[condition], 0xC0D1])
