@@ -178,3 +178,27 @@ def test_rotation_table_equals_evo_angle_deg_rpe_on_the_saved_files(tiny_benchma
     tables_dir = config.results / "tables"
     assert (tables_dir / "table1_cameras.md").is_file() == (tables_dir / "table1_cameras_rot.md").is_file()
     assert (config.results / "plots" / "rpe_rot_by_condition.png").is_file()
+
+
+def test_benchmark_refuses_synthetic_data_rendered_with_other_arguments(tmp_path):
+    import json
+
+    from vobench.benchmark import _check_synthetic_args
+    from vobench.errors import ConfigError
+    from vobench.synth import DEFAULTS
+    from vobench.synth.writer import FORMAT_VERSION, MANIFEST
+
+    ok = {"format_version": FORMAT_VERSION, **DEFAULTS, "size": list(DEFAULTS["size"]),
+          "conditions": list(DEFAULTS["conditions"])}
+    (tmp_path / MANIFEST).write_text(json.dumps(ok))
+    _check_synthetic_args(tmp_path, {})  # the default study's own data
+    with pytest.raises(ConfigError, match=r"routes 30 \(needs 2\)"):
+        _check_synthetic_args(tmp_path, {"routes": 2})
+    # the previous version's default left in data/default: 72 scenes at 96x288, manifest version 1
+    old = {"format_version": 1, "scenes": 72, "frames": 121, "size": [96, 288], "conditions": ["day", "rain", "night"],
+           "seed": 0}
+    (tmp_path / MANIFEST).write_text(json.dumps(old))
+    with pytest.raises(ConfigError, match=r"format_version 1 .*size \[96, 288\] \(needs \[180, 320\]\)"):
+        _check_synthetic_args(tmp_path, {})
+    (tmp_path / MANIFEST).unlink()
+    _check_synthetic_args(tmp_path, {})  # not a synthetic dataset: nothing to compare

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from vobench import formats, tables
 from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
+from vobench.errors import ConfigError
 from vobench.methods import available_methods, get_method
 from vobench.provenance import run_record
 
@@ -82,6 +83,32 @@ def _has_dataset(path: Path) -> bool:
         return False
 
 
+def _check_synthetic_args(root: Path, synth: dict) -> None:
+    """Refuse a synthetic dataset at ``root`` rendered with other arguments than the study asks
+    for (e.g. the previous version's default data left in ``data/default``): the benchmark would
+    otherwise score the new methods on old data without a word. Real datasets pass."""
+    from vobench.synth import DEFAULTS
+    from vobench.synth.writer import FORMAT_VERSION, MANIFEST
+
+    manifest = root / MANIFEST
+    if not manifest.is_file():
+        return
+    try:
+        found = json.loads(manifest.read_text())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{manifest}: unreadable synthetic-dataset manifest ({exc})") from None
+    want = {**DEFAULTS, **synth}
+    want["size"] = [int(v) for v in want["size"]]
+    want["conditions"] = list(want["conditions"])
+    diff = [f"{k} {found.get(k)!r} (needs {want[k]!r})" for k in sorted(want) if found.get(k) != want[k]]
+    if found.get("format_version") != FORMAT_VERSION:
+        diff.insert(0, f"format_version {found.get('format_version')!r} (needs {FORMAT_VERSION})")
+    if diff:
+        raise ConfigError(f"{root}: holds a synthetic dataset rendered with other arguments than this study's: "
+                          f"{'; '.join(diff)}. Move it away (the benchmark then renders the right one) or "
+                          f"pass the data it was rendered for")
+
+
 def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=print) -> dict:
     """Run the study; returns the stage record written to ``<results>/benchmark.json``."""
     from vobench.data import open_dataset
@@ -101,6 +128,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
 
     def render():
         if _has_dataset(Path(config.data)):
+            _check_synthetic_args(Path(config.data), config.synth)
             return {"rendered": False}
         from vobench.synth import generate
 

@@ -32,6 +32,7 @@ from vobench.trajectory import Trajectory
 
 __all__ = [
     "VERSION",
+    "FORMAT_VERSION",
     "MANIFEST",
     "OUTPUT_FOLDERS",
     "TABLES",
@@ -43,6 +44,8 @@ __all__ = [
     "route_splits",
 ]
 
+#: Version of the synthetic dataset's manifest and world (2: routes rendered under every condition).
+FORMAT_VERSION = 2
 #: Version folder name of a synthetic dataset.
 VERSION = "v1.0-synth"
 #: The manifest (generation arguments), written last: its presence marks a finished dataset.
