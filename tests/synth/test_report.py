@@ -14,6 +14,7 @@ from vobench.errors import DataError
 from vobench.synth import generate
 from vobench.synth.report import (
     METRICS,
+    RealismReport,
     fit_to_view,
     format_report,
     frame_metrics,
@@ -147,7 +148,7 @@ def test_report_on_a_tiny_synthetic_dataset(tiny, tmp_path):
     # the same seed gives the same report; the JSON form carries every row
     again = realism_report(tiny, real_dir=tmp_path, window=4)
     assert [r.values for r in again.rows] == [r.values for r in rep.rows]
-    assert len(json.loads(json.dumps(rep.to_dict()))["rows"]) == len(rep.rows)
+    assert RealismReport.from_dict(json.loads(json.dumps(rep.to_dict()))) == rep
     # at most one scene per condition: half the frames, the same draw for the same seed
     one = realism_report(tiny, real_dir=tmp_path, window=4, max_scenes=1)
     assert one.row("synthetic", "day", "CAM_FRONT").n_images == 4

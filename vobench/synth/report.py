@@ -319,10 +319,6 @@ class ReportRow:
     n_pairs: int
     values: dict
 
-    @property
-    def label(self) -> str:
-        return f"{self.source} {self.condition}"
-
 
 @dataclass
 class RatioRow:
@@ -359,6 +355,17 @@ class RealismReport:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> RealismReport:
+        """The inverse of :meth:`to_dict` (e.g. of a ``--report-out FILE.json`` read back)."""
+        try:
+            return cls(**{**d, "size": tuple(d["size"]),
+                          "rows": [ReportRow(**r) for r in d["rows"]],
+                          "ratios": [RatioRow(**{**q, "numerator": tuple(q["numerator"]),
+                                                 "denominator": tuple(q["denominator"])}) for q in d["ratios"]]})
+        except (KeyError, TypeError) as exc:
+            raise DataError(f"not a realism report ({exc})") from None
 
 
 class _Acc:
