@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from vobench.synth.raycast import SurfaceHits
 from vobench.synth.shading import Materials, materials, sample_shadow_map, view_geometry
@@ -103,10 +104,11 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     headlights_on = lighting.headlights and ego_pose is not None
     if lamps_on or headlights_on:
         pts = _SolidPoints.of(hits, solid_idx)
-    if lamps_on:
-        irr[solid_idx] += _lamp_irradiance(world, hits, lighting, pts)
-    if headlights_on:
-        irr[solid_idx] += _headlight_irradiance(hits, lighting, ego_pose, pts)
+        # irr[solid] += lamps, then += headlights (two float32 additions per pixel, in that order)
+        e_lamp = _lamp_irradiance(world, hits, lighting, pts) if lamps_on else None
+        e_head = _headlight_irradiance(hits, lighting, ego_pose, pts) if headlights_on else None
+        _add_point_lights(irr, solid_idx, e_lamp, np.float32(lighting.lamp_intensity), lighting.lamp_colour,
+                          e_head, _HEADLIGHT_COLOUR)
     out = albedo * irr + mat.emission * np.float32(lighting.emission_scale)
     if lighting.car_lights and world.velocity is not None:
         _car_lamps(out, world, hits, lighting, fp)
@@ -201,30 +203,71 @@ class _SolidPoints:
 
     @classmethod
     def of(cls, hits: SurfaceHits, solid_idx) -> _SolidPoints:
-        rel = (hits.points[solid_idx] - hits.centre).astype(np.float32)
-        nrm_s = hits.normals[solid_idx]
-        return cls(rel[:, 0], rel[:, 1], rel[:, 2], nrm_s[:, 0], nrm_s[:, 1], nrm_s[:, 2])
+        n = solid_idx.shape[0]
+        comp = np.empty((6, n), np.float32)
+        _solid_points_kernel(hits.points, hits.centre, hits.normals, solid_idx, comp)
+        return cls(*comp)
+
+
+@njit(cache=True, error_model="numpy")
+def _solid_points_kernel(points, centre, normals, idx, comp):
+    """``comp[0:3]``: float32 of ``points[idx] - centre`` (subtracted in float64), ``comp[3:6]`` the normals."""
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for a in range(3):
+            comp[a, j] = np.float32(points[i, a] - centre[a])
+            comp[3 + a, j] = normals[i, a]
 
 
 _LAMP_FLAT_COS_INV = 1.0 / np.cos(np.radians(75.0))
+_HEADLIGHT_COLOUR = np.array([1.0, 0.97, 0.9], np.float32)
 
 
 def _lamp_irradiance(world: World, hits: SurfaceHits, lighting, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the street lamps: point lights of a full cut-off luminaire's
-    wide distribution (the peak intensity from the nadir out to ~75 deg, where road luminaires put
-    their batwing maximum, falling to zero at the horizontal: no light above it), inverse square."""
-    px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
-    e = np.zeros(px.shape[0], np.float32)
+    """``(n_solid,)`` float32 irradiance of the street lamps per unit of ``lighting.lamp_intensity``
+    (the caller scales it and gives it the lamps' colour): point lights of a full cut-off
+    luminaire's wide distribution (the peak intensity from the nadir out to ~75 deg, where road
+    luminaires put their batwing maximum, falling to zero at the horizontal: no light above it),
+    inverse square."""
+    e = np.zeros(pts.px.shape[0], np.float32)
     # lamps farther than ~45 m add < 1 % of a near lamp's light: use the 10 nearest
     near = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:10]
-    for lp in (world.lamps[near] - hits.centre).astype(np.float32):
-        dx, dy, dz = lp[0] - px, lp[1] - py, lp[2] - pz
-        r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
-        inv_r = 1.0 / np.sqrt(r2)
-        cos_n = np.maximum((dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        lobe = np.minimum(np.maximum(dz * inv_r, 0) * np.float32(_LAMP_FLAT_COS_INV), 1)  # min(1, cos / cos 75deg)
-        e += lobe * cos_n * inv_r * inv_r
-    return (np.float32(lighting.lamp_intensity) * e)[:, None] * lighting.lamp_colour[None]
+    _lamp_kernel((world.lamps[near] - hits.centre).astype(np.float32), pts.px, pts.py, pts.pz, pts.nx, pts.ny,
+                 pts.nz, e)
+    return e
+
+
+@njit(cache=True, error_model="numpy")
+def _lamp_kernel(lamps, px, py, pz, nx, ny, nz, e):
+    """``e += lobe * cos_n / r^2`` over ``lamps`` (float32, relative to the camera centre), lamp by
+    lamp in numpy's float32 operation order."""
+    flat = np.float32(_LAMP_FLAT_COS_INV)
+    for j in range(px.shape[0]):
+        acc = e[j]
+        for m in range(lamps.shape[0]):
+            dx, dy, dz = lamps[m, 0] - px[j], lamps[m, 1] - py[j], lamps[m, 2] - pz[j]
+            r2 = max((dx * dx + dy * dy) + dz * dz, np.float32(0.25))
+            inv_r = np.float32(1.0) / np.sqrt(r2)
+            cos_n = max(((dx * nx[j] + dy * ny[j]) + dz * nz[j]) * inv_r, np.float32(0.0))
+            lobe = min(max(dz * inv_r, np.float32(0.0)) * flat, np.float32(1.0))  # min(1, cos / cos 75deg)
+            acc = acc + lobe * cos_n * inv_r * inv_r
+        e[j] = acc
+    return e
+
+
+@njit(cache=True, error_model="numpy")
+def _add_point_lights(irr, idx, e_lamp, lamp_intensity, lamp_colour, e_head, head_colour):
+    """``irr[idx] += (lamp_intensity * e_lamp) * lamp_colour``, then ``irr[idx] += e_head * head_colour``
+    (either may be None)."""
+    for j in range(idx.shape[0]):
+        i = idx[j]
+        for c in range(3):
+            v = irr[i, c]
+            if e_lamp is not None:
+                v = v + (lamp_intensity * e_lamp[j]) * lamp_colour[c]
+            if e_head is not None:
+                v = v + e_head[j] * head_colour[c]
+            irr[i, c] = v
 
 
 #: Low-beam photometry (ECE R112): the cut-off 0.57 deg below the horizontal, sharp over ~0.2 deg (<= 625 cd at HV);
@@ -247,27 +290,58 @@ def low_beam_intensity(down_deg, side_deg, peak: float, glare: float):
 
 
 def _headlight_irradiance(hits: SurfaceHits, lighting, ego_pose, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid, 3)`` irradiance of the ego's two low beams (:func:`low_beam_intensity`),
-    mounted 0.7 m high, 3.7 m ahead of the rear axle, 0.75 m either side."""
+    """``(n_solid,)`` float32 irradiance of the ego's two low beams (:func:`low_beam_intensity`),
+    mounted 0.7 m high, 3.7 m ahead of the rear axle, 0.75 m either side (the caller gives it
+    the lamps' colour, :data:`_HEADLIGHT_COLOUR`). The beam's angles and intensity are computed only
+    where a lamp adds light (ahead of it, on a surface facing it): elsewhere its term is zero."""
     px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
     T = np.asarray(ego_pose)
     r = T[:3, :3].astype(np.float32)
     e = np.zeros(px.shape[0], np.float32)
+    geo = np.empty((5, px.shape[0]), np.float32)
+    idx = np.empty(px.shape[0], np.int64)
     for side in (-0.75, 0.75):
         src = (T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3] - hits.centre).astype(np.float32)
-        dx, dy, dz = px - src[0], py - src[1], pz - src[2]
-        r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(0.25))
-        inv_r = 1.0 / np.sqrt(r2)
-        # the direction in the ego frame: forward x, left y, up z
-        fx = (dx * r[0, 0] + dy * r[1, 0] + dz * r[2, 0]) * inv_r
-        fy = (dx * r[0, 1] + dy * r[1, 1] + dz * r[2, 1]) * inv_r
-        fz = (dx * r[0, 2] + dy * r[1, 2] + dz * r[2, 2]) * inv_r
+        m = _beam_geometry_kernel(src, r, px, py, pz, nx, ny, nz, geo, idx)
+        fx, fy, fz = geo[0, :m], geo[1, :m], geo[2, :m]
         down = np.degrees(np.arctan2(-fz, np.hypot(fx, fy)))
         aside = np.degrees(np.arctan2(fy, fx))
-        intensity = low_beam_intensity(down, aside, lighting.headlight_peak, lighting.headlight_glare) * (fx > 0)
-        cos_n = np.maximum(-(dx * nx + dy * ny + dz * nz) * inv_r, 0)
-        e += intensity * cos_n * inv_r * inv_r
-    return e[:, None] * np.array([1.0, 0.97, 0.9], np.float32)
+        intensity = low_beam_intensity(down, aside, lighting.headlight_peak, lighting.headlight_glare)
+        _beam_add_kernel(e, idx[:m], intensity, geo[3, :m], geo[4, :m])
+    return e
+
+
+@njit(cache=True, error_model="numpy")
+def _beam_geometry_kernel(src, r, px, py, pz, nx, ny, nz, geo, idx):
+    """Direction from a lamp at ``src`` in the ego frame (forward, left, up: ``geo[0:3]``), the
+    cosine on the lit surface (``geo[3]``) and ``1 / r`` (``geo[4]``) of the points a low beam
+    reaches (ahead of the lamp, facing it), compacted; their indices in ``idx``; returns their
+    count. float32 in numpy's operation order."""
+    m = 0
+    for j in range(px.shape[0]):
+        dx, dy, dz = px[j] - src[0], py[j] - src[1], pz[j] - src[2]
+        r2 = max((dx * dx + dy * dy) + dz * dz, np.float32(0.25))
+        inv_r = np.float32(1.0) / np.sqrt(r2)
+        fx = ((dx * r[0, 0] + dy * r[1, 0]) + dz * r[2, 0]) * inv_r
+        cos_n = max(-((dx * nx[j] + dy * ny[j]) + dz * nz[j]) * inv_r, np.float32(0.0))
+        if not (fx > 0) or cos_n == 0:
+            continue  # no light: the intensity is zero behind the lamp, the cosine on a back face
+        geo[0, m] = fx
+        geo[1, m] = ((dx * r[0, 1] + dy * r[1, 1]) + dz * r[2, 1]) * inv_r
+        geo[2, m] = ((dx * r[0, 2] + dy * r[1, 2]) + dz * r[2, 2]) * inv_r
+        geo[3, m] = cos_n
+        geo[4, m] = inv_r
+        idx[m] = j
+        m += 1
+    return m
+
+
+@njit(cache=True, error_model="numpy")
+def _beam_add_kernel(e, idx, intensity, cos_n, inv_r):
+    """``e[idx] += intensity * cos_n * inv_r * inv_r`` (float32, left to right)."""
+    for k in range(idx.shape[0]):
+        j = idx[k]
+        e[j] = e[j] + intensity[k] * cos_n[k] * inv_r[k] * inv_r[k]
 
 
 def _glowing_lamp_heads(out, kind, nrm, lighting) -> None:
@@ -279,10 +353,34 @@ def _glowing_lamp_heads(out, kind, nrm, lighting) -> None:
 
 def _glass_reflection(out, mat: Materials, unit, nrm, fresnel, lighting) -> None:
     """Glass mirrors the sky gradient (clouds and sun are not worth their cost here); in place."""
-    b, glass = mat.boxes, mat.glass
-    up = np.clip(unit[b, 2] - 2 * np.sum(unit[b] * nrm[b], axis=1) * nrm[b, 2], 0, 1)[:, None] ** 0.5
-    sky_refl = lighting.sky_horizon[None] * (1 - up) + lighting.sky_zenith[None] * up
-    out[b] += (glass[b] * np.maximum(fresnel[b], 0.06))[:, None] * sky_refl * 0.5
+    _glass_kernel(out, mat.boxes, mat.glass, unit, nrm, fresnel, lighting.sky_horizon, lighting.sky_zenith)
+
+
+@njit(cache=True, error_model="numpy")
+def _glass_kernel(out, b, glass, unit, nrm, fresnel, horizon, zenith):
+    """The sky gradient mirrored by the glass of box pixels ``b``, added to ``out`` (float32 in
+    numpy's operation order: the mirrored ray's up component, its square root, the gradient,
+    ``glass * max(fresnel, 0.06) * sky * 0.5``)."""
+    for j in range(b.shape[0]):
+        i = b[j]
+        dot = (unit[i, 0] * nrm[i, 0] + unit[i, 1] * nrm[i, 1]) + unit[i, 2] * nrm[i, 2]
+        up = unit[i, 2] - np.float32(2.0) * dot * nrm[i, 2]
+        up = np.sqrt(_clip01(up))
+        f = fresnel[i]
+        wgt = glass[i] * (f if (f >= np.float32(0.06) or f != f) else np.float32(0.06))
+        for c in range(3):
+            sky = horizon[c] * (np.float32(1.0) - up) + zenith[c] * up
+            out[i, c] = out[i, c] + wgt * sky * np.float32(0.5)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _clip01(x):
+    """``np.clip(x, 0, 1)`` of a float32 (NaN stays NaN)."""
+    if x < np.float32(0.0):
+        return np.float32(0.0)
+    if x > np.float32(1.0):
+        return np.float32(1.0)
+    return x
 
 
 def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: Materials, unit, fp, fresnel,
@@ -300,23 +398,37 @@ def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: 
     wetness = lighting.wet * np.clip(0.35 + 1.6 * (puddle - 0.45), 0.25, 1.0)
     out[g] += ((fresnel[g] * wetness * gm)[:, None] * refl).astype(np.float32)
     if lighting.lamp_intensity > 0 and len(world.lamps):
-        rel_g = (hits.points[g] - hits.centre).astype(np.float32)
-        vx, vy, vz = -unit[g, 0], -unit[g, 1], -unit[g, 2]
-        spec = np.zeros(len(g), np.float32)
         near6 = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:6]
-        for lp in (world.lamps[near6] - hits.centre).astype(np.float32):
-            dx, dy, dz = lp[0] - rel_g[:, 0], lp[1] - rel_g[:, 1], lp[2] - rel_g[:, 2]
-            r2 = dx * dx + dy * dy + dz * dz
-            inv_r = 1.0 / np.sqrt(r2)
+        _wet_highlight_kernel(out, g, hits.points, hits.centre, unit, (world.lamps[near6] - hits.centre).astype(np.float32),
+                              np.float32(lighting.lamp_intensity) * wetness, lighting.lamp_colour)
+
+
+@njit(cache=True, error_model="numpy")
+def _wet_highlight_kernel(out, g, points, centre, unit, lamps, scale, colour):
+    """Each lamp's glossy highlight (Blinn-Phong, ``cos_h ** 60``) on the wet ground pixels ``g``:
+    ``out[g] += (scale * spec) * colour`` with ``spec = sum cos_h^60 / max(r^2, 1) * 40`` over
+    ``lamps`` (float32, relative to the camera centre); numpy's float32 operation order."""
+    for k in range(g.shape[0]):
+        i = g[k]
+        px, py, pz = (np.float32(points[i, 0] - centre[0]), np.float32(points[i, 1] - centre[1]),
+                      np.float32(points[i, 2] - centre[2]))
+        vx, vy, vz = -unit[i, 0], -unit[i, 1], -unit[i, 2]
+        spec = np.float32(0.0)
+        for m in range(lamps.shape[0]):
+            dx, dy, dz = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
+            r2 = (dx * dx + dy * dy) + dz * dz
+            inv_r = np.float32(1.0) / np.sqrt(r2)
             hx, hy, hz = dx * inv_r + vx, dy * inv_r + vy, dz * inv_r + vz
-            cos_h = np.clip(hz / np.sqrt(hx * hx + hy * hy + hz * hz), 0, 1)
+            cos_h = _clip01(hz / np.sqrt((hx * hx + hy * hy) + hz * hz))
             c2 = cos_h * cos_h
             c4 = c2 * c2
             c12 = c4 * c4 * c4  # cos_h ** 60 by repeated squaring
             c60 = c12 * c12
             c60 = c60 * c60 * c12
-            spec += c60 / np.maximum(r2, np.float32(1.0)) * np.float32(40.0)
-        out[g] += (lighting.lamp_intensity * wetness * spec)[:, None] * lighting.lamp_colour[None]
+            spec = spec + c60 / max(r2, np.float32(1.0)) * np.float32(40.0)
+        w = scale[k] * spec
+        for c in range(3):
+            out[i, c] = out[i, c] + w * colour[c]
 
 
 def _aerial_perspective(out, dist, surf, lighting) -> np.ndarray:
