@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from numba import njit
 
 from vobench.data.base import CONDITIONS  # the one definition; re-exported here
 from vobench.errors import ConfigError
@@ -297,27 +298,68 @@ def rain_streaks(img: np.ndarray, rng: np.random.Generator, K: np.ndarray, rain_
     # splat each streak as samples one pixel apart, then spread them over the streak's width
     a, b, width, length, alpha = a[visible], b[visible], width[visible], length[visible], alpha[visible]
     steps = np.minimum(np.ceil(length).astype(np.int64), 512)
-    owner = np.repeat(np.arange(len(steps)), steps)
-    frac = (np.arange(len(owner)) - np.repeat(np.cumsum(steps) - steps, steps) + 0.5) / steps[owner]
-    xy = a[owner] + (b - a)[owner] * frac[:, None]
-    deposit = (alpha * width * length / steps)[owner]  # alpha per pixel of a streak `width` wide
-    cls = np.digitize(width, (2.0, 4.0))[owner]  # width classes 1-2, 2-4, 4-8 px
+    deposit = alpha * width * length / steps  # alpha per pixel of a streak `width` wide
+    cls = np.digitize(width, (2.0, 4.0))  # width classes 1-2, 2-4, 4-8 px
+    acc = np.zeros((3, h + 2, w + 2), np.float64)
+    present = _splat_streaks(np.ascontiguousarray(a), np.ascontiguousarray(b), steps, deposit, cls, acc)
     layer = np.zeros((h, w), np.float32)
-    x0, y0 = np.floor(xy[:, 0]).astype(np.int64), np.floor(xy[:, 1]).astype(np.int64)
-    fx, fy = xy[:, 0] - x0, xy[:, 1] - y0
     for c, sigma in enumerate((0.6, 1.2, 2.4)):
-        acc = np.zeros((h + 2, w + 2), np.float64)
-        m = cls == c
-        for dx, dy, wgt in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)), (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
-            xi, yi = x0[m] + dx + 1, y0[m] + dy + 1
-            ok = (xi >= 0) & (xi < w + 2) & (yi >= 0) & (yi < h + 2)
-            np.add.at(acc, (yi[ok], xi[ok]), (deposit[m] * wgt[m])[ok])
-        if m.any():
+        if present[c]:
             # a blurred line of `deposit` per unit length peaks at deposit / (sigma sqrt(2 pi)) ~ alpha
-            layer += cv2.GaussianBlur(acc[1:-1, 1:-1].astype(np.float32), (0, 0), sigma)
-    layer = np.clip(layer, 0.0, 1.0)
-    layer = layer[..., None]
-    return img * (1 - layer) + np.float32(drop_radiance) * layer
+            layer += cv2.GaussianBlur(acc[c, 1:-1, 1:-1].astype(np.float32), (0, 0), sigma)
+    out = np.empty(img.shape, np.float32)
+    _blend_drops(np.ascontiguousarray(img, dtype=np.float32).reshape(-1, img.shape[-1]), layer.reshape(-1),
+                 np.float32(drop_radiance), out.reshape(-1, img.shape[-1]))
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _splat_streaks(a, b, steps, deposit, cls, acc):
+    """Splat streaks from ``a`` to ``b`` (px) as ``steps`` samples each (at ``(k + 0.5) / steps``
+    of the way), ``deposit`` each, bilinearly into ``acc[cls]`` (offset by one pixel of border),
+    corner by corner and sample by sample (float64: the order of numpy's ``add.at`` per corner);
+    returns which width classes have samples."""
+    total = 0
+    for j in range(steps.shape[0]):
+        total += steps[j]
+    x0 = np.empty(total, np.int64)
+    y0 = np.empty(total, np.int64)
+    fx = np.empty(total)
+    fy = np.empty(total)
+    dep = np.empty(total)
+    cl = np.empty(total, np.int64)
+    present = np.zeros(3, np.bool_)
+    s = 0
+    for j in range(steps.shape[0]):
+        dx, dy = b[j, 0] - a[j, 0], b[j, 1] - a[j, 1]
+        present[cls[j]] = True
+        for k in range(steps[j]):
+            frac = (k + 0.5) / steps[j]
+            x, y = a[j, 0] + dx * frac, a[j, 1] + dy * frac
+            x0[s], y0[s] = np.int64(np.floor(x)), np.int64(np.floor(y))
+            fx[s], fy[s] = x - x0[s], y - y0[s]
+            dep[s], cl[s] = deposit[j], cls[j]
+            s += 1
+    h2, w2 = acc.shape[1], acc.shape[2]
+    for corner in range(4):
+        ox, oy = corner % 2, corner // 2
+        for s in range(total):
+            xi, yi = x0[s] + ox + 1, y0[s] + oy + 1
+            if xi < 0 or xi >= w2 or yi < 0 or yi >= h2:
+                continue
+            wx = fx[s] if ox else 1 - fx[s]
+            wy = fy[s] if oy else 1 - fy[s]
+            acc[cl[s], yi, xi] += dep[s] * (wx * wy)
+    return present
+
+
+@njit(cache=True, error_model="numpy")
+def _blend_drops(img, layer, drop, out):
+    """``img * (1 - clip(layer, 0, 1)) + drop * clip(layer, 0, 1)`` per pixel (float32)."""
+    for i in range(img.shape[0]):
+        t = _clip(layer[i], np.float32(0.0), np.float32(1.0))
+        for c in range(img.shape[1]):
+            out[i, c] = img[i, c] * (np.float32(1.0) - t) + drop * t
 
 
 # ----------------------------------------------------------------------------- the camera
@@ -425,23 +467,40 @@ def glare(radiance: np.ndarray, fraction: float) -> np.ndarray:
     the light where it belongs, ``fraction`` (ISO 9358 veiling glare indices of clean lenses:
     1-5 %; more through a wet window) in a heavy-tailed halo, so a street lamp or head lamp
     blooms into the dark around it and a bright sky lifts nearby shadows. Wide Gaussians are
-    computed on a reduced image (they are smooth)."""
+    computed on a reduced image (they are smooth). float32 in and out."""
     if fraction <= 0:
         return radiance
+    radiance = np.ascontiguousarray(radiance, dtype=np.float32)
     h, w = radiance.shape[:2]
     r0 = _GLARE_R0 * w / 320.0
-    halo = np.zeros_like(radiance)
-    for sigma, weight in zip(_GLARE_SIGMAS, _glare_weights()):
+    blurred = np.empty((len(_GLARE_SIGMAS),) + radiance.shape, np.float32)
+    for j, sigma in enumerate(_GLARE_SIGMAS):
         sig = sigma * r0
         scale = int(max(1, min(sig // 2, min(h, w) // 8)))
         if scale > 1:
             small = cv2.resize(radiance, (max(w // scale, 2), max(h // scale, 2)), interpolation=cv2.INTER_AREA)
-            blurred = cv2.GaussianBlur(small, (0, 0), sig / scale, borderType=cv2.BORDER_REFLECT)
-            blurred = cv2.resize(blurred, (w, h), interpolation=cv2.INTER_LINEAR)
+            small = cv2.GaussianBlur(small, (0, 0), sig / scale, borderType=cv2.BORDER_REFLECT)
+            cv2.resize(small, (w, h), dst=blurred[j], interpolation=cv2.INTER_LINEAR)
         else:
-            blurred = cv2.GaussianBlur(radiance, (0, 0), sig, borderType=cv2.BORDER_REFLECT)
-        halo += np.float32(weight) * blurred
-    return radiance * np.float32(1 - fraction) + halo * np.float32(fraction)
+            cv2.GaussianBlur(radiance, (0, 0), sig, dst=blurred[j], borderType=cv2.BORDER_REFLECT)
+    out = np.empty_like(radiance)
+    _glare_mix_kernel(radiance.reshape(-1), blurred.reshape(len(_GLARE_SIGMAS), -1), _GLARE_WEIGHTS_F32,
+                      np.float32(1 - fraction), np.float32(fraction), out.reshape(-1))
+    return out
+
+
+_GLARE_WEIGHTS_F32 = _glare_weights().astype(np.float32)
+
+
+@njit(cache=True, error_model="numpy")
+def _glare_mix_kernel(rad, blurred, weights, keep, fraction, out):
+    """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the ``blurred`` layers
+    accumulated in their order (float32, as numpy's ``halo += w * blurred``)."""
+    for i in range(rad.shape[0]):
+        halo = np.float32(0.0)
+        for j in range(blurred.shape[0]):
+            halo = halo + weights[j] * blurred[j, i]
+        out[i] = rad[i] * keep + halo * fraction
 
 
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,
@@ -454,28 +513,81 @@ def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorMod
     reduction of the ISP works at sensor scale, where the binning to output size has already
     averaged it), sRGB tone curve, 8-bit output (JPEG is applied by the writer).
     """
-    radiance = glare(radiance, glare_fraction)
+    radiance = np.ascontiguousarray(glare(radiance, glare_fraction), dtype=np.float32)
     b = sensor.binning
     full_well = sensor.full_well * b
-    electrons = radiance * (sensor.electrons_per_unit_ms * b * 1000.0 * exposure)
-    electrons = np.minimum(electrons, 4 * full_well).astype(np.float32)
-    # photon noise: exact Poisson where counts are low, its Gaussian limit elsewhere (same law
-    # to < 1 % above ~50 e-, and an order of magnitude faster)
-    noisy = electrons + np.sqrt(electrons) * rng.standard_normal(electrons.shape, dtype=np.float32)
-    low = electrons < 50.0
-    if low.any():
+    # photon noise: exact Poisson where counts are low (< 50 e-), its Gaussian limit elsewhere
+    # (same law to < 1 % above ~50 e-, and an order of magnitude faster). The draws, in order:
+    # one standard normal per value, Poisson counts of the low values, read noise per value.
+    flat = radiance.reshape(-1)
+    electrons = np.empty_like(flat)
+    noisy = np.empty_like(flat)
+    shot = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
+    n_low = _photon_kernel(flat, np.float32(sensor.electrons_per_unit_ms * b * 1000.0 * exposure),
+                           np.float32(4 * full_well), shot, electrons, noisy)
+    if n_low:
+        low = np.flatnonzero(electrons < 50.0)
         noisy[low] = rng.poisson(electrons[low].astype(np.float64)).astype(np.float32)
-    noisy += np.float32(sensor.read_noise * np.sqrt(b)) * rng.standard_normal(noisy.shape, dtype=np.float32)
-    noisy = np.clip(noisy, 0, full_well)
+    read = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
     levels = 2**sensor.adc_bits - 1
-    img = (np.round(np.clip(noisy * gain / full_well, 0, 1) * levels) / levels).astype(np.float32)  # linear
-    if gain > 4:
-        ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)
-        ycc[..., 1] = cv2.GaussianBlur(ycc[..., 1], (0, 0), 1.0)
-        ycc[..., 2] = cv2.GaussianBlur(ycc[..., 2], (0, 0), 1.0)
-        img = cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB)
-    # black level with a little crush (sensor offset calibration), then the tone curve
     black = 0.002 * min(gain, 4.0)
+    code = np.empty_like(flat)  # ADC output in levels (integers as float32)
+    # without chroma smoothing an output value depends on its ADC code alone: tone-map the codes once
+    lut = None if gain > 4 else _tone_curve(np.arange(levels + 1, dtype=np.float32) / np.float32(levels), black)
+    out = np.empty(flat.shape, np.uint8)
+    _adc_kernel(noisy, read, np.float32(sensor.read_noise * np.sqrt(b)), np.float32(full_well), np.float32(gain),
+                np.float32(levels), code, lut, out)
+    if lut is not None:
+        return out.reshape(radiance.shape)
+    img = (code / np.float32(levels)).reshape(radiance.shape)  # linear
+    ycc = cv2.cvtColor(img, cv2.COLOR_RGB2YCrCb)
+    ycc[..., 1] = cv2.GaussianBlur(ycc[..., 1], (0, 0), 1.0)
+    ycc[..., 2] = cv2.GaussianBlur(ycc[..., 2], (0, 0), 1.0)
+    return _tone_curve(cv2.cvtColor(ycc, cv2.COLOR_YCrCb2RGB), black)
+
+
+def _tone_curve(img: np.ndarray, black: float) -> np.ndarray:
+    """Linear float32 values -> 8-bit: black level with a little crush (sensor offset calibration),
+    then the sRGB tone curve."""
     img = np.clip((img - black) / (1 - black), 0, 1)
     out = _srgb(img)
     return np.clip(np.round(out * 255.0), 0, 255).astype(np.uint8)
+
+
+@njit(cache=True, error_model="numpy")
+def _photon_kernel(rad, scale, cap, shot, electrons, noisy):
+    """Expected electrons ``min(rad * scale, cap)`` and their Gaussian photon noise
+    ``e + sqrt(e) * shot`` (float32, numpy's order); returns how many are below 50 e-."""
+    n_low = 0
+    for i in range(rad.shape[0]):
+        e = rad[i] * scale
+        e = e if (e <= cap or e != e) else cap
+        electrons[i] = e
+        noisy[i] = e + np.sqrt(e) * shot[i]
+        if e < np.float32(50.0):
+            n_low += 1
+    return n_low
+
+
+@njit(cache=True, error_model="numpy")
+def _adc_kernel(noisy, read, read_sigma, full_well, gain, levels, code, lut, out):
+    """Read noise, full-well clipping and the ADC: ``code = rint(clip(clip(noisy + read_sigma * read,
+    0, full_well) * gain / full_well, 0, 1) * levels)`` (float32, numpy's order); with a tone
+    curve ``lut`` (None: none) also ``out = lut[code]``."""
+    for i in range(noisy.shape[0]):
+        v = noisy[i] + read_sigma * read[i]
+        v = _clip(v, np.float32(0.0), full_well)
+        v = _clip(v * gain / full_well, np.float32(0.0), np.float32(1.0))
+        code[i] = np.rint(v * levels)
+        if lut is not None:
+            out[i] = lut[np.int64(code[i])]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _clip(x, lo, hi):
+    """``np.clip`` of a scalar (NaN stays NaN)."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x

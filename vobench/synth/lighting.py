@@ -109,7 +109,8 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
         e_head = _headlight_irradiance(hits, lighting, ego_pose, pts) if headlights_on else None
         _add_point_lights(irr, solid_idx, e_lamp, np.float32(lighting.lamp_intensity), lighting.lamp_colour,
                           e_head, _HEADLIGHT_COLOUR)
-    out = albedo * irr + mat.emission * np.float32(lighting.emission_scale)
+    out = np.empty_like(irr)
+    _reflect_kernel(albedo, irr, mat.emission, np.float32(lighting.emission_scale), out)
     if lighting.car_lights and world.velocity is not None:
         _car_lamps(out, world, hits, lighting, fp)
     if lighting.lamp_intensity > 0:
@@ -127,6 +128,14 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     if np.isfinite(lighting.fog_distance):
         out = _aerial_perspective(out, dist, surf, lighting)
     return out.reshape(h, w, 3)
+
+
+@njit(cache=True, error_model="numpy")
+def _reflect_kernel(albedo, irr, emission, emission_scale, out):
+    """``out = albedo * irr + emission * emission_scale`` (float32, ``(n, 3)``)."""
+    for i in range(out.shape[0]):
+        for c in range(3):
+            out[i, c] = albedo[i, c] * irr[i, c] + emission[i, c] * emission_scale
 
 
 def _band(x, width, lo: float, hi: float) -> np.ndarray:
@@ -178,15 +187,28 @@ def _sun_sky_irradiance(hits: SurfaceHits, lighting, smap, g) -> np.ndarray:
     """``(n, 3)`` float32 irradiance from the sun (shadowed on the ground by ``smap``) and the sky dome."""
     n = hits.surface.shape[0]
     nrm = hits.normals
-    irr = np.zeros((n, 3), np.float32)
+    irr = np.empty((n, 3), np.float32)
+    ndl = None
     if lighting.sun > 0:
         ndl = np.clip(nrm @ lighting.sun_dir.astype(np.float32), 0, None)
         if smap is not None and g.size:
             ndl[g] *= sample_shadow_map(smap, hits.points[g, :2])
-        irr += (lighting.sun * ndl)[:, None] * lighting.sun_colour[None]
-    sky_w = (0.55 + 0.45 * nrm[:, 2]).astype(np.float32)
-    irr += lighting.sky * sky_w[:, None] * lighting.sky_colour[None]
+    _sun_sky_kernel(nrm, ndl, np.float32(lighting.sun), lighting.sun_colour, np.float32(lighting.sky),
+                    lighting.sky_colour, irr)
     return irr
+
+
+@njit(cache=True, error_model="numpy")
+def _sun_sky_kernel(nrm, ndl, sun, sun_colour, sky, sky_colour, irr):
+    """``irr = (sun * ndl) * sun_colour + (sky * (0.55 + 0.45 n_z)) * sky_colour`` (no sun term
+    when ``ndl`` is None), added to zero in that order as numpy's ``irr +=`` does (float32)."""
+    for i in range(nrm.shape[0]):
+        sky_w = sky * (np.float32(0.55) + np.float32(0.45) * nrm[i, 2])
+        for c in range(3):
+            v = np.float32(0.0)
+            if ndl is not None:
+                v = v + (sun * ndl[i]) * sun_colour[c]
+            irr[i, c] = v + sky_w * sky_colour[c]
 
 
 @dataclass
@@ -242,16 +264,15 @@ def _lamp_kernel(lamps, px, py, pz, nx, ny, nz, e):
     """``e += lobe * cos_n / r^2`` over ``lamps`` (float32, relative to the camera centre), lamp by
     lamp in numpy's float32 operation order."""
     flat = np.float32(_LAMP_FLAT_COS_INV)
-    for j in range(px.shape[0]):
-        acc = e[j]
-        for m in range(lamps.shape[0]):
-            dx, dy, dz = lamps[m, 0] - px[j], lamps[m, 1] - py[j], lamps[m, 2] - pz[j]
+    for m in range(lamps.shape[0]):  # lamp by lamp: the pixel loop vectorises
+        lx, ly, lz = lamps[m, 0], lamps[m, 1], lamps[m, 2]
+        for j in range(px.shape[0]):
+            dx, dy, dz = lx - px[j], ly - py[j], lz - pz[j]
             r2 = max((dx * dx + dy * dy) + dz * dz, np.float32(0.25))
             inv_r = np.float32(1.0) / np.sqrt(r2)
             cos_n = max(((dx * nx[j] + dy * ny[j]) + dz * nz[j]) * inv_r, np.float32(0.0))
             lobe = min(max(dz * inv_r, np.float32(0.0)) * flat, np.float32(1.0))  # min(1, cos / cos 75deg)
-            acc = acc + lobe * cos_n * inv_r * inv_r
-        e[j] = acc
+            e[j] = e[j] + lobe * cos_n * inv_r * inv_r
     return e
 
 
@@ -407,33 +428,51 @@ def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: 
 def _wet_highlight_kernel(out, g, points, centre, unit, lamps, scale, colour):
     """Each lamp's glossy highlight (Blinn-Phong, ``cos_h ** 60``) on the wet ground pixels ``g``:
     ``out[g] += (scale * spec) * colour`` with ``spec = sum cos_h^60 / max(r^2, 1) * 40`` over
-    ``lamps`` (float32, relative to the camera centre); numpy's float32 operation order."""
-    for k in range(g.shape[0]):
+    ``lamps`` (float32, relative to the camera centre) in their order; numpy's float32 operation
+    order. Lamp by lamp over contiguous pixel arrays, so that the pixel loop vectorises."""
+    n = g.shape[0]
+    p = np.empty((6, n), np.float32)  # points relative to the centre, then the view vector
+    for k in range(n):
         i = g[k]
-        px, py, pz = (np.float32(points[i, 0] - centre[0]), np.float32(points[i, 1] - centre[1]),
-                      np.float32(points[i, 2] - centre[2]))
-        vx, vy, vz = -unit[i, 0], -unit[i, 1], -unit[i, 2]
-        spec = np.float32(0.0)
-        for m in range(lamps.shape[0]):
-            dx, dy, dz = lamps[m, 0] - px, lamps[m, 1] - py, lamps[m, 2] - pz
+        for a in range(3):
+            p[a, k] = np.float32(points[i, a] - centre[a])
+            p[3 + a, k] = -unit[i, a]
+    spec = np.zeros(n, np.float32)
+    for m in range(lamps.shape[0]):
+        lx, ly, lz = lamps[m, 0], lamps[m, 1], lamps[m, 2]
+        for k in range(n):
+            dx, dy, dz = lx - p[0, k], ly - p[1, k], lz - p[2, k]
             r2 = (dx * dx + dy * dy) + dz * dz
             inv_r = np.float32(1.0) / np.sqrt(r2)
-            hx, hy, hz = dx * inv_r + vx, dy * inv_r + vy, dz * inv_r + vz
+            hx, hy, hz = dx * inv_r + p[3, k], dy * inv_r + p[4, k], dz * inv_r + p[5, k]
             cos_h = _clip01(hz / np.sqrt((hx * hx + hy * hy) + hz * hz))
             c2 = cos_h * cos_h
             c4 = c2 * c2
             c12 = c4 * c4 * c4  # cos_h ** 60 by repeated squaring
             c60 = c12 * c12
             c60 = c60 * c60 * c12
-            spec = spec + c60 / max(r2, np.float32(1.0)) * np.float32(40.0)
-        w = scale[k] * spec
+            spec[k] = spec[k] + c60 / max(r2, np.float32(1.0)) * np.float32(40.0)
+    for k in range(n):
+        i = g[k]
+        w = scale[k] * spec[k]
         for c in range(3):
             out[i, c] = out[i, c] + w * colour[c]
 
 
 def _aerial_perspective(out, dist, surf, lighting) -> np.ndarray:
-    """Fog extinction and in-scatter over the pixels' ranges (the sky keeps a floor of transmittance)."""
+    """Fog extinction and in-scatter over the pixels' ranges (the sky keeps a floor of
+    transmittance); in place on ``out`` (n, 3), which it returns."""
     trans = np.exp(-np.where(np.isfinite(dist), dist, 1e5) / lighting.fog_distance).astype(np.float32)
-    sky_part = surf < 0
-    trans[sky_part] = np.maximum(trans[sky_part], lighting.sky_fog_floor)
-    return out * trans[:, None] + lighting.fog_colour[None] * (1 - trans)[:, None]
+    _fog_kernel(out, trans, surf, np.float32(lighting.sky_fog_floor), lighting.fog_colour)
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _fog_kernel(out, trans, surf, floor, fog):
+    """``out * t + fog * (1 - t)`` per pixel, ``t`` the transmittance (at least ``floor`` on the sky)."""
+    for i in range(out.shape[0]):
+        t = trans[i]
+        if surf[i] < 0 and not (t >= floor or t != t):
+            t = floor
+        for c in range(3):
+            out[i, c] = out[i, c] * t + fog[c] * (np.float32(1.0) - t)
