@@ -496,11 +496,12 @@ _GLARE_WEIGHTS_F32 = _glare_weights().astype(np.float32)
 def _glare_mix_kernel(rad, blurred, weights, keep, fraction, out):
     """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the ``blurred`` layers
     accumulated in their order (float32, as numpy's ``halo += w * blurred``)."""
+    halo = np.zeros(rad.shape[0], np.float32)
+    for j in range(blurred.shape[0]):  # layer by layer: the pixel loop vectorises
+        for i in range(rad.shape[0]):
+            halo[i] = halo[i] + weights[j] * blurred[j, i]
     for i in range(rad.shape[0]):
-        halo = np.float32(0.0)
-        for j in range(blurred.shape[0]):
-            halo = halo + weights[j] * blurred[j, i]
-        out[i] = rad[i] * keep + halo * fraction
+        out[i] = rad[i] * keep + halo[i] * fraction
 
 
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,

@@ -149,21 +149,16 @@ def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
     0.08-0.38 m in from each side, 0.55-0.75 m high in front (warm white, :attr:`car_lamp`) and
     0.05-0.35 m in, 0.75-0.95 m high at the rear (red, :attr:`tail_lamp`), box-filtered over each
     pixel's footprint so a distant lamp covers a fraction of its pixel."""
-    code = hits.surface - 1
-    k = np.where(code >= 0, code // 3, 0)
-    face = code % 3
     moving = np.zeros(len(world.boxes), bool)
     moving[: len(world.velocity)] = np.any(world.velocity != 0.0, axis=1)
-    sel = np.flatnonzero((code >= 0) & (face < 2) & moving[k])
+    box_axis = np.zeros(len(world.boxes), np.int64)
+    box_axis[: len(world.velocity)] = np.argmax(np.abs(world.velocity), axis=1)  # the axis it drives along
+    sel = np.empty(hits.surface.shape[0], np.int64)
+    sel = sel[: _car_face_pixels(hits.surface, moving, box_axis, sel)]  # pixels on front or rear faces
     if sel.size == 0:
         return
-    kb, fb = k[sel], face[sel]
-    vel = world.velocity[kb]
-    axis = np.argmax(np.abs(vel), axis=1)
-    sel_face = fb == axis  # the pixel is on the front or rear face
-    sel, kb, fb, vel, axis = sel[sel_face], kb[sel_face], fb[sel_face], vel[sel_face], axis[sel_face]
-    if sel.size == 0:
-        return
+    kb = (hits.surface[sel] - 1) // 3
+    vel, axis = world.velocity[kb], box_axis[kb]
     nrm = hits.normals[sel]
     front = np.take_along_axis(nrm, axis[:, None], 1)[:, 0] * np.take_along_axis(vel, axis[:, None], 1)[:, 0] > 0
     box = world.boxes[kb]
@@ -181,6 +176,22 @@ def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
     lamp = np.where(front[:, None], (np.float32(lighting.car_lamp) * head)[:, None] * white,
                     (np.float32(lighting.tail_lamp) * tail)[:, None] * red)
     out[sel] += lamp.astype(np.float32)
+
+
+@njit(cache=True, error_model="numpy")
+def _car_face_pixels(surface, moving, box_axis, sel):
+    """Pixels (in order) on the front or rear face of a moving box: a side face (0: x, 1: y) normal
+    to the axis it drives along. Writes them to ``sel``; returns their count."""
+    m = 0
+    for i in range(surface.shape[0]):
+        code = surface[i] - 1
+        if code < 0:
+            continue
+        k, face = code // 3, code % 3
+        if face < 2 and moving[k] and face == box_axis[k]:
+            sel[m] = i
+            m += 1
+    return m
 
 
 def _sun_sky_irradiance(hits: SurfaceHits, lighting, smap, g) -> np.ndarray:
@@ -367,9 +378,21 @@ def _beam_add_kernel(e, idx, intensity, cos_n, inv_r):
 
 def _glowing_lamp_heads(out, kind, nrm, lighting) -> None:
     """Lamp heads glow downwards (in place on ``out``)."""
-    lamp_pix = kind == LAMP_HEAD
-    out[lamp_pix & (nrm[:, 2] < -0.5)] = lighting.lamp_colour * lighting.lamp_glow
-    out[lamp_pix & (nrm[:, 2] >= -0.5)] *= 0.5
+    _lamp_heads_kernel(out, kind, nrm, lighting.lamp_colour * lighting.lamp_glow)
+
+
+@njit(cache=True, error_model="numpy")
+def _lamp_heads_kernel(out, kind, nrm, glow):
+    """Lamp-head pixels: ``glow`` where they face down (n_z < -0.5), half their light elsewhere."""
+    for i in range(out.shape[0]):
+        if kind[i] != LAMP_HEAD:
+            continue
+        if nrm[i, 2] < np.float32(-0.5):
+            for c in range(3):
+                out[i, c] = glow[c]
+        elif nrm[i, 2] >= np.float32(-0.5):
+            for c in range(3):
+                out[i, c] = out[i, c] * np.float32(0.5)
 
 
 def _glass_reflection(out, mat: Materials, unit, nrm, fresnel, lighting) -> None:
@@ -409,19 +432,30 @@ def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: 
     """Wet ground in rain: the mirrored scene (or sky) weighted by Fresnel and puddles, and each
     near lamp's glossy highlight (Blinn-Phong lobe); in place."""
     g = mat.ground
-    gm = mat.road[g] | True
     if reflection is not None:
-        refl = reflection.reshape(n, 3)[g]
+        refl, by_pixel = np.ascontiguousarray(reflection, dtype=np.float32).reshape(n, 3), True
     else:
         mirror = unit[g] * np.array([1, 1, -1], np.float32)
-        refl = _sky(lighting, mirror)
+        refl, by_pixel = _sky(lighting, mirror), False
     puddle = fbm(hits.points[g, 0], hits.points[g, 1], fp[g], world.seed + 43, 4.0, 2)
     wetness = lighting.wet * np.clip(0.35 + 1.6 * (puddle - 0.45), 0.25, 1.0)
-    out[g] += ((fresnel[g] * wetness * gm)[:, None] * refl).astype(np.float32)
+    _wet_mirror_kernel(out, g, fresnel, wetness.astype(np.float32), refl, by_pixel)
     if lighting.lamp_intensity > 0 and len(world.lamps):
         near6 = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:6]
         _wet_highlight_kernel(out, g, hits.points, hits.centre, unit, (world.lamps[near6] - hits.centre).astype(np.float32),
                               np.float32(lighting.lamp_intensity) * wetness, lighting.lamp_colour)
+
+
+@njit(cache=True, error_model="numpy")
+def _wet_mirror_kernel(out, g, fresnel, wetness, refl, by_pixel):
+    """``out[g] += (fresnel[g] * wetness) * refl`` (float32), ``refl`` indexed by pixel
+    (``by_pixel``) or by ground pixel."""
+    for k in range(g.shape[0]):
+        i = g[k]
+        w = fresnel[i] * wetness[k]
+        r = i if by_pixel else k
+        for c in range(3):
+            out[i, c] = out[i, c] + w * refl[r, c]
 
 
 @njit(cache=True, error_model="numpy")
