@@ -280,26 +280,20 @@ def rain_streaks(img: np.ndarray, rng: np.random.Generator, K: np.ndarray, rain_
     z = np.cbrt(rng.uniform(z_near**3, z_far**3, n))  # uniform in volume
     u = rng.uniform(-0.1 * w, 1.1 * w, n)
     v = rng.uniform(-0.1 * h, 1.1 * h, n)
-    p0 = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
     v_term = 9.65 - 10.3 * np.exp(-0.6 * diam * 1e3)  # Atlas et al. (1973), m/s
-    fall = np.column_stack([0.1 * v_term, v_term, np.zeros(n)])  # world down ~ camera +y (level cameras)
-    p1 = p0 + (fall - velocity_cam[None]) * exposure
-    p1[:, 2] = np.maximum(p1[:, 2], 0.2)
-    proj = lambda p: np.column_stack([K[0, 0] * p[:, 0] / p[:, 2] + K[0, 2], K[1, 1] * p[:, 1] / p[:, 2] + K[1, 2]])
-    a, b = proj(p0), proj(p1)
     d_px = diam * K[0, 0] / z
     blur_px = _APERTURE_M * K[0, 0] / z
     width = np.maximum(np.hypot(d_px, blur_px), 1.0)
-    length = np.maximum(np.linalg.norm(b - a, axis=1), width)
-    alpha = np.clip(d_px**2 / (width * length), 0.0, 1.0)
-    visible = alpha > 1.0 / 512  # below a tenth of an 8-bit level
-    if not visible.any():
+    # each drop's image from its start to its end of the exposure (a, b), falling along camera +y
+    # (world down, level cameras) at its terminal speed plus the camera's motion; visible drops only
+    a, b = np.empty((n, 2)), np.empty((n, 2))
+    deposit, steps, cls = np.empty(n), np.empty(n, np.int64), np.empty(n, np.int64)
+    m = _drop_streaks(u, v, z, v_term, d_px, width, np.ascontiguousarray(K, dtype=np.float64),
+                      np.asarray(velocity_cam, dtype=np.float64), float(exposure), a, b, deposit, steps, cls)
+    if m == 0:
         return img
     # splat each streak as samples one pixel apart, then spread them over the streak's width
-    a, b, width, length, alpha = a[visible], b[visible], width[visible], length[visible], alpha[visible]
-    steps = np.minimum(np.ceil(length).astype(np.int64), 512)
-    deposit = alpha * width * length / steps  # alpha per pixel of a streak `width` wide
-    cls = np.digitize(width, (2.0, 4.0))  # width classes 1-2, 2-4, 4-8 px
+    a, b, steps, deposit, cls = a[:m], b[:m], steps[:m], deposit[:m], cls[:m]
     acc = np.zeros((3, h + 2, w + 2), np.float64)
     present = _splat_streaks(np.ascontiguousarray(a), np.ascontiguousarray(b), steps, deposit, cls, acc)
     layer = np.zeros((h, w), np.float32)
@@ -311,6 +305,39 @@ def rain_streaks(img: np.ndarray, rng: np.random.Generator, K: np.ndarray, rain_
     _blend_drops(np.ascontiguousarray(img, dtype=np.float32).reshape(-1, img.shape[-1]), layer.reshape(-1),
                  np.float32(drop_radiance), out.reshape(-1, img.shape[-1]))
     return out
+
+
+@njit(cache=True, error_model="numpy")
+def _drop_streaks(u, v, z, v_term, d_px, width, K, vel, exposure, a, b, deposit, steps, cls):
+    """The streak of each drop at pixel ``(u, v)``, depth ``z`` (m): image points at the start and
+    end of the exposure (``a``, ``b``), length (at least ``width``) and per-pixel opacity ``alpha =
+    d_px^2 / (width * length)`` clipped to [0, 1]. The visible ones (``alpha > 1/512``, a tenth of
+    an 8-bit level) are written compacted: ``a``, ``b``, their sample count ``steps`` (``ceil(length)``,
+    at most 512), ``deposit = alpha * width * length / steps`` and width class ``cls`` (1-2, 2-4, 4-8 px).
+    float64 in numpy's operation order; returns the number visible."""
+    m = 0
+    for j in range(u.shape[0]):
+        x0 = (u[j] - K[0, 2]) / K[0, 0] * z[j]
+        y0 = (v[j] - K[1, 2]) / K[1, 1] * z[j]
+        x1 = x0 + (0.1 * v_term[j] - vel[0]) * exposure
+        y1 = y0 + (v_term[j] - vel[1]) * exposure
+        z1 = z[j] + (0.0 - vel[2]) * exposure
+        z1 = z1 if (z1 >= 0.2 or z1 != z1) else 0.2
+        ax, ay = K[0, 0] * x0 / z[j] + K[0, 2], K[1, 1] * y0 / z[j] + K[1, 2]
+        bx, by = K[0, 0] * x1 / z1 + K[0, 2], K[1, 1] * y1 / z1 + K[1, 2]
+        dx, dy = bx - ax, by - ay
+        ln = np.sqrt(dx * dx + dy * dy)
+        ln = ln if (ln >= width[j] or ln != ln) else width[j]
+        al = _clip(d_px[j] * d_px[j] / (width[j] * ln), 0.0, 1.0)
+        if not al > 1.0 / 512:
+            continue
+        a[m, 0], a[m, 1], b[m, 0], b[m, 1] = ax, ay, bx, by
+        st = min(np.int64(np.ceil(ln)), 512)
+        steps[m] = st
+        deposit[m] = al * width[j] * ln / st
+        cls[m] = 0 if width[j] < 2.0 else (1 if width[j] < 4.0 else 2)
+        m += 1
+    return m
 
 
 @njit(cache=True, error_model="numpy")
@@ -506,7 +533,7 @@ def _glare_mix_kernel(rad, blurred, weights, keep, fraction, out):
 
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,
            glare_fraction: float) -> np.ndarray:
-    """Radiance ``(H, W, 3)`` -> 8-bit RGB image ``(H, W, 3)`` uint8, as the camera records it.
+    """Radiance ``(H, W, 3)`` float32 -> 8-bit RGB image ``(H, W, 3)`` uint8, as the camera records it.
 
     Optics: :func:`glare`. Sensor (per output pixel, ``binning`` sensor pixels): Poisson photon
     noise on the expected electrons, Gaussian read noise, full-well clipping, analog ``gain``,
