@@ -6,6 +6,7 @@ machine inflates it far less than wall time; median over repeats.
 
     python benchmarks/synth_condition_timing.py [REPEATS] [ROUTE]     # timing
     python benchmarks/synth_condition_timing.py prof [ROUTE]          # cProfile (CPU time), by own time
+    python benchmarks/synth_condition_timing.py full [REPEATS]        # whole render_route_frame, per image
 """
 
 import cProfile
@@ -18,7 +19,7 @@ import numpy as np
 
 from vobench.synth import build_scene, scene_index
 from vobench.synth.render import shadow_map
-from vobench.synth.scene import _frame_geometry, _shade_and_expose
+from vobench.synth.scene import _frame_geometry, _shade_and_expose, render_route_frame
 
 CONDITIONS = ("day", "rain", "night")
 CLOCK = time.thread_time
@@ -26,7 +27,7 @@ CLOCK = time.thread_time
 
 def main() -> None:
     cv2.setNumThreads(1)
-    route = int(sys.argv[2]) if len(sys.argv) > 2 else 0
+    route = int(sys.argv[2]) if len(sys.argv) > 2 and sys.argv[1] != "full" else 0
     scenes = [build_scene(0, scene_index(route, c, 3), CONDITIONS, 13, (180, 320)) for c in range(3)]
     smaps = [shadow_map(sc.world, sc.lighting.sun_dir) if sc.lighting.sun > 0 else None for sc in scenes]
     frames = []
@@ -43,6 +44,18 @@ def main() -> None:
                 per[sc.condition] += CLOCK() - t0
         return per
 
+    if len(sys.argv) > 1 and sys.argv[1] == "full":  # geometry included: what a dataset render pays
+        def full() -> float:
+            t0 = CLOCK()
+            for cam, t, f, _geo in frames:
+                render_route_frame(scenes, cam, t, f, smaps)
+            return (CLOCK() - t0) / 18 * 1000
+
+        full()
+        v = sorted(full() for _ in range(int(sys.argv[2]) if len(sys.argv) > 2 else 3))
+        print(f"render_route_frame: median {np.median(v):6.1f} ms CPU per camera image (min {v[0]:.1f}, max {v[-1]:.1f}, "
+              f"n={len(v)})")
+        return
     shade_all()  # compile / warm up
     if len(sys.argv) > 1 and sys.argv[1] == "prof":
         pr = cProfile.Profile(CLOCK)
