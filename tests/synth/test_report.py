@@ -23,7 +23,7 @@ from vobench.synth.report import (
     track_lengths,
 )
 
-TINY = dict(scenes=4, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
+TINY = dict(routes=2, frames=12, size=(32, 96), conditions=("day", "night"), seed=7)
 
 
 @pytest.fixture(scope="module")
