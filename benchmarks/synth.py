@@ -1,35 +1,129 @@
-"""Rendering speed of the synthetic world: six-camera frames per second at the default size,
-per condition, single process (run: ``python benchmarks/synth.py [--frames N] [--size HxW]``)."""
+"""Rendering speed of the synthetic world, today's renderer side by side with a base revision.
+
+    python benchmarks/synth.py [--base 5b6203b] [--size 180x320] [--frames 4] [--repeats 5]
+
+Each renderer runs in its own processes (the base from a ``git archive`` copy of ``--base`` in a
+temporary folder, imported through ``PYTHONPATH``), one thread, on the same scenes (seed 0, one
+scene per condition, 121-frame routes): ``--frames`` frames x 6 cameras per condition, after one
+warm-up image (numba's compile or cache load; its time is printed as "first image"). A repeat is
+one process of each renderer, alternating, so that the machine's changing load hits both. Printed
+per condition: ms per camera image and microseconds per pixel of the whole ``render_image`` and of
+the geometry/material half (``trace`` + ``view_geometry`` + ``materials``, shared by every condition
+of a route), each the median over ``--repeats`` repeats of the mean over the images, and the base /
+current ratios.
+
+Measured (2026-12-15, 2 cores shared with 4 other sessions, load ~2-4; medians of 5 repeats;
+``python benchmarks/synth.py --repeats 5``)::
+
+    (figures: see the commit message that last changed this file)
+"""
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
+from io import BytesIO
+from pathlib import Path
 
-import cv2
+import numpy as np
+
+CONDITIONS = ("day", "rain", "night")
+
+
+def _worker(size, frames: int) -> dict:
+    """Timings of the renderer importable here (this process's ``vobench``), as a dict."""
+    import cv2
+
+    from vobench.synth.render import shadow_map, trace
+    from vobench.synth.scene import make_scene, render_image
+    from vobench.synth.shading import materials, view_geometry
+
+    cv2.setNumThreads(1)
+    out = {}
+    for i, cond in enumerate(CONDITIONS):
+        sc = make_scene(0, i, cond, 121, size)
+        smap = shadow_map(sc.world, sc.lighting.sun_dir) if sc.lighting.sun > 0 else None
+        jobs = []
+        for f in np.linspace(0, 110, frames).astype(int):
+            for cam in sc.rig:
+                t = int(sc.camera_us[cam.channel][min(f, len(sc.camera_us[cam.channel]) - 1)])
+                jobs.append((cam, t, int(f)))
+        t0 = time.perf_counter()
+        render_image(sc, jobs[0][0], jobs[0][1], jobs[0][2], smap)  # warm-up (compile or cache load)
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for cam, t, f in jobs:
+            render_image(sc, cam, t, f, smap)
+        whole = (time.perf_counter() - t0) / len(jobs)
+        t0 = time.perf_counter()
+        for cam, t, f in jobs:
+            lighting = dataclasses.replace(sc.lighting, pixel_angle=1.0 / float(cam.K[0, 0]))
+            hits = trace(sc.world, sc.ego_poses_us([t])[0] @ cam.T_ego_cam, cam.K, cam.size)
+            fp = view_geometry(hits, lighting)[3]
+            materials(sc.world, hits, lighting, fp)
+        part = (time.perf_counter() - t0) / len(jobs)
+        out[cond] = {"vobench": str(Path(sys.modules["vobench"].__file__).parent), "whole": whole, "part": part,
+                     "first": first, "images": len(jobs)}
+    return out
+
+
+def _run(root: Path, args) -> dict:
+    """Run :func:`_worker` in a subprocess importing ``vobench`` from ``root``."""
+    env = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--size", args.size, "--frames", str(args.frames)]
+    res = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
+    if res.returncode:
+        sys.exit(f"benchmark worker in {root} failed:\n{res.stderr[-2000:]}")
+    return json.loads(res.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
-    from vobench.synth import DEFAULTS
-    from vobench.synth.render import shadow_map
-    from vobench.synth.scene import make_scene, render_image
-
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=8)
-    ap.add_argument("--size", default="x".join(map(str, DEFAULTS["size"])))
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--base", default="5b6203b", help="git revision of the renderer to compare with")
+    ap.add_argument("--size", default="180x320", help="HxW of the camera images")
+    ap.add_argument("--frames", type=int, default=4, help="frames per condition (x 6 cameras)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
-    cv2.setNumThreads(1)
-    print(f"six-camera frames/s at {size[0]}x{size[1]}, 1 process, {args.frames} frames per condition")
-    for cond in ("day", "rain", "night"):
-        sc = make_scene(0, 1, cond, args.frames, size)
-        smap = shadow_map(sc.world, sc.lighting.sun_dir) if sc.lighting.sun > 0 else None
-        t0 = time.perf_counter()
-        for f in range(args.frames):
-            for cam in sc.rig:
-                render_image(sc, cam, int(sc.camera_us[cam.channel][min(f, len(sc.camera_us[cam.channel]) - 1)]), f, smap)
-        dt = time.perf_counter() - t0
-        print(f"  {cond:<6} {args.frames / dt:6.2f} six-camera frames/s  ({1000 * dt / (6 * args.frames):6.1f} ms per camera image)")
+    if args.worker:
+        print(json.dumps(_worker(size, args.frames)))
+        return
+    repo = Path(__file__).resolve().parents[1]
+    runs = {"base": [], "current": []}
+    with tempfile.TemporaryDirectory(prefix="vobench_base_") as tmp:
+        archive = subprocess.run(["git", "-C", str(repo), "archive", args.base], capture_output=True)
+        if archive.returncode:
+            sys.exit(f"git archive {args.base} failed: {archive.stderr.decode().strip()}")
+        tarfile.open(fileobj=BytesIO(archive.stdout)).extractall(tmp, filter="data")
+        # alternate the two renderers' processes, so that a change in the machine's load hits both
+        for _ in range(args.repeats):
+            runs["base"].append(_run(Path(tmp), args))
+            runs["current"].append(_run(repo, args))
+    med = lambda rs, c, k: float(np.median([r[c][k] for r in rs]))  # noqa: E731
+    base, cur = ({c: {k: med(rs, c, k) for k in ("whole", "part", "first", "images")} | {"vobench": rs[0][c]["vobench"]}
+                  for c in CONDITIONS} for rs in (runs["base"], runs["current"]))
+    px = size[0] * size[1]
+    print(f"base: {base['day']['vobench']}, current: {cur['day']['vobench']}")
+    print(f"{size[0]}x{size[1]} camera images, 1 process, 1 thread, {int(base['day']['images'])} images per condition, "
+          f"median of {args.repeats} repeats; ms per image (us per pixel)")
+    print(f"{'':8}{'base ' + args.base + ': whole':>26}{'trace+materials':>22}{'current: whole':>22}"
+          f"{'trace+materials':>22}{'ratio: whole':>14}{'part':>7}")
+    for cond in CONDITIONS:
+        b, c = base[cond], cur[cond]
+        cells = [f"{1e3 * t:7.1f} ({1e6 * t / px:5.3f})" for t in (b["whole"], b["part"], c["whole"], c["part"])]
+        print(f"{cond:<8}{cells[0]:>26}{cells[1]:>22}{cells[2]:>22}{cells[3]:>22}"
+              f"{b['whole'] / c['whole']:13.2f}x{b['part'] / c['part']:6.2f}x")
+    print("first image of a process (compile or cache load, s): base "
+          + ", ".join(f"{base[c]['first']:.2f}" for c in CONDITIONS) + "; current "
+          + ", ".join(f"{cur[c]['first']:.2f}" for c in CONDITIONS))
 
 
 if __name__ == "__main__":

@@ -68,16 +68,18 @@ def _fbm_s(x, y, fp, seed, base, octaves):
     """One fBm sample of float32 ``x, y, fp`` (see :func:`fbm`); ``seed`` a Python-range int, ``base`` float."""
     out = _F(0)
     total = 0.0
+    wl, amp = base, 1.0  # base / 2**k and 0.5**k (halving is exact)
+    fp_min = max(fp, _EPS)
     for k in range(octaves):
-        wl = base / 2.0**k
-        amp = 0.5**k
-        fade = min(max((_F(wl) / max(fp, _EPS) - _F(2)) * _F(0.5), _F(0)), _F(1))
+        wl32 = _F(wl)
+        fade = min(max((wl32 / fp_min - _F(2)) * _F(0.5), _F(0)), _F(1))
         if fade > 0:
-            n = _value_noise_s(x / _F(wl), y / _F(wl), np.uint64((seed + 7919 * k) & 0xFFFFFFFF))
+            n = _value_noise_s(x / wl32, y / wl32, np.uint64((seed + 7919 * k) & 0xFFFFFFFF))
             out += _F(amp) * (_F(0.5) + fade * (n - _F(0.5)))
         else:  # octave below the pixel footprint: its mean (the noise is not evaluated)
             out += _F(amp * 0.5)
         total += amp
+        wl, amp = wl * 0.5, amp * 0.5
     return out / _F(total)
 
 
