@@ -10,7 +10,8 @@ one process of each renderer, alternating, so that the machine's changing load h
 per condition: ms per camera image and microseconds per pixel of the whole ``render_image`` and of
 the geometry/material half (``trace`` + ``view_geometry`` + ``materials``, shared by every condition
 of a route), each the median over ``--repeats`` repeats of the mean over the images, and the base /
-current ratios.
+current ratios; in process CPU time (what the renderer itself costs, little affected by other jobs
+on the machine: it runs single-threaded) and in wall time.
 
 Measured (2026-12-15, 2 cores shared with 4 other sessions, load ~2-4; medians of 5 repeats;
 ``python benchmarks/synth.py --repeats 5``)::
@@ -58,25 +59,28 @@ def _worker(size, frames: int) -> dict:
         t0 = time.perf_counter()
         render_image(sc, jobs[0][0], jobs[0][1], jobs[0][2], smap)  # warm-up (compile or cache load)
         first = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        clocks = (time.perf_counter, time.process_time)
+        t0 = [c() for c in clocks]
         for cam, t, f in jobs:
             render_image(sc, cam, t, f, smap)
-        whole = (time.perf_counter() - t0) / len(jobs)
-        t0 = time.perf_counter()
+        whole = [(c() - s) / len(jobs) for c, s in zip(clocks, t0)]
+        t0 = [c() for c in clocks]
         for cam, t, f in jobs:
             lighting = dataclasses.replace(sc.lighting, pixel_angle=1.0 / float(cam.K[0, 0]))
             hits = trace(sc.world, sc.ego_poses_us([t])[0] @ cam.T_ego_cam, cam.K, cam.size)
             fp = view_geometry(hits, lighting)[3]
             materials(sc.world, hits, lighting, fp)
-        part = (time.perf_counter() - t0) / len(jobs)
-        out[cond] = {"vobench": str(Path(sys.modules["vobench"].__file__).parent), "whole": whole, "part": part,
+        part = [(c() - s) / len(jobs) for c, s in zip(clocks, t0)]
+        out[cond] = {"vobench": str(Path(sys.modules["vobench"].__file__).parent), "whole": whole[0], "part": part[0],
+                     "whole_cpu": whole[1], "part_cpu": part[1],
                      "first": first, "images": len(jobs)}
     return out
 
 
 def _run(root: Path, args) -> dict:
     """Run :func:`_worker` in a subprocess importing ``vobench`` from ``root``."""
-    env = {**os.environ, "PYTHONPATH": str(root), "OMP_NUM_THREADS": "1"}
+    one = {k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")}
+    env = {**os.environ, "PYTHONPATH": str(root), **one}
     cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", "--size", args.size, "--frames", str(args.frames)]
     res = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True)
     if res.returncode:
@@ -108,19 +112,21 @@ def main() -> None:
             runs["base"].append(_run(Path(tmp), args))
             runs["current"].append(_run(repo, args))
     med = lambda rs, c, k: float(np.median([r[c][k] for r in rs]))  # noqa: E731
-    base, cur = ({c: {k: med(rs, c, k) for k in ("whole", "part", "first", "images")} | {"vobench": rs[0][c]["vobench"]}
+    base, cur = ({c: {k: med(rs, c, k) for k in ("whole", "part", "whole_cpu", "part_cpu", "first", "images")} | {"vobench": rs[0][c]["vobench"]}
                   for c in CONDITIONS} for rs in (runs["base"], runs["current"]))
     px = size[0] * size[1]
     print(f"base: {base['day']['vobench']}, current: {cur['day']['vobench']}")
     print(f"{size[0]}x{size[1]} camera images, 1 process, 1 thread, {int(base['day']['images'])} images per condition, "
           f"median of {args.repeats} repeats; ms per image (us per pixel)")
-    print(f"{'':8}{'base ' + args.base + ': whole':>26}{'trace+materials':>22}{'current: whole':>22}"
-          f"{'trace+materials':>22}{'ratio: whole':>14}{'part':>7}")
-    for cond in CONDITIONS:
-        b, c = base[cond], cur[cond]
-        cells = [f"{1e3 * t:7.1f} ({1e6 * t / px:5.3f})" for t in (b["whole"], b["part"], c["whole"], c["part"])]
-        print(f"{cond:<8}{cells[0]:>26}{cells[1]:>22}{cells[2]:>22}{cells[3]:>22}"
-              f"{b['whole'] / c['whole']:13.2f}x{b['part'] / c['part']:6.2f}x")
+    for clock, suffix in (("process CPU time", "_cpu"), ("wall time", "")):
+        print(f"{clock + ':':<18}{'base ' + args.base + ': whole':>18}{'trace+materials':>22}{'current: whole':>22}"
+              f"{'trace+materials':>22}{'ratio: whole':>14}{'part':>7}")
+        for cond in CONDITIONS:
+            b, c = base[cond], cur[cond]
+            t = [r[k + suffix] for r in (b, c) for k in ("whole", "part")]
+            cells = [f"{1e3 * v:7.1f} ({1e6 * v / px:5.3f})" for v in t]
+            print(f"  {cond:<16}{cells[0]:>18}{cells[1]:>22}{cells[2]:>22}{cells[3]:>22}"
+                  f"{t[0] / t[2]:13.2f}x{t[1] / t[3]:6.2f}x")
     print("first image of a process (compile or cache load, s): base "
           + ", ".join(f"{base[c]['first']:.2f}" for c in CONDITIONS) + "; current "
           + ", ".join(f"{cur[c]['first']:.2f}" for c in CONDITIONS))
