@@ -13,10 +13,19 @@ of a route), each the median over ``--repeats`` repeats of the mean over the ima
 current ratios; in process CPU time (what the renderer itself costs, little affected by other jobs
 on the machine: it runs single-threaded) and in wall time.
 
-Measured (2026-12-15, 2 cores shared with 4 other sessions, load ~2-4; medians of 5 repeats;
-``python benchmarks/synth.py --repeats 5``)::
+Measured at commit 4c7172e (2026-12-15, ``python benchmarks/synth.py --repeats 5``, the 2 cores
+shared with 4 other sessions at load 7.8-8.2, so wall time was ~5x CPU time; process CPU time, ms per
+180x320 image, microseconds per pixel in brackets)::
 
-    (figures: see the commit message that last changed this file)
+                base 5b6203b: whole   trace+materials   current: whole   trace+materials   ratio: whole   part
+      day             80.0 (1.389)      49.8 (0.865)      38.2 (0.663)      13.5 (0.234)        2.09x   3.69x
+      rain           100.6 (1.746)      51.7 (0.898)      51.1 (0.888)      12.7 (0.220)        1.97x   4.08x
+      night          112.7 (1.957)      58.7 (1.019)      64.9 (1.127)      13.1 (0.227)        1.74x   4.48x
+
+The rest of the current image (25-52 ms) is the light transport (``lighting.radiance``), the camera
+(``conditions.expose``, motion blur) and the flow projection. numba compiles the kernels once per
+source version (12 s in a fresh cache at load ~3, cached in ``__pycache__``); a later process loads them
+in ~0.3-1 s (the "first image" line).
 """
 
 from __future__ import annotations

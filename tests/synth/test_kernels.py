@@ -1,19 +1,23 @@
 """The renderer's compiled kernels against independent references: ray casting against a brute-force
 3-D slab test of every ray with every box, value noise / fBm against a pure-Python hash, box pulses
-against numerical integration, and determinism (repeat calls and a second process)."""
+against numerical integration, materials against the street cross-section and the facade layout,
+and determinism (repeat calls and a second process)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from vobench.synth.raycast import trace
+from vobench.synth.raycast import SurfaceHits, trace
+from vobench.synth.shading import materials
 from vobench.synth.textures import _value_noise, box_pulse, fbm
 from vobench.synth.world import World
 
@@ -173,7 +177,8 @@ def test_box_pulse_is_the_filtered_coverage(dtype):
 _DIGEST = """
 import dataclasses, hashlib, sys
 from vobench.synth.scene import make_scene
-from vobench.synth.raycast import trace
+from vobench.synth.raycast import SurfaceHits, trace
+from vobench.synth.shading import materials
 from vobench.synth.shading import materials, view_geometry
 def digest():
     h = hashlib.sha256()
@@ -204,3 +209,64 @@ def test_geometry_and_materials_are_deterministic_across_calls_and_processes(tmp
                            env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, check=True)
     assert other.stdout.strip() == first
     assert hashlib.sha256(b"").hexdigest() != first
+
+
+def _hits(points, surface) -> SurfaceHits:
+    n = len(surface)
+    return SurfaceHits(np.asarray(surface, np.int32), np.ones(n), np.asarray(points, np.float64), np.ones((n, 3)),
+                       np.zeros((n, 3), np.float32), np.zeros(3), (1, n))
+
+
+def test_ground_materials_follow_the_street_cross_section():
+    """One street along x at y = 0 (no crossings): paint where the markings are, asphalt between them,
+    grey paving on the pavement, tinted dirt beyond; wet ground is the dry albedo darkened."""
+    world = dataclasses.replace(_world(np.random.default_rng(2), n=1), streets=np.array([[0.0, 0.0, -100.0, 100.0]]))
+    cases = {  # name: (along, lateral) in m
+        "dash": (1.5, 3.5), "gap": (6.0, 3.5), "centre": (40.0, 0.17), "edge": (20.0, -6.9), "lane": (30.0, 1.8),
+        "pavement": (10.0, 11.0), "dirt": (10.0, 30.0), "beyond the street's end": (130.0, 1.8)}
+    pts = np.array([[a, lat, 0.0] for a, lat in cases.values()])
+    dry = SimpleNamespace(wet=0.0, window_lit_fraction=0.0)
+    mat = materials(world, _hits(pts, np.zeros(len(pts))), dry, np.full(len(pts), 0.004))
+    alb = dict(zip(cases, mat.albedo))
+    road = dict(zip(cases, mat.road))
+    assert [road[k] for k in cases] == [True] * 5 + [False] * 3
+    for k in ("dash", "edge"):  # white paint (0.62, 0.62, 0.6), worn: x 0.75 .. 1
+        assert np.all((alb[k] >= 0.6 * 0.75 - 1e-6) & (alb[k] <= 0.62 + 1e-6)) and alb[k][0] > alb[k][2], k
+    assert alb["centre"][0] > alb["centre"][1] > 3 * alb["centre"][2]  # yellow
+    for k in ("gap", "lane"):
+        assert np.all(alb[k] < 0.2) and np.ptp(alb[k]) == 0, k  # grey asphalt
+    assert 0.1 < alb["pavement"][0] < 0.5 and np.ptp(alb["pavement"]) == 0
+    for k in ("dirt", "beyond the street's end"):
+        assert np.allclose(alb[k] / alb[k][1], [0.9, 1.0, 0.7], rtol=1e-5), k
+    assert np.all(mat.kind == -1) and np.all(mat.glass == 0) and np.all(mat.emission == 0)
+    wet = materials(world, _hits(pts, np.zeros(len(pts))), SimpleNamespace(wet=1.0, window_lit_fraction=0.0),
+                    np.full(len(pts), 0.004))
+    assert np.allclose(wet.albedo, mat.albedo * 0.55, rtol=1e-6)
+
+
+def test_facade_materials_windows_glass_and_lit_windows():
+    """A building wall with windows: glass only on window panes, emission only on lit panes, none on a
+    blank wall or the sky; the roof is flat grey; texture filtering tends to the mean far away."""
+    world = dataclasses.replace(_world(np.random.default_rng(2), n=1), boxes=np.array([[0.0, 0.0, 0.0, 30.0, 20.0, 25.0]]),
+                                facade=np.array([[3.0, 3.0, 0.5, 0.5]], np.float32))
+    b = world.boxes[0]
+    h = np.linspace(b[1] + 0.2, b[4] - 0.2, 60)
+    z = np.linspace(3.2, 24.0, 40)  # above the shopfront floor
+    hh, zz = np.meshgrid(h, z)
+    wall = np.column_stack([np.full(hh.size, b[0]), hh.ravel(), zz.ravel()])  # x = x0: face 0
+    pts = np.vstack([wall, [[b[0] + 0.5, b[1] + 0.5, b[5]], [0.0, 0.0, 100.0]]])
+    surface = np.array([1] * len(wall) + [3, -1])
+    lit = SimpleNamespace(wet=0.0, window_lit_fraction=1.0)
+    fp = np.full(len(pts), 0.005)
+    mat = materials(world, _hits(pts, surface), lit, fp)
+    glass, emission = mat.glass[:-2], mat.emission[:-2]
+    assert 0.15 < np.mean(glass > 0.5) < 0.5  # window panes: 0.5 x 0.5 of each cell, less the mullions
+    assert np.all(emission[glass == 0] == 0) and np.all(emission[glass > 0.5].max(1) > 0)
+    assert np.all(mat.albedo[-2] == np.float32(0.18)) and np.all(mat.albedo[-1] == 0) and mat.kind[-1] == -1
+    assert np.all(mat.kind[:-1] == world.kind[0])
+    unlit = materials(world, _hits(pts, surface), SimpleNamespace(wet=0.0, window_lit_fraction=0.0), fp)
+    assert np.all(unlit.emission == 0) and np.array_equal(unlit.albedo, mat.albedo)
+    blank = dataclasses.replace(world, facade=np.array([[3.2, 0.0, 0.0, 0.0]], np.float32))
+    assert np.all(materials(blank, _hits(pts, surface), lit, fp).glass == 0)
+    far = materials(world, _hits(pts, surface), lit, np.full(len(pts), 50.0))  # a footprint of many windows
+    assert np.ptp(far.glass[:-2]) < 0.05 and abs(far.glass[:-2].mean() - glass.mean()) < 0.1
