@@ -270,3 +270,24 @@ def test_facade_materials_windows_glass_and_lit_windows():
     assert np.all(materials(blank, _hits(pts, surface), lit, fp).glass == 0)
     far = materials(world, _hits(pts, surface), lit, np.full(len(pts), 50.0))  # a footprint of many windows
     assert np.ptp(far.glass[:-2]) < 0.05 and abs(far.glass[:-2].mean() - glass.mean()) < 0.1
+
+
+def test_dry_materials_relit_equal_the_materials_of_each_condition():
+    from vobench.synth.scene import make_scene
+    from vobench.synth.shading import materials_under, view_geometry
+
+    sc = make_scene(2, 0, "day", 12, (36, 64))
+    cam = sc.rig[0]
+    lighting = dataclasses.replace(sc.lighting, pixel_angle=1.0 / float(cam.K[0, 0]))
+    hits = trace(sc.world, sc.ego_poses_us([int(sc.camera_us[cam.channel][3])])[0] @ cam.T_ego_cam, cam.K, cam.size)
+    fp = view_geometry(hits, lighting)[3]
+    dry = materials(sc.world, hits, dataclasses.replace(lighting, wet=0.0, window_lit_fraction=0.0), fp)
+    assert np.all(dry.emission == 0) and np.any(dry.window_emission > 0)
+    for wet, lit in ((0.8, 0.0), (0.0, 0.3), (0.5, 0.9)):
+        cond = dataclasses.replace(lighting, wet=wet, window_lit_fraction=lit)
+        direct, relit = materials(sc.world, hits, cond, fp), materials_under(dry, cond)
+        for f in ("albedo", "emission", "glass", "road", "kind"):
+            assert np.array_equal(getattr(direct, f), getattr(relit, f)), (wet, lit, f)
+        assert (np.any(relit.emission > 0) == (lit > 0)) and (np.any(relit.albedo != dry.albedo) == (wet > 0))
+    with pytest.raises(ValueError, match="dry Materials"):
+        materials_under(materials(sc.world, hits, dataclasses.replace(lighting, wet=0.5), fp), lighting)

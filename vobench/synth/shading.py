@@ -6,6 +6,7 @@ under every condition. Light transport is :mod:`vobench.synth.lighting`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -16,7 +17,7 @@ from vobench.synth.raycast import SurfaceHits
 from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s
 from vobench.synth.world import BUILDING, CAR, PARKING_EDGE, PAVEMENT_EDGE, World
 
-__all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "view_geometry"]
+__all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "materials_under", "view_geometry"]
 
 _FACADE_SIGNS = np.array([[0.7, 0.1, 0.05], [0.05, 0.2, 0.6], [0.8, 0.8, 0.75], [0.1, 0.45, 0.15], [0.75, 0.55, 0.05]],
                          dtype=np.float32)
@@ -168,9 +169,11 @@ def _crossings_of(world: World, s: int):
 
 
 @njit(cache=True, error_model="numpy")
-def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, albedo, emission, glass, i):
+def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, albedo, emission, glass, lit_rank,
+                  window_emission, i):
     """Albedo, emission and glass of a point of building ``k``'s wall into row ``i`` of the outputs:
-    horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m)."""
+    horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m); also
+    its window's rank (lit when below the lit fraction) and the emission it has when lit."""
     s_noise, s_stain = wseed + 23, wseed + 29
     s_tone, s_cell, s_blind = _u32(wseed + 39), _u32(wseed + 31), _u32(wseed + 33)
     s_letters, s_lit = _u32(wseed + 35), _u32(wseed + 37)
@@ -230,24 +233,27 @@ def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, al
     letter_fade = min(max(_F(0.45) / max(fi, _F(1e-6)) - _F(1), _F(0)), _F(1))
     sign_val = 0.5 + (letters - 0.5) * letter_fade
     sign = (seed // 7) % _FACADE_SIGNS.shape[0]
-    lit = has_win and lit_fraction > 0 and _hash_s(col, row, s_lit) < lit_fraction
+    rank = _hash_s(col, row, s_lit) if has_win else _F(2)  # a blank wall is never lit
+    lit_rank[i] = rank
+    lit = lit_fraction > 0 and rank < lit_fraction
     for ch in range(3):
         a = base[k, ch] * wall
         a = a * (_F(1) - win) + (blind * _BLIND_TINT[ch]) * win
         albedo[i, ch] = a * (_F(1) - sign_band) + (_FACADE_SIGNS[sign, ch] * sign_val) * sign_band
+        window_emission[i, ch] = _WARM[ch] * (_F(0.5) + cell) * win
         emission[i, ch] = _WARM[ch] * (_F(0.5) + cell) * (win * _F(lit))
     glass[i] = win * (_F(1) - sign_band)
 
 
 @njit(cache=True, error_model="numpy")
 def _materials_kernel(surface, points, fp, boxes, kind, base, facade, box_seed, streets, cross, n_cross, wseed,
-                      wet_scale, lit_fraction, albedo, emission, glass, road, kind_out):
+                      wet_scale, lit_fraction, albedo, emission, glass, road, kind_out, lit_rank, window_emission):
     """Materials of every pixel (see :func:`materials`); textures of float32 points and footprints."""
     for i in range(surface.shape[0]):
         s = surface[i]
         for ch in range(3):
-            albedo[i, ch], emission[i, ch] = 0.0, 0.0
-        glass[i], road[i], kind_out[i] = 0.0, False, -1
+            albedo[i, ch], emission[i, ch], window_emission[i, ch] = 0.0, 0.0, 0.0
+        glass[i], road[i], kind_out[i], lit_rank[i] = 0.0, False, -1, 2.0
         if s == 0:
             road[i] = _ground_pixel(np.float32(points[i, 0]), np.float32(points[i, 1]), np.float32(fp[i]), streets,
                                     cross, n_cross, wseed, wet_scale, albedo, i)
@@ -262,7 +268,7 @@ def _materials_kernel(surface, points, fp, boxes, kind, base, facade, box_seed, 
         if kd == BUILDING and face < 2:
             hb = np.float32(points[i, 1]) if face == 0 else np.float32(points[i, 0])  # horizontal on the wall
             _facade_pixel(hb, np.float32(points[i, 2]), np.float32(fp[i]), k, base, facade, box_seed, wseed,
-                          lit_fraction, albedo, emission, glass, i)
+                          lit_fraction, albedo, emission, glass, lit_rank, window_emission, i)
         elif kd == BUILDING:  # roof
             for ch in range(3):
                 albedo[i, ch] = 0.18
@@ -308,7 +314,10 @@ def view_geometry(hits: SurfaceHits, lighting):
 @dataclass
 class Materials:
     """Per pixel ``(n, ...)``: albedo, emission, glass fraction, road flag, box kind (-1: none), and
-    the pixel indices of the ground (``ground``) and of the boxes (``boxes``)."""
+    the pixel indices of the ground (``ground``) and of the boxes (``boxes``). ``lit_rank`` ``(n,)``
+    float32 (a window pixel is lit when its rank is below the lit-window fraction; 2 off windows) and
+    ``window_emission`` ``(n, 3)`` (its emission when lit) let :func:`materials_under` re-light dry
+    (``wet == 0``) materials for another condition."""
 
     albedo: np.ndarray
     emission: np.ndarray
@@ -317,6 +326,15 @@ class Materials:
     kind: np.ndarray
     ground: np.ndarray
     boxes: np.ndarray
+    lit_rank: np.ndarray | None = None
+    window_emission: np.ndarray | None = None
+    wet: float = 0.0  # the wetness the albedo was made for
+
+
+def _wet_scale(wet: float) -> np.float32:
+    """Ground albedo factor of wetness ``wet`` (0 dry .. 1 soaked): water darkens porous surfaces
+    (it fills the pores: less diffuse scattering)."""
+    return np.float32(1.0 - 0.45 * wet) if wet > 0 else np.float32(1.0)
 
 
 def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
@@ -329,17 +347,36 @@ def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
     cr = np.zeros((st.shape[0], max(1, int(n_cross.max(initial=0)))))
     for s, c in enumerate(cross):
         cr[s, : len(c)] = c
-    # water darkens porous surfaces (it fills the pores: less diffuse scattering)
-    wet_scale = np.float32(1.0 - 0.45 * lighting.wet) if lighting.wet > 0 else np.float32(1.0)
+    wet_scale = _wet_scale(lighting.wet)
     k = max(len(world.boxes), 1)  # an empty world still gives the kernel typed (1, .) tables
     pad = lambda a, shape, dtype: np.ascontiguousarray(a, dtype=dtype) if len(a) else np.zeros(shape, dtype)  # noqa: E731
     albedo, emission = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
     glass, road, kind = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, np.int64)
+    lit_rank, window_emission = np.empty(n, np.float32), np.empty((n, 3), np.float32)
     _materials_kernel(np.ascontiguousarray(hits.surface, dtype=np.int32), np.ascontiguousarray(hits.points, dtype=np.float64),
                       np.ascontiguousarray(fp, dtype=np.float64), pad(world.boxes, (k, 6), np.float64),
                       pad(world.kind, (k,), np.int64), pad(world.albedo, (k, 3), np.float32),
                       pad(world.facade, (k, 4), np.float32), pad(world.box_seed, (k,), np.int64), st, cr, n_cross,
                       int(world.seed), wet_scale, np.float32(lighting.window_lit_fraction), albedo, emission, glass,
-                      road, kind)
+                      road, kind, lit_rank, window_emission)
     return Materials(albedo, emission, glass, road, kind, np.flatnonzero(hits.surface == 0),
-                     np.flatnonzero(hits.surface > 0))
+                     np.flatnonzero(hits.surface > 0), lit_rank, window_emission, float(lighting.wet))
+
+
+def materials_under(mat: Materials, lighting) -> Materials:
+    """Dry materials ``mat`` (made by :func:`materials` with ``wet == 0``, any lit-window fraction)
+    under ``lighting``'s wetness and lit-window fraction: equal to :func:`materials` of the same frame
+    under ``lighting`` (wet ground is the dry albedo times one float32 factor, the kernel's last
+    operation; a window's emission is on or off), so a route traced once can be shaded under every
+    condition."""
+    if mat.lit_rank is None or mat.window_emission is None or mat.wet != 0:
+        raise ValueError("materials_under: expected dry Materials made by materials() (wet == 0, with lit_rank "
+                         f"and window_emission); got wet={mat.wet}")
+    albedo = mat.albedo.copy()
+    if mat.ground.size and lighting.wet > 0:
+        albedo[mat.ground] *= _wet_scale(lighting.wet)
+    emission = np.zeros_like(mat.window_emission)
+    if lighting.window_lit_fraction > 0:
+        on = mat.lit_rank < np.float32(lighting.window_lit_fraction)
+        emission[on] = mat.window_emission[on]
+    return dataclasses.replace(mat, albedo=albedo, emission=emission)
