@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from vobench.synth.raycast import SurfaceHits
-from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s
+from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s, _seed_s
 from vobench.synth.world import BUILDING, CAR, PARKING_EDGE, PAVEMENT_EDGE, World
 
 __all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "materials_under", "view_geometry"]
@@ -74,12 +74,6 @@ _STOP_LO, _STOP_HI = PAVEMENT_EDGE + 4.8, PAVEMENT_EDGE + 5.2
 
 
 @njit(cache=True, error_model="numpy")
-def _u32(seed):
-    """A texture seed as the hash takes it (low 32 bits, uint64)."""
-    return np.uint64(seed & 0xFFFFFFFF)
-
-
-@njit(cache=True, error_model="numpy")
 def _ground_pixel(xi, yi, f, streets, cross, n_cross, seed, wet_scale, albedo, i):
     """Albedo of the ground point ``xi, yi`` (float32, m) with footprint ``f`` (float32, m) into
     ``albedo[i]``; returns whether it is on a carriageway. ``cross[s, :n_cross[s]]``: crossings along
@@ -115,15 +109,15 @@ def _ground_pixel(xi, yi, f, streets, cross, n_cross, seed, wet_scale, albedo, i
         # repair patches: rectangles of newer (darker) or older (paler) asphalt with sharp edges,
         # at most one per 5 m x 3 m cell of the world grid
         cell_x, cell_y = np.floor(xi / _F(5)), np.floor(yi / _F(3))
-        h1 = _hash_s(cell_x, cell_y, _u32(seed + 21))
-        h2 = _hash_s(cell_x, cell_y, _u32(seed + 22))
+        h1 = _hash_s(cell_x, cell_y, _seed_s(seed + 21))
+        h2 = _hash_s(cell_x, cell_y, _seed_s(seed + 22))
         patch = (_band_s(xi - _F(5) * cell_x, f, _F(0.4), _F(0.9) + _F(3.6) * h2)
                  * _band_s(yi - _F(3) * cell_y, f, _F(0.3), _F(1.2) + _F(1.5) * h1) * _F(h1 < _F(0.35)))
         grey = _F(asphalt * (1.0 + patch * (-0.4 if h2 > _F(0.5) else 0.45)))
     elif band_any:
         # pavement: 0.6 m tiles with dark joints and per-tile tone, kerb stones
         joints = _box_pulse_s(a_ref, f, _F(0.6), _F(0), _F(0.04)) + _box_pulse_s(l_ref, f, 0.6, 0.0, 0.04)
-        tone = _hash_s(np.floor(a_ref / _F(0.6)), np.floor(l_ref / 0.6), _u32(seed + 17))
+        tone = _hash_s(np.floor(a_ref / _F(0.6)), np.floor(l_ref / 0.6), _seed_s(seed + 17))
         tone_fade = min(max(_F(0.6) / max(f, _F(1e-6)) - _F(1), _F(0)), _F(1))
         paving = ((_F(0.26) + _F(0.12) * ((tone - _F(0.5)) * tone_fade))
                   * (_F(1) - _F(0.5) * min(max(joints, _F(0)), _F(1))) * (_F(0.8) + _F(0.4) * grain))
@@ -175,8 +169,8 @@ def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, al
     horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m); also
     its window's rank (lit when below the lit fraction) and the emission it has when lit."""
     s_noise, s_stain = wseed + 23, wseed + 29
-    s_tone, s_cell, s_blind = _u32(wseed + 39), _u32(wseed + 31), _u32(wseed + 33)
-    s_letters, s_lit = _u32(wseed + 35), _u32(wseed + 37)
+    s_tone, s_cell, s_blind = _seed_s(wseed + 39), _seed_s(wseed + 31), _seed_s(wseed + 33)
+    s_letters, s_lit = _seed_s(wseed + 35), _seed_s(wseed + 37)
     seed = np.int64(box_seed[k])
     floor_h, pitch, ww, wh = facade[k, 0], facade[k, 1], facade[k, 2], facade[k, 3]
     noise = _fbm_s(hb, zb, fi, s_noise, 1.5, 3)

@@ -32,6 +32,12 @@ def _u32(v):
 
 
 @njit(cache=True, error_model="numpy")
+def _seed_s(seed):
+    """A texture seed (any int) as the hash takes it: its low 32 bits, as uint64."""
+    return np.uint64(seed & 0xFFFFFFFF)
+
+
+@njit(cache=True, error_model="numpy")
 def _finalise_s(h):
     """Murmur-style finaliser of a 32-bit value (held in a uint64) -> float32 in [0, 1)."""
     h ^= h >> _S16
@@ -74,7 +80,7 @@ def _fbm_s(x, y, fp, seed, base, octaves):
         wl32 = _F(wl)
         fade = min(max((wl32 / fp_min - _F(2)) * _F(0.5), _F(0)), _F(1))
         if fade > 0:
-            n = _value_noise_s(x / wl32, y / wl32, np.uint64((seed + 7919 * k) & 0xFFFFFFFF))
+            n = _value_noise_s(x / wl32, y / wl32, _seed_s(seed + 7919 * k))
             out += _F(amp) * (_F(0.5) + fade * (n - _F(0.5)))
         else:  # octave below the pixel footprint: its mean (the noise is not evaluated)
             out += _F(amp * 0.5)
