@@ -83,6 +83,21 @@ def _worker(size, frames: int) -> dict:
         out[cond] = {"vobench": str(Path(sys.modules["vobench"].__file__).parent), "whole": whole[0], "part": part[0],
                      "whole_cpu": whole[1], "part_cpu": part[1],
                      "first": first, "images": len(jobs)}
+    from vobench.synth import scene as scene_module
+
+    if hasattr(scene_module, "render_route_frame"):
+        # as the dataset renders (v2): one route traced once per camera frame, shaded under every condition
+        scenes = [make_scene(0, 0, c, 121, size, index=i) for i, c in enumerate(CONDITIONS)]
+        smaps = [shadow_map(s.world, s.lighting.sun_dir) if s.lighting.sun > 0 else None for s in scenes]
+        jobs = [(cam, int(scenes[0].camera_us[cam.channel][min(f, len(scenes[0].camera_us[cam.channel]) - 1)]), int(f))
+                for f in np.linspace(0, 110, frames).astype(int) for cam in scenes[0].rig]
+        scene_module.render_route_frame(scenes, jobs[0][0], jobs[0][1], jobs[0][2], smaps)
+        clocks = (time.perf_counter, time.process_time)
+        t0 = [c() for c in clocks]
+        for cam, t, f in jobs:
+            scene_module.render_route_frame(scenes, cam, t, f, smaps)
+        per = [(c() - s) / (len(jobs) * len(scenes)) for c, s in zip(clocks, t0)]
+        out["route"] = {"whole": per[0], "whole_cpu": per[1], "images": len(jobs) * len(scenes)}
     return out
 
 
@@ -136,6 +151,13 @@ def main() -> None:
             cells = [f"{1e3 * v:7.1f} ({1e6 * v / px:5.3f})" for v in t]
             print(f"  {cond:<16}{cells[0]:>18}{cells[1]:>22}{cells[2]:>22}{cells[3]:>22}"
                   f"{t[0] / t[2]:13.2f}x{t[1] / t[3]:6.2f}x")
+    if all("route" in r for r in runs["current"]):
+        for clock, suffix in (("process CPU time", "_cpu"), ("wall time", "")):
+            b = float(np.mean([base[c]["whole" + suffix] for c in CONDITIONS]))
+            r = float(np.median([run["route"]["whole" + suffix] for run in runs["current"]]))
+            print(f"as the dataset renders ({clock}): base {1e3 * b:.1f} ms ({1e6 * b / px:.3f} us/px, mean of the "
+                  f"three conditions, each scene alone); current {1e3 * r:.1f} ms ({1e6 * r / px:.3f} us/px, one route "
+                  f"under the three conditions, traced once per camera frame): {b / r:.2f}x")
     print("first image of a process (compile or cache load, s): base "
           + ", ".join(f"{base[c]['first']:.2f}" for c in CONDITIONS) + "; current "
           + ", ".join(f"{cur[c]['first']:.2f}" for c in CONDITIONS))
