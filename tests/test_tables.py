@@ -204,3 +204,36 @@ def test_max_aggregation_stated(results):
     seq = tables.format_table(tables.summarise(root, resamples=200), aggregate="sequence")
     pooled = tables.format_table(tables.summarise(root, aggregate="pooled", resamples=200), aggregate="pooled")
     assert "mean of per-sequence Max" in seq and "Max over all pairs" in pooled
+
+
+def test_kitti_statistics_have_their_own_named_columns(tmp_path, capsys):
+    """KITTI t_rel (%) / r_rel (deg/100 m), written by the one writer (schema 2) and read by the one
+    reader, land in their own CSV columns; the RPE/APE statistic columns stay RPE/APE's."""
+    from vobench.records import ErrorStats, KittiScores, SequenceMetrics, write_metrics
+
+    t_rel, r_rel = [2.0, 4.0, 9.0], [0.5, 1.5, 3.0]
+    for k, (t, r) in enumerate(zip(t_rel, r_rel)):
+        d = tmp_path / "m" / f"scene-{k:04d}"
+        d.mkdir(parents=True)
+        (d / "status.json").write_text(json.dumps({"method": "m", "sequence": d.name, "condition": "day",
+                                                   "status": "complete", "reason": ""}))
+        e = np.full(5, 0.1 * (k + 1))
+        rpe = ErrorStats(rmse=float(e[0]), mean=float(e[0]), median=float(e[0]), std=0.0, min=float(e[0]),
+                         max=float(e[0]), sse=float(np.sum(e**2)), errors=e, unit="m")
+        write_metrics(d / "metrics.json", SequenceMetrics(rpe=rpe, ape=rpe, kitti=KittiScores(t_rel=t, r_rel=r)))
+        assert json.loads((d / "metrics.json").read_text())["schema_version"] == 2
+    assert main(["table", "--results", str(tmp_path), "--metric", "kitti", "--format", "csv", "--resamples", "200"]) == 0
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == ("method,condition,camera,n_sequences,n_nr,n_failed,t_rel_pct,r_rel_deg_per_100m,"
+                                   "ci_low,ci_high")
+    day = pd.read_csv(io.StringIO(out)).query("condition == 'day'").iloc[0]
+    assert day.t_rel_pct == pytest.approx(np.mean(t_rel), rel=1e-5)  # the CSV keeps 6 significant digits
+    assert day.r_rel_deg_per_100m == pytest.approx(np.mean(r_rel), rel=1e-5)
+    assert min(t_rel) <= day.ci_low <= day.t_rel_pct <= day.ci_high <= max(t_rel)  # the interval bounds t_rel
+    kitti = tables.summarise(tmp_path, metric="kitti", resamples=200)
+    assert kitti[["rmse", "max", "mean", "std"]].isna().all().all()  # no KITTI number in the RPE columns
+    rpe = tables.summarise(tmp_path, metric="rpe", resamples=200)
+    assert rpe[list(tables.KITTI_KEYS)].isna().all().all() and rpe.rmse.iloc[0] == pytest.approx(0.2)
+    assert tables.format_table(rpe, "csv").splitlines()[0] == ",".join(tables.CSV_COLUMNS)
+    md = tables.format_table(kitti, "md", metric="kitti")
+    assert "| 5.00 [" in md and "% / 1.67 deg/100m (n=3)" in md and "t_rel (%) [95 % CI] / r_rel (deg/100 m)" in md

@@ -48,6 +48,9 @@ __all__ = [
     "METRICS",
     "AGGREGATES",
     "CSV_COLUMNS",
+    "KITTI_CSV_COLUMNS",
+    "KITTI_KEYS",
+    "csv_columns",
     "load_results",
     "summarise",
     "format_table",
@@ -66,6 +69,16 @@ PARTS = ("trans", "rot")
 CSV_COLUMNS = ["method", "condition", "camera", "n_sequences", "n_nr", "n_failed", "rmse", "max", "mean", "std",
                "ci_low", "ci_high"]
 _STAT_KEYS = ("rmse", "max", "mean", "std")
+#: KITTI's own statistics, named with their units: mean t_rel (%) and mean r_rel (deg/100 m) over
+#: the cell's sequences; a KITTI row leaves the RPE/APE statistics empty and vice versa
+KITTI_KEYS = ("t_rel_pct", "r_rel_deg_per_100m")
+#: the long-form CSV of ``--metric kitti``: ``ci_low`` / ``ci_high`` bound ``t_rel_pct``
+KITTI_CSV_COLUMNS = [*CSV_COLUMNS[:6], *KITTI_KEYS, "ci_low", "ci_high"]
+
+
+def csv_columns(metric: str) -> list[str]:
+    """The CSV columns of a :func:`summarise` table of ``metric`` (KITTI has its own statistics)."""
+    return KITTI_CSV_COLUMNS if metric == "kitti" else CSV_COLUMNS
 
 #: how each alignment handles scale, for the footnote
 SCALE_NOTES = {
@@ -236,13 +249,13 @@ def _cell(group: pd.DataFrame, metric: str, aggregate: str, prefix: str | None =
     if len(done) == 0:
         # complete sequences without a value: the metric is undefined there (KITTI: path < 100 m)
         n_undefined = int((group["status"] == "complete").sum())
-        return {**out, **{k: np.nan for k in _STAT_KEYS}, "ci_low": np.nan, "ci_high": np.nan,
+        return {**out, **{k: np.nan for k in (*_STAT_KEYS, *KITTI_KEYS)}, "ci_low": np.nan, "ci_high": np.nan,
                 "n_undefined": n_undefined}
     if metric == "kitti":
-        # t_rel (%) and r_rel (deg/100 m) averaged over sequences; reported in the rmse/max columns
+        # t_rel (%) and r_rel (deg/100 m) averaged over sequences, in their own columns
         iv = stats.bootstrap_mean(done["kitti_t_rel"].to_numpy(np.float64), **ci)
-        return {**out, "rmse": float(done["kitti_t_rel"].mean()), "max": float(done["kitti_r_rel"].mean()),
-                "mean": np.nan, "std": np.nan, "ci_low": iv.low, "ci_high": iv.high}
+        return {**out, "t_rel_pct": float(done["kitti_t_rel"].mean()),
+                "r_rel_deg_per_100m": float(done["kitti_r_rel"].mean()), "ci_low": iv.low, "ci_high": iv.high}
     if aggregate == "pooled":
         errors = np.concatenate(list(done[f"{prefix}_errors"]))
         iv = stats.block_bootstrap_pooled(list(done[f"{prefix}_errors"]), **ci).rmse
@@ -255,8 +268,9 @@ def _cell(group: pd.DataFrame, metric: str, aggregate: str, prefix: str | None =
 def summarise(results, metric: str = "rpe", by: str = "condition", split: str = "all",
               aggregate: str = "sequence", part: str = "trans", level: float = stats.DEFAULT_LEVEL,
               resamples: int = stats.DEFAULT_RESAMPLES, seed: int = stats.DEFAULT_SEED) -> pd.DataFrame:
-    """Long-form table rows with :data:`CSV_COLUMNS`; ``ci_low`` / ``ci_high`` bound the RMSE
-    (KITTI: t_rel) at ``level`` (bootstrap settings in ``frame.attrs["ci"]``).
+    """Long-form table rows with :data:`CSV_COLUMNS` and :data:`KITTI_KEYS` (the columns of the other
+    metric kind empty); ``ci_low`` / ``ci_high`` bound the RMSE (KITTI: t_rel) at ``level``
+    (bootstrap settings in ``frame.attrs["ci"]``).
 
     Args:
         results: a results folder or the frame from :func:`load_results`.
@@ -304,7 +318,7 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
                 group = mdf[mdf["camera"] == cam]
                 rows.append({"method": method, "condition": split, "camera": cam,
                              **_cell(group, metric, aggregate, prefix, ci)})
-    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + ["n_undefined"]).fillna({"n_undefined": 0, "n_failed": 0})
+    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + [*KITTI_KEYS, "n_undefined"]).fillna({"n_undefined": 0, "n_failed": 0})
     frame.attrs["ci"] = {**ci, "over": "sequences", "aggregate": aggregate, "metric": metric, "part": part}
     return frame
 
@@ -347,11 +361,12 @@ def _fmt_cell(row, metric: str) -> str:
         return f"NR ({n_nr}" + (f"; {n_failed} failed)" if n_failed else ")") if n_nr else "NR"
     # one number of decimals per cell, fitted to its headline number (RMSE; KITTI: t_rel), so the
     # cell's numbers line up and float noise (a std of 1e-18) does not print 9 decimals
-    d = decimals_for(row["rmse"], 2 if metric == "kitti" else 3)
     if metric == "kitti":
-        text = (f"{fmt_number(row['rmse'], decimals=d)} {_fmt_interval(row['ci_low'], row['ci_high'], d)} % / "
-                f"{fmt_number(row['max'], 2)} deg/100m")
+        d = decimals_for(row["t_rel_pct"], 2)
+        text = (f"{fmt_number(row['t_rel_pct'], decimals=d)} {_fmt_interval(row['ci_low'], row['ci_high'], d)} % / "
+                f"{fmt_number(row['r_rel_deg_per_100m'], 2)} deg/100m")
     else:
+        d = decimals_for(row["rmse"], 3)
         text = (f"{fmt_number(row['rmse'], decimals=d)} {_fmt_interval(row['ci_low'], row['ci_high'], d)} / "
                 + " / ".join([fmt_number(row["max"], decimals=d),
                               f"{fmt_number(row['mean'], decimals=d)}±{fmt_number(row['std'], decimals=d)}"]))
@@ -371,7 +386,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
     :func:`static_dropped_of`; None: not stated), for the footnote.
     """
     if fmt == "csv":
-        return summary.to_csv(index=False, columns=CSV_COLUMNS, float_format="%.6g")
+        columns = csv_columns(summary.attrs.get("ci", {}).get("metric", metric))
+        return summary.to_csv(index=False, columns=columns, float_format="%.6g")
     if fmt not in ("md", "latex"):
         raise ConfigError(f"unknown format {fmt!r}; expected md, latex or csv")
     by_camera = (summary["camera"] != "").any()
@@ -393,7 +409,7 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
         unit = "RPE rotation (deg per frame, delta 1 frame; evo's angle_deg relation)"
     max_name = "mean of per-sequence Max" if aggregate == "sequence" else "Max over all pairs"
     head = (f"RMSE [95 % CI] / {max_name} / Mean±std (n = sequences)" if metric != "kitti"
-            else "t_rel [95 % CI] / r_rel (n)")
+            else "t_rel (%) [95 % CI] / r_rel (deg/100 m) (n = sequences)")
     notes = [f"{unit}; cells: {head}."]
     ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
                                      "seed": stats.DEFAULT_SEED}
