@@ -186,3 +186,33 @@ def test_method_result_validates_its_counts():
     with pytest.raises(ValueError, match=">= 0"):
         MethodResult(None, "NR", frames_total=-1)
     assert MethodResult(None, "NR", frames_total=3).status == "NR"
+
+
+def test_readme_example_by_module_path_runs_through_benchmark(tiny_benchmark, tmp_path, monkeypatch,
+                                                              clean_registry, capsys):
+    """`vobench benchmark --methods package.module:Class` on the tiny benchmark's data: the plugin
+    is run on the test split, scored as evo scores its saved files, and in the written tables."""
+    config, _ = tiny_benchmark
+    site = tmp_path / "site"
+    install(site, entry_point=False)
+    monkeypatch.syspath_prepend(str(site))
+    out, runs = tmp_path / "results", tmp_path / "runs"
+    rc, _, err = cli(["benchmark", "--data", config.data, "--results", out, "--runs", runs, "--methods", "strait",
+                      "--no-progress"], capsys)
+    assert rc == 2 and err.count("\n") == 1 and "unknown method 'strait'" in err  # a typo is refused, not skipped
+    rc, text, err = cli(["benchmark", "--data", config.data, "--results", out, "--runs", runs,
+                         "--methods", "my_vo:StraightAhead", "--no-progress"], capsys)
+    assert rc == 0, err
+    record = json.loads((out / "benchmark.json").read_text())
+    assert "run straight" in record["stages"] and not any(s.startswith(("fit", "pretrain")) for s in record["stages"])
+    run = json.loads((out / "straight" / "run.json").read_text())
+    assert run["method_class"] == "my_vo:StraightAhead" and run["split"] == "test" and run["sequences"]
+    rmses = []
+    for name in run["sequences"]:
+        stored = json.loads((out / "straight" / name / "metrics.json").read_text())
+        assert stored["rpe"]["rmse"] == pytest.approx(evo_rpe(out / "straight" / name), rel=1e-9)
+        rmses.append(stored["rpe"]["rmse"])
+    row = next(line for line in (out / "tables" / "table2_rpe.md").read_text().splitlines()
+               if line.startswith("| straight |"))
+    assert f"{np.mean(rmses):.3f}" in row.split("|")[-2] and f"(n={len(rmses)})" in row
+    assert (out / "plots" / "rpe_by_condition.png").stat().st_size > 0

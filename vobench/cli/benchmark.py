@@ -10,7 +10,9 @@ def add_parser(p):
     p.add_argument("--results", default=None, help="results root")
     p.add_argument("--runs", default=None, help="training runs root")
     p.add_argument("--workers", type=int, default=2, help="parallel processes (rendering, runner)")
-    p.add_argument("--methods", nargs="+", default=None, help="subset of methods to run")
+    p.add_argument("--methods", nargs="+", default=None,
+                   help="subset of methods to run: registered names (built-ins, installed plugins) or "
+                        "package.module:Class")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -19,12 +21,17 @@ def run(args) -> int:
     from pathlib import Path
 
     from vobench.benchmark import FULL, QUICK, run_benchmark
+    from vobench.methods import get_method
 
     cfg = dataclasses.replace(QUICK if args.quick else FULL, workers=args.workers)
     for name in ("data", "results", "runs"):
         if getattr(args, name):
             cfg = dataclasses.replace(cfg, **{name: Path(getattr(args, name))})
     if args.methods:
+        for name in args.methods:
+            # a name the user typed is refused before anything runs (the default list skips, with a log
+            # line, what this build lacks); a plugin module that fails to import is named here too
+            get_method(name)
         cfg = dataclasses.replace(cfg, methods=tuple(args.methods))
     run_benchmark(cfg, progress=not args.no_progress)
     return 0
