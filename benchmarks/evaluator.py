@@ -10,13 +10,15 @@ Three measurements, each printed with its ratio evo / vobench next to the issue-
   EST`` (and ``--metric ape --align sim3`` against ``evo_ape tum REF EST -as``), each a fresh
   process, so interpreter start, imports, parsing and scoring all count. Goal: >= 10x.
 * **file loading** of one 100k-pose TUM file (vobench ``read_tum`` vs evo ``read_tum_trajectory_file``).
-* **breakdown** of ``vobench eval``'s CPU time by phase (interpreter, imports, reading -- with the
-  bare ``np.fromstring`` number conversion it is bounded by --, scoring).
+* **breakdown** of ``vobench eval``'s CPU time by phase (interpreter, imports, reading -- with its
+  ``%.18e`` number conversion and the ``np.fromstring`` one it replaced --, scoring).
 
 Each timing is reported as wall seconds *and* CPU seconds (user + sys of the process or child):
 on a shared machine wall time includes waiting for a core, CPU time does not, so the CPU ratio is
-the one to compare between runs; on an idle machine the two agree. vobench is timed as the best
-of ``--repeat`` runs, evo as the best of ``--evo-repeat`` (fewer: it is slow). Reference figures of
+the one to compare between runs; on an idle machine the two agree. In-process, vobench is timed as
+the best of ``--repeat`` runs, evo as the best of ``--evo-repeat`` (fewer: it is slow); on the
+command line each is the median of its runs, after one untimed warm-up run of each command, with
+bytecode caching allowed (:func:`cli_env`). Reference figures of
 issue 19 (before the import/parse work): CLI 1.2 s vs evo 5.2 s (4.4x), RPE 63-80x, APE-Sim(3) 10-17x.
 
     python benchmarks/evaluator.py                       # 10k, 100k, 1M in-process (evo at 1M: minutes)
@@ -40,6 +42,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vobench import evaluate as ev
+from vobench.exactfloat import parse_e18_tokens
 from vobench.formats import read_tum, write_tum
 from vobench.trajectory import Trajectory
 
@@ -73,17 +76,28 @@ def timed(fn, repeat=1):
     return wall, cpu, out
 
 
-def timed_command(cmd, repeat=1, env=None):
-    """``(best wall s, best CPU s of the child)`` of a command run ``repeat`` times (stdout dropped)."""
-    wall, cpu = np.inf, np.inf
+def timed_command(cmd, repeat=1, env=None, stat=min):
+    """``(wall s, CPU s of the child)`` of a command run ``repeat`` times (stdout dropped), each the
+    ``stat`` (best: ``min``; ``np.median``) over the runs."""
+    walls, cpus = [], []
     for _ in range(repeat):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
-        wall = min(wall, time.perf_counter() - t0)
+        walls.append(time.perf_counter() - t0)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpu = min(cpu, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
-    return wall, cpu
+        cpus.append((after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime))
+    return float(stat(walls)), float(stat(cpus))
+
+
+def cli_env() -> dict:
+    """The environment of the timed commands: this one, but bytecode caching allowed. An installed
+    package runs from compiled ``.pyc`` files (pip compiles site-packages, a source checkout writes
+    ``__pycache__`` on first import); with PYTHONDONTWRITEBYTECODE set (as in some sandboxes) every
+    run of vobench from a checkout would recompile its modules (~15 ms), while evo's installed
+    modules are compiled already. A warm-up run of each command writes the cache before timing."""
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    return env
 
 
 def _ratio(evo, ours, goal=None):
@@ -138,18 +152,21 @@ def command_line(n, repeat, evo_repeat):
     if not (vob and evo_rpe and evo_ape):
         print("\ncommand line: skipped (vobench / evo_rpe / evo_ape not on PATH)")
         return
-    env = dict(os.environ)
+    env = cli_env()
     with tempfile.TemporaryDirectory() as tmp:
         ref, est = drive(n, seed=1)
         rp, ep = str(write_tum(Path(tmp) / "ref.tum", ref)), str(write_tum(Path(tmp) / "est.tum", est))
-        print(f"\ncommand line, two {n}-pose TUM files, fresh process each, seconds wall / CPU "
+        print(f"\ncommand line, two {n}-pose TUM files, fresh process each, seconds wall / CPU, median of "
+              f"{repeat} (vobench) / {evo_repeat} (evo) runs after one warm-up run each "
               f"(goal >= {GOALS['cli']:g}x; issue 19 before: 1.2 s vs 5.2 s, 4.4x)")
         for label, ours, theirs in (
                 ("RPE", [vob, "eval", rp, ep], [evo_rpe, "tum", rp, ep]),
                 ("APE Sim(3)", [vob, "eval", rp, ep, "--metric", "ape", "--align", "sim3"],
                  [evo_ape, "tum", rp, ep, "-as"])):
-            w, c = timed_command(ours, repeat, env)
-            we, ce = timed_command(theirs, evo_repeat, env)
+            for cmd in (ours, theirs):  # warm-up: bytecode caches written, files in the page cache
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, env=env)
+            w, c = timed_command(ours, repeat, env, stat=np.median)
+            we, ce = timed_command(theirs, evo_repeat, env, stat=np.median)
             print(f"  {label:<10} vobench {w:6.3f} / {c:6.3f}   evo {we:6.2f} / {ce:6.2f}   "
                   f"wall {_ratio(we, w, GOALS['cli'])}   CPU {_ratio(ce, c, GOALS['cli'])}", flush=True)
 
@@ -178,7 +195,7 @@ def breakdown(n, repeat):
         rp, ep = write_tum(Path(tmp) / "ref.tum", ref), write_tum(Path(tmp) / "est.tum", est)
         print(f"\nvobench eval, CPU seconds per phase (best of {repeat}; two {n}-pose TUM files):")
         py = sys.executable
-        env = {"OPENBLAS_NUM_THREADS": "1", **os.environ}  # as `vobench eval` starts numpy
+        env = {"OPENBLAS_NUM_THREADS": "1", **cli_env()}  # as `vobench eval` starts numpy
         start = timed_command([py, "-c", "pass"], repeat, env)[1]
         numpy_cpu = timed_command([py, "-c", "import numpy"], repeat, env)[1]
         rows = [("interpreter start", start),
@@ -187,7 +204,9 @@ def breakdown(n, repeat):
                     [py, "-c", "import numpy, vobench.cli.eval, vobench.evaluate, vobench.formats"], repeat, env)[1]
                  - numpy_cpu)]
         raw = rp.read_bytes()
-        rows.append(("  of each read: np.fromstring alone", timed(lambda: np.fromstring(raw, sep=" "), repeat)[1]))
+        rows.append(("  of each read: np.fromstring (before)", timed(lambda: np.fromstring(raw, sep=" "), repeat)[1]))
+        seps = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) <= 32)
+        rows.append(("  of each read: %.18e conversion (now)", timed(lambda: parse_e18_tokens(raw, seps), repeat)[1]))
         rows.append(("read_tum, each file", timed(lambda: read_tum(rp), repeat)[1]))
         r, e = read_tum(rp), read_tum(ep)
         rows.append(("evaluate RPE", timed(lambda: ev.evaluate(r, e), repeat)[1]))

@@ -431,3 +431,17 @@ def test_pair_indices_accept_evo_names():
     assert ev.PoseRelation.parse("translation_part") is ev.PoseRelation.trans_part
     assert ev.PoseRelation.parse(metrics.PoseRelation.rotation_angle_deg) is ev.PoseRelation.angle_deg
     assert ev.DeltaUnit.parse("m") is ev.DeltaUnit.meters
+
+
+def test_median_is_numpys_bit_for_bit():
+    """statistics' median (no numpy.ma import) equals np.median: odd / even sizes, ties, signed zeros, nan."""
+    from vobench.evaluate import _median
+
+    rng = np.random.default_rng(5)
+    cases = [np.array([0.0]), np.array([-0.0, 0.0]), np.array([1.0, np.nan, 2.0]), np.array([3.0, 1.0])]
+    for n in (1, 2, 3, 4, 7, 10, 101, 1000):
+        x = rng.standard_normal(n) * 10.0 ** rng.integers(-5, 6)
+        cases += [x, np.round(x, 1), np.repeat(x[: max(1, n // 3)], 3)[:n]]
+    for x in cases:
+        got, want = _median(x), float(np.median(x))
+        assert np.array(got).view(np.uint64) == np.array(want).view(np.uint64), x

@@ -185,6 +185,18 @@ class EvaluationResult:
 
 
 # ---------------------------------------------------------------------- statistics
+def _median(e: np.ndarray) -> float:
+    """``np.median`` of a 1-D float64 array, bit for bit (its own steps: partition, then the mean of
+    the middle one or two values), without the ``numpy.ma`` import that ``np.median`` makes (12 ms
+    of ``vobench eval``'s start)."""
+    n = e.size
+    if np.isnan(e).any():
+        return float("nan")
+    if n % 2:
+        return float(np.mean(np.partition(e, n // 2)[n // 2:n // 2 + 1]))
+    return float(np.mean(np.partition(e, (n // 2 - 1, n // 2))[n // 2 - 1:n // 2 + 1]))
+
+
 def statistics(errors) -> dict:
     """evo's ``PE.get_all_statistics`` of a non-empty error array ``(K,)``."""
     e = np.asarray(errors, dtype=np.float64)
@@ -194,7 +206,7 @@ def statistics(errors) -> dict:
     return {
         "rmse": math.sqrt(np.mean(sq)),
         "mean": float(np.mean(e)),
-        "median": float(np.median(e)),
+        "median": _median(e),
         "std": float(np.std(e)),
         "min": float(np.min(e)),
         "max": float(np.max(e)),

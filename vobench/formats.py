@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import os
 import re
-import tempfile
 from enum import StrEnum, unique
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from vobench import geometry
 from vobench.errors import FileFormatError, TrajectoryError
+from vobench.exactfloat import parse_e18_tokens
 from vobench.trajectory import Trajectory
 
 __all__ = [
@@ -59,6 +59,8 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary file in the same folder and an atomic rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    import tempfile  # here, not at the top: 3 ms of every `vobench eval` start, which writes nothing
+
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -109,7 +111,7 @@ _PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 
 
 def _parse_fast(raw: bytes, n_fields: int):
-    """numpy's C ``fromstring`` on a plain file's bytes; ``None`` (use the line-by-line checks) on any doubt.
+    """A plain file's numbers in bulk; ``None`` (use the line-by-line checks) on any doubt.
 
     Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
     space, checked in bulk on the separator positions: only :data:`_PLAIN_NUMERIC_BYTES`, exactly
@@ -121,17 +123,16 @@ def _parse_fast(raw: bytes, n_fields: int):
     ``PyOS_string_to_double``, Python's own ``float()``: the values are bit-identical to the
     line-by-line path's. A file with comments, a BOM, CRLF endings or any error goes the
     line-by-line way, which names the line. No pandas: importing it costs more than the parse.
+    A file whose every token has ``np.savetxt``'s ``%.18e`` layout (what evo and vobench write) is
+    converted by :func:`vobench.exactfloat.parse_e18_tokens` instead of ``fromstring``: also exact
+    (correctly rounded, so bit-identical to ``float()``), ~3x faster.
     """
     if not raw:
         return None
     if raw[-1:] != b"\n":
         raw = raw + b"\n"  # an unterminated last line (a copy, only then)
-    if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
-        return None
-    import warnings
-
     u8 = np.frombuffer(raw, dtype=np.uint8)
-    # after the byte filter, the only bytes <= 32 are the separators: space (32) and newline (10)
+    # the separators: space (32) and newline (10); any other byte <= 32 (tab, CR, NUL) fails below
     seps = np.flatnonzero(u8 <= 32)
     if seps.size % n_fields:
         return None
@@ -144,12 +145,20 @@ def _parse_fast(raw: bytes, n_fields: int):
     # skips empty lines, which would shift the line numbers)
     if seps[0] < 1 or np.any(np.diff(seps) < 2):
         return None
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
-            data = np.fromstring(raw, dtype=np.float64, sep=" ")
-    except (ValueError, DeprecationWarning):
-        return None
+    # np.savetxt's "%.18e" layout (evo's and vobench's writers), every byte of every token checked:
+    # converted exactly without one strtod call per token (vobench.exactfloat), ~3x faster
+    data = parse_e18_tokens(raw, seps)
+    if data is None:  # any other layout: numpy's fromstring (strtod), on plain numeric bytes only
+        if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
+            return None
+        import warnings
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
+                data = np.fromstring(raw, dtype=np.float64, sep=" ")
+        except (ValueError, DeprecationWarning):
+            return None
     if data.size != n_fields * n or not np.all(np.isfinite(data)):
         return None
     return data.reshape(n, n_fields)
@@ -212,14 +221,15 @@ def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, wha
 MAX_ABS_VALUE = 1e12
 
 
-def _check_range(path, numbers, data, columns, what: str) -> None:
+def _check_range(path, numbers, data, columns: slice, what: str) -> None:
     """FileFormatError naming the first line whose ``columns`` exceed :data:`MAX_ABS_VALUE`."""
     if not len(data):
         return
-    big = np.abs(data[:, columns]) > MAX_ABS_VALUE
+    big = np.abs(data[:, columns]) > MAX_ABS_VALUE  # a slice: a view, no copy of the columns
     if big.any():
         row, col = (int(v[0]) for v in np.nonzero(big))
-        raise FileFormatError(path, numbers[row], f"value {data[row, columns[col]]:g} in field {columns[col] + 1} is out of "
+        field = range(data.shape[1])[columns][col]
+        raise FileFormatError(path, numbers[row], f"value {data[row, field]:g} in field {field + 1} is out of "
                                                   f"range (|{what}| <= {MAX_ABS_VALUE:g}: larger values overflow "
                                                   f"float64 arithmetic)")
 
@@ -246,10 +256,10 @@ def _trajectory(path, numbers, poses, stamps, name, from_quaternions: bool = Fal
 def read_tum(path, name: str | None = None) -> Trajectory:
     """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**)."""
     data, numbers = _read_table(path, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
-    _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
-    if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
-        row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
-        raise FileFormatError(path, numbers[row], "zero quaternion; expected a rotation qx qy qz qw")
+    _check_range(path, numbers, data, slice(1, 8), "position or quaternion component")
+    zero = np.linalg.norm(data[:, 4:8], axis=1) < 1e-12
+    if np.any(zero):
+        raise FileFormatError(path, numbers[int(np.flatnonzero(zero)[0])], "zero quaternion; expected a rotation qx qy qz qw")
     poses = geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
     return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem, True)
 
@@ -257,7 +267,7 @@ def read_tum(path, name: str | None = None) -> Trajectory:
 def read_kitti(path, name: str | None = None) -> Trajectory:
     """Read a KITTI pose file (12 values per line: row-major 3x4 ``[R | t]``); no timestamps."""
     data, numbers = _read_table(path, " ", 12, True, "12 values of a row-major 3x4 pose")
-    _check_range(path, numbers, data, list(range(12)), "pose entry")
+    _check_range(path, numbers, data, slice(0, 12), "pose entry")
     poses = np.zeros((len(data), 4, 4))
     poses[:, :3, :] = data.reshape(-1, 3, 4)
     poses[:, 3, 3] = 1.0
@@ -267,7 +277,7 @@ def read_kitti(path, name: str | None = None) -> Trajectory:
 def read_euroc(path, name: str | None = None) -> Trajectory:
     """Read a EuRoC ground-truth csv (``t[ns], px, py, pz, qw, qx, qy, qz, ...``)."""
     data, numbers = _read_table(path, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
-    _check_range(path, numbers, data, list(range(1, 8)), "position or quaternion component")
+    _check_range(path, numbers, data, slice(1, 8), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")

@@ -14,7 +14,6 @@ closer than twice the tolerance) is refused unless ``--allow-ambiguous``.
 from __future__ import annotations
 
 import argparse
-import json
 
 from vobench.evaluate import PoseRelation
 from vobench.formats import FORMATS
@@ -122,6 +121,8 @@ def run(args: argparse.Namespace) -> int:
             f"score would describe a subset. Check the stamps (decimals written, clock offset: --t-offset) or pass "
             f"--min-coverage 0 to score the matched poses only")
     if args.json:
+        import json
+
         print(json.dumps({**res.to_dict(), "n_reference": len(ref), "n_estimate": len(est), "coverage": coverage}))
     else:
         print(_format_table(res, args.ref, args.est, len(ref), len(est)))
