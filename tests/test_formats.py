@@ -224,13 +224,14 @@ def test_malformed_line_after_fast_attempt_is_named(tmp_path, bad, line, what):
 
 def test_eval_path_imports_neither_pandas_nor_scipy_spatial(tmp_path, traj):
     """`vobench eval` on TUM files (RPE, translation part) imports no pandas / scipy.spatial:
-    those imports cost as long as scoring 100k poses (benchmarks/evaluator.py)."""
+    those imports cost as long as scoring 100k poses (benchmarks/evaluator.py); nor numpy.ma
+    (np.median's) or logging (its modules log nothing), 12 + 5 ms of its start."""
     import subprocess
     import sys
 
     ref, est = write_tum(tmp_path / "ref.tum", traj), write_tum(tmp_path / "est.tum", traj)
     code = ("import sys; from vobench.cli import main; rc = main(['eval', sys.argv[1], sys.argv[2], '--json']); "
-            "bad = [m for m in ('pandas', 'scipy.spatial', 'torch') if m in sys.modules]; "
+            "bad = [m for m in ('pandas', 'scipy.spatial', 'torch', 'numpy.ma', 'logging') if m in sys.modules]; "
             "print('IMPORTED', bad); sys.exit(rc or bool(bad))")
     out = subprocess.run([sys.executable, "-c", code, str(ref), str(est)], capture_output=True, text=True)
     assert out.returncode == 0, out.stdout + out.stderr

@@ -291,8 +291,19 @@ def _normalised_quats(q, name: str) -> np.ndarray:
     return q / norm
 
 
+#: quaternions converted per block by quat_xyzw_to_matrix: its ~30 temporaries stay in the CPU cache
+#: (100k quaternions: 18 -> 10 ms; the same element-wise operations, so the same bits)
+_QUAT_BLOCK = 8192
+
+
 def quat_xyzw_to_matrix(q) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` from quaternions ``(..., 4)`` in x,y,z,w order (normalised first)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.ndim == 2 and len(q) > _QUAT_BLOCK:
+        out = np.empty((len(q), 3, 3))
+        for lo in range(0, len(q), _QUAT_BLOCK):
+            out[lo:lo + _QUAT_BLOCK] = quat_xyzw_to_matrix(q[lo:lo + _QUAT_BLOCK])
+        return out
     q = _normalised_quats(q, "quaternion (x, y, z, w)")
     # scipy's Rotation.from_quat(q).as_matrix() written out in numpy, the same operations in the
     # same order (bit-identical, tested): no scipy.spatial import on the file-reading path

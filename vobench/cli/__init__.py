@@ -133,7 +133,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    _show_library_log()
+    if args.command != "eval":  # eval's modules log nothing: importing logging is 5 ms of its start
+        _show_library_log()
     try:
         module = importlib.import_module(SUBCOMMANDS[args.command][0])
         return int(module.run(args) or 0)
