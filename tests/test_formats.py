@@ -255,3 +255,20 @@ def test_quaternion_poses_pass_the_rotation_test_the_reader_skips(tmp_path):
     checked = Trajectory(traj.poses, traj.timestamps)
     np.testing.assert_array_equal(checked.poses, traj.poses)
     assert not traj.poses.flags.writeable and not traj.timestamps.flags.writeable
+
+
+@pytest.mark.parametrize("bad, what", [("1.00000000000000000x0e+00", "not a number"),
+                                       ("1.000000000000000000e+00 ", "exactly one space"),
+                                       ("nan", "non-finite")])
+def test_malformed_token_in_an_evo_written_file_is_named(tmp_path, traj, bad, what):
+    """A %.18e file (the vectorised reader's layout) with one bad token on line 3: the error names
+    the file and that line, as for any other file."""
+    lines = write_tum(tmp_path / "ok.tum", traj).read_text().splitlines()
+    fields = lines[2].split(" ")
+    fields[5] = bad
+    lines[2] = " ".join(fields)
+    path = tmp_path / "bad.tum"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(FileFormatError, match=what) as info:
+        read_tum(path)
+    assert info.value.line == 3 and str(info.value).startswith(f"{path}:3: ")
