@@ -46,6 +46,9 @@ class BenchmarkConfig:
             ground-truth path is shorter than ``min_path_length`` m are dropped from every split
             (pretraining, training, EKF tuning and the scored split); the dropped names are in
             ``benchmark.json`` (stage ``data``) and the scored split's count in the table footnotes.
+        verify_synth: refuse a synthetic dataset already in ``data`` that was rendered with other
+            arguments than ``synth`` (on for the study's own folders; the CLI turns it off for a
+            ``--data`` the user names).
     """
 
     data: Path = Path("data/default")
@@ -59,6 +62,7 @@ class BenchmarkConfig:
     split: str = "test"
     drop_static: bool = True
     min_path_length: float = DEFAULT_MIN_PATH_LENGTH
+    verify_synth: bool = True
 
 
 #: the full default study (what results/ holds)
@@ -128,7 +132,8 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
 
     def render():
         if _has_dataset(Path(config.data)):
-            _check_synthetic_args(Path(config.data), config.synth)
+            if config.verify_synth:
+                _check_synthetic_args(Path(config.data), config.synth)
             return {"rendered": False}
         from vobench.synth import generate
 

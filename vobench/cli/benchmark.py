@@ -27,6 +27,8 @@ def run(args) -> int:
     for name in ("data", "results", "runs"):
         if getattr(args, name):
             cfg = dataclasses.replace(cfg, **{name: Path(getattr(args, name))})
+    if args.data:
+        cfg = dataclasses.replace(cfg, verify_synth=False)  # the user's own folder is taken as it is
     if args.methods:
         for name in args.methods:
             # a name the user typed is refused before anything runs (the default list skips, with a log
