@@ -104,11 +104,15 @@ class RunContext:
         checkpoint: the ``--checkpoint`` file (found under ``runs/`` when not given), or None.
         output_dir: the sequence's result folder: a method may store per-frame outputs there
             (e.g. MC-Fusion's mixtures); vobench writes its own files beside them.
+        fault: the fault set's key (``vobench run --fault``; :mod:`vobench.faults`) when the
+            sequence the method gets is a faulted view, else None. For information only: the
+            faults are already in the sequence's images, timestamps and extrinsics.
     """
 
     camera: str | None = None
     checkpoint: Path | None = None
     output_dir: Path | None = None
+    fault: str | None = None
 
 
 @dataclass

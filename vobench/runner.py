@@ -288,12 +288,17 @@ def write_scored(seq_dir, sequence, result: MethodResult, alignment, status: dic
 
 
 def process_sequence(method: Method, config, sequence, seq_dir, camera=None, checkpoint=None,
-                     provenance: dict | None = None) -> dict:
+                     provenance: dict | None = None, faults=None) -> dict:
     """Run ``method`` on one sequence and write its folder; returns the status record.
 
     Exceptions inside the method are caught and recorded as ``failed`` (with the traceback in
     ``error.log``); the status file is written last. ``provenance`` (config and checkpoint
     hashes) is stored in the status so a rerun can tell whether the result is still current.
+
+    ``faults`` (a :class:`vobench.faults.FaultSet`): the method runs on the faulted view of the
+    sequence (:func:`vobench.faults.apply_faults`, the one place faults enter) and its estimate is
+    scored against the clean sequence's ground truth, at the true frame times; a camera the
+    method needs that a fault removed makes the sequence ``NR`` (the reason names the fault).
     """
     seq_dir = Path(seq_dir)
     seq_dir.mkdir(parents=True, exist_ok=True)
@@ -313,10 +318,26 @@ def process_sequence(method: Method, config, sequence, seq_dir, camera=None, che
             raise DataError(problems[0] + (f" (and {len(problems) - 1} more problem(s) in this sequence's frames)"
                                            if len(problems) > 1 else ""))
         context = RunContext(camera=camera, checkpoint=None if checkpoint is None else Path(checkpoint),
-                             output_dir=seq_dir)
-        result = method.run(sequence, config, context)
+                             output_dir=seq_dir, fault=None if faults is None else faults.key)
+        view = sequence
+        if faults is not None:
+            from vobench.faults import CameraMissingError, apply_faults
+
+            view = apply_faults(sequence, faults)
+            status["fault_effects"] = view.effects()
+            try:
+                result = method.run(view, config, context)
+            except CameraMissingError as exc:  # the method's camera is gone: no result by its own rule
+                result = MethodResult(None, Status.NR, str(exc), 0, 0)
+        else:
+            result = method.run(sequence, config, context)
         if not isinstance(result, MethodResult):
             raise VobenchError(f"method {method.name}: run() returned {type(result).__name__}, expected a MethodResult")
+        if faults is not None and result.estimate is not None:
+            # back to the true frame times (jitter corrupts the method's clock, not the frames')
+            ref = result.reference_camera or stream_name
+            result.estimate = view.restamp(result.estimate, ref)
+            result.camera_estimates = {c: view.restamp(t, c) for c, t in (result.camera_estimates or {}).items()}
         status.update(status=str(result.status), reason=result.reason, frames_total=result.frames_total,
                       frames_tracked=result.frames_tracked,
                       fraction_tracked=(result.frames_tracked / result.frames_total) if result.frames_total else 0.0,
@@ -350,6 +371,7 @@ KEY_FIELDS = {
     "camera": "camera",
     "config_sha256": "config",
     "checkpoint_sha256": "checkpoint",
+    "fault": "fault spec",
 }
 
 
@@ -393,7 +415,8 @@ def key_difference(old: dict | None, new: dict) -> str | None:
                 short = lambda v: "none" if v is None else str(v)[:12]  # noqa: E731
                 diffs.append(f"{label} {short(a)} (this run: {short(b)})")
             else:
-                diffs.append(f"{label} {a if a is not None else 'default'} (this run: {b if b is not None else 'default'})")
+                none = "none (clean input)" if k == "fault" else "default"
+                diffs.append(f"{label} {a if a is not None else none} (this run: {b if b is not None else none})")
     return "; ".join(diffs) or None
 
 
@@ -532,7 +555,7 @@ def _worker_main(argv) -> int:
     """Entry point of one sequence's worker process: ``python -m vobench.runner --worker PARENT_PID``.
 
     The job comes on stdin (no job file on disk): the parent's ``sys.path`` (so plug-in methods
-    import), then the pickled ``(method, config, sequence, seq_dir, camera, checkpoint, provenance)``.
+    import), then the pickled ``(method, config, sequence, seq_dir, camera, checkpoint, provenance, faults)``.
     """
     if len(argv) != 2 or argv[0] != "--worker":
         print("usage: python -m vobench.runner --worker PARENT_PID (started by vobench run)", file=sys.stderr)
@@ -540,8 +563,9 @@ def _worker_main(argv) -> int:
     _die_with_parent(int(argv[1]))
     stdin = sys.stdin.buffer
     sys.path[:0] = [p for p in pickle.load(stdin) if p not in sys.path]
-    method, config, sequence, seq_dir, camera, checkpoint, provenance = pickle.load(stdin)
-    process_sequence(method, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance)
+    method, config, sequence, seq_dir, camera, checkpoint, provenance, faults = pickle.load(stdin)
+    process_sequence(method, config, sequence, seq_dir, camera=camera, checkpoint=checkpoint, provenance=provenance,
+                     faults=faults)
     return 0
 
 
@@ -562,13 +586,17 @@ def _launch(job: tuple, threads: int) -> subprocess.Popen:
 
 
 # ---------------------------------------------------------------------------------- run
-def _check_up_front(method: Method, dataset, camera, checkpoint, workers) -> None:
+def _check_up_front(method: Method, dataset, camera, checkpoint, workers, faults=None) -> None:
     """Problems that would fail every sequence: one error before any worker starts."""
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
     cams = tuple(dataset.camera_names())
     if camera is not None and cams and camera not in cams:
         raise ConfigError(f"camera {camera!r} is not a camera of {dataset.root} (cameras: {', '.join(cams)})")
+    unknown = sorted(faults.camera_names() - set(cams)) if faults is not None and cams else []
+    if unknown:
+        raise ConfigError(f"fault spec {faults.spec!r}: {', '.join(unknown)} is not a camera of {dataset.root} "
+                          f"(cameras: {', '.join(cams)})")
     if checkpoint is not None:
         if not Path(checkpoint).is_file():
             raise ConfigError(f"{checkpoint}: checkpoint file not found")
@@ -619,7 +647,8 @@ def resolve_artifacts(method: Method, checkpoint=None, config=None, runs_dir=Non
 def run_method(method: str | Method, data, out_dir, split: str | None = "test", config=None, checkpoint=None,
                camera: str | None = None, workers: int = 1, rerun: bool = False, only=None,
                progress: bool = True, replace_other_keys: bool = False, drop_static: bool = True,
-               min_path_length: float | None = None, runs_dir=None) -> RunSummary:
+               min_path_length: float | None = None, runs_dir=None, faults=None, fault_seed: int = 0,
+               fault_name: str | None = None) -> RunSummary:
     """Run ``method`` on every sequence of ``split`` of the dataset at ``data``.
 
     Args:
@@ -641,6 +670,10 @@ def run_method(method: str | Method, data, out_dir, split: str | None = "test", 
             path is shorter than ``min_path_length`` m (None: 10 m) are not run and are listed in
             ``run.json`` (``static_dropped``); see :func:`vobench.data.splits.drop_static`.
         runs_dir: where fitted artifacts are looked up (:func:`resolve_artifacts`).
+        faults: camera faults injected into every sequence's input (:mod:`vobench.faults`): a
+            :class:`~vobench.faults.FaultSet` or spec strings (with ``fault_seed`` and
+            ``fault_name``); results go to ``out_dir/faults/<name>/<method>/`` and the fault set
+            is part of their key (in ``run.json`` and every ``status.json``).
 
     Guarantees (see the module docstring): a finished result is skipped only when its key (data
     identity, method, camera, config, checkpoint) is this run's; a result of another key makes
@@ -661,10 +694,13 @@ def run_method(method: str | Method, data, out_dir, split: str | None = "test", 
     spec = method if isinstance(method, Method) else get_method(method)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise ConfigError(f"--workers must be a whole number >= 1, got {workers!r}")
+    from vobench.faults import FaultSet, parse_faults
+
+    faults = faults if isinstance(faults, FaultSet) else parse_faults(faults or None, fault_seed, fault_name)
     checkpoint, config, artifacts = resolve_artifacts(spec, checkpoint, config, runs_dir)
     cfg = spec.resolve_config(config)
     dataset = open_dataset(data)
-    _check_up_front(spec, dataset, camera, checkpoint, workers)
+    _check_up_front(spec, dataset, camera, checkpoint, workers, faults)
     names = list(dataset.sequence_names(split))
     if only:
         unknown = sorted(set(only) - set(dataset.sequence_names(None)))
@@ -681,18 +717,31 @@ def run_method(method: str | Method, data, out_dir, split: str | None = "test", 
     if not names:
         raise DataError(f"{data}: no sequences in split {split!r}"
                         + (f" ({len(static)} static, path < {min_path_length:g} m, dropped)" if static else ""))
-    method_dir = Path(out_dir) / spec.name
+    method_dir = results_folder(out_dir, spec.name, faults)
     lock = OutputLock(method_dir).acquire()
     try:
         return _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers,
                            rerun, progress, tqdm, replace_other_keys,
-                           static_dropped=(static, min_path_length if drop_static else None), artifacts=artifacts)
+                           static_dropped=(static, min_path_length if drop_static else None), artifacts=artifacts,
+                           faults=faults)
     finally:
         lock.release()
 
 
+#: the sub-folder of a results root that holds faulted runs: ``OUT/faults/<fault name>/<method>/``
+FAULTS_DIR = "faults"
+
+
+def results_folder(out_dir, method: str, faults=None) -> Path:
+    """Where ``method``'s results go: ``out_dir/<method>`` (clean input) or
+    ``out_dir/faults/<fault name>/<method>`` (a fault set: each fault folder is itself a
+    results root the tables read like ``out_dir``)."""
+    return Path(out_dir) / method if faults is None else Path(out_dir) / FAULTS_DIR / faults.name / method
+
+
 def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
-                progress, tqdm, replace_other_keys=False, static_dropped=((), None), artifacts=None) -> RunSummary:
+                progress, tqdm, replace_other_keys=False, static_dropped=((), None), artifacts=None,
+                faults=None) -> RunSummary:
     method = spec.name
     recover_folder(method_dir)
     seed = getattr(cfg, "seed", None)
@@ -704,7 +753,11 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
     key = {"method": method, "data": identity["path"], "data_sha256": identity["sha256"], "camera": key_camera,
            "config_sha256": hashlib.sha256(json.dumps(config_dict, sort_keys=True).encode()).hexdigest(),
            "checkpoint_sha256": file_sha256(checkpoint)}
+    if faults is not None:  # clean results keep the key they always had (no "fault" entry)
+        key["fault"] = faults.key
     provenance = {"config_sha256": key["config_sha256"], "checkpoint_sha256": key["checkpoint_sha256"], "key": key}
+    if faults is not None:
+        provenance["fault"] = faults.record()
 
     # what the folder holds: results of this key are current; others are refused or redone
     todo, skipped, in_run = [], [], set(names)
@@ -771,6 +824,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
             sequences=expected, conditions=conditions, key=key, data_identity=identity, kept=kept,
             static_dropped=list(static_dropped[0]), min_path_length=static_dropped[1],
             artifacts=artifacts or {}, association_tolerance_s=ASSOCIATION_TOLERANCE_S, min_coverage=MIN_COVERAGE,
+            fault=None if faults is None else faults.record(),
         ))
 
     write_run_json()
@@ -829,7 +883,7 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
                 except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run
                     finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
                     continue
-                job = (spec, cfg, sequence, str(attempt), camera, checkpoint, provenance)
+                job = (spec, cfg, sequence, str(attempt), camera, checkpoint, provenance, faults)
                 running[name] = (_launch(job, threads), {**record, "condition": sequence.condition})
             time.sleep(0.02)
             for name, (proc, record) in list(running.items()):

@@ -55,7 +55,7 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
     return MethodResult(result.trajectory(name=name), "complete",
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
                         reference_camera=getattr(sequence, "default_camera", None) if measurements.camera_timestamps is None
-                        else _mcfusion_reference_camera(checkpoint),
+                        else _mcfusion_reference_camera(checkpoint, sequence),
                         info=info)
 
 
@@ -73,13 +73,16 @@ def mcfusion_measurements(sequence, checkpoint) -> CameraMeasurements:
     return prediction.to_ekf_measurements(split=getattr(sequence, "split", None))
 
 
-def _mcfusion_reference_camera(checkpoint) -> str | None:
-    """The camera whose frame times MC-Fusion's (and so the EKF's) output steps are."""
+def _mcfusion_reference_camera(checkpoint, sequence=None) -> str | None:
+    """The camera whose frame times MC-Fusion's (and so the EKF's) output steps are: the
+    checkpoint's reference camera, or for a ``sequence`` that lacks it (a camera-missing fault)
+    the camera MC-Fusion falls back to (:func:`vobench.mcfusion.inference.reference_camera_of`)."""
     if checkpoint is None:
         return None
-    from vobench.mcfusion.inference import load_model
+    from vobench.mcfusion.inference import load_model, reference_camera_of
 
-    return load_model(checkpoint)[1].reference_camera
+    config = load_model(checkpoint)[1]
+    return config.reference_camera if sequence is None else reference_camera_of(sequence, config)
 
 
 def tune_on_sequences(sequences, checkpoint, out_dir, spec: TuneSpec | None = None, progress: bool = True):

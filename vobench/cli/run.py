@@ -33,6 +33,15 @@ def add_parser(p):
     p.add_argument("--keep-static", action="store_true",
                    help="also run static sequences (ground-truth path < 10 m), which the paper's protocol drops "
                         "(default: dropped, listed in run.json)")
+    p.add_argument("--fault", action="append", default=None, metavar="SPEC",
+                   help="inject a camera fault into every sequence's input (repeatable, applied in order; "
+                        "KIND[:cams=all|random:K|CAM,...][:t=A-B|As-Bs][:PARAM=VALUE]..., e.g. "
+                        "blackout:cams=CAM_FRONT:t=0.5-1; kinds: blackout frozen noise saltpepper occluder flare drop "
+                        "jitter missing extrinsic; see the README's 'Camera faults'); results go to "
+                        "OUT/faults/<name>/<method>/")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the faults' random draws (default 0)")
+    p.add_argument("--fault-name", default=None,
+                   help="results folder name of the fault set (default: its kinds and a hash of the spec)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -43,7 +52,8 @@ def run(args) -> int:
         args.method, args.data or default_data_dir(), args.out or default_results_dir(),
         split=None if args.split == "all" else args.split, config=args.config, checkpoint=args.checkpoint,
         camera=args.camera, workers=args.workers, rerun=args.rerun, only=args.only, progress=not args.no_progress,
-        drop_static=not args.keep_static, runs_dir=args.runs,
+        drop_static=not args.keep_static, runs_dir=args.runs, faults=args.fault, fault_seed=args.fault_seed,
+        fault_name=args.fault_name,
     )
     for line in summary.artifact_lines():
         print(f"vobench run: using {line}")

@@ -55,7 +55,7 @@ from vobench.mcfusion.model import McFusionNet
 from vobench.measurements import CameraMeasurements
 from vobench.method_api import MethodResult
 
-__all__ = ["METHOD", "McFusionPrediction", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
+__all__ = ["METHOD", "McFusionPrediction", "reference_camera_of", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
 
 METHOD = "mcfusion"
 
@@ -146,13 +146,30 @@ class McFusionPrediction:
                        **{k: z[k] for k in _ARRAYS})
 
 
+def reference_camera_of(sequence, config: McFusionConfig) -> str:
+    """The camera whose frame intervals the fused pose is on: ``config.reference_camera``, or,
+    when the sequence lacks it (a camera-missing fault, :mod:`vobench.faults`), the first of
+    ``config.cameras`` it has (the fusion then runs on that camera's clock and is scored against
+    the vehicle's ground truth at that camera's frame times).
+
+    Raises:
+        DataError: the sequence has none of the trained cameras.
+    """
+    if config.reference_camera in sequence.cameras:
+        return config.reference_camera
+    for channel in config.cameras:
+        if channel in sequence.cameras and len(sequence.cameras[channel]):
+            return channel
+    raise DataError(f"sequence {sequence.name}: none of MC-Fusion's cameras ({', '.join(config.cameras)}) is present")
+
+
 def sequence_clocks(sequence, config: McFusionConfig):
     """``(reference times (T+1,) s, own clocks, origin s)`` of a whole sequence
     (:func:`vobench.clocks.camera_clocks`; times relative to ``origin``, the first reference frame,
     which keeps float64 resolution on Unix times)."""
     from vobench.clocks import camera_clocks
 
-    ref = sequence.camera(config.reference_camera)
+    ref = sequence.camera(reference_camera_of(sequence, config))
     origin = float(ref.timestamps[0]) if len(ref) else 0.0
     return ref.timestamps - origin, camera_clocks(sequence, config.cameras, config.max_pair_dt, origin=origin), origin
 
@@ -288,12 +305,12 @@ def run_sequence(sequence, config: McFusionConfig | None = None, camera=None, ch
     seconds = time.perf_counter() - tick
     per_camera = {c: traj for c in pred.cameras if (traj := pred.camera_trajectory(c)) is not None}
     if camera is None:
-        estimate, reference_camera = pred.fused_trajectory(), saved.reference_camera
+        estimate, reference_camera = pred.fused_trajectory(), reference_camera_of(sequence, saved)
     else:
         estimate, reference_camera = per_camera.get(camera), camera
         if estimate is None:
             return MethodResult(None, "NR", f"camera {camera} has no frame pair in this sequence",
-                                len(sequence.camera(saved.reference_camera)), 0)
+                                len(sequence.camera(reference_camera_of(sequence, saved))), 0)
     info = {"camera": camera or "fusion", "checkpoint": os.fspath(checkpoint), "config": saved.name,
             "stage": saved.stage, "vo_estimate": saved.vo_estimate,
             "ms_per_frame": 1000.0 * seconds / max(len(pred), 1),
