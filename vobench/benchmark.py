@@ -1,5 +1,7 @@
 """The whole study in one call: render the default data, train the learned methods, run every
-method on the test split, write the tables and plots.
+method on the test split, write the tables and plots; with ``faults`` (``vobench benchmark
+--faults``) then every method again under each camera fault of the standard suite, and the
+robustness tables.
 
 Each stage is resumable: an existing dataset is reused, a training run continues from its
 ``last.pt`` (or is skipped when its ``best.pt`` exists and it finished), finished sequences are
@@ -15,10 +17,11 @@ from pathlib import Path
 
 from vobench import formats, tables
 from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
+from vobench.errors import DataError
 from vobench.methods import available_methods, get_method
 from vobench.provenance import run_record
 
-__all__ = ["BenchmarkConfig", "QUICK", "FULL", "run_benchmark"]
+__all__ = ["BenchmarkConfig", "QUICK", "FULL", "run_benchmark", "write_fault_tables"]
 
 #: methods in the order they run (EKF consumes MC-Fusion's per-camera outputs)
 METHOD_ORDER = ("zero-motion", "constant-velocity", "orb", "deepvo", "mcfusion", "ekf")
@@ -45,6 +48,12 @@ class BenchmarkConfig:
             ground-truth path is shorter than ``min_path_length`` m are dropped from every split
             (pretraining, training, EKF tuning and the scored split); the dropped names are in
             ``benchmark.json`` (stage ``data``) and the scored split's count in the table footnotes.
+        faults: camera-fault suite run after the clean benchmark (``vobench benchmark --faults``:
+            :data:`vobench.faults.STANDARD_SUITE`), name -> spec; every method that ran is run again
+            on the scored split under each fault set (``results/faults/<name>/<method>/``) and the
+            robustness tables (``tables/robustness_rpe*.md``, ``robustness.csv``) and the
+            degradation figure (``plots/degradation.png``) are written. None: no fault stage.
+        fault_seed: the seed of every fault set of the suite.
     """
 
     data: Path = Path("data/default")
@@ -58,6 +67,8 @@ class BenchmarkConfig:
     split: str = "test"
     drop_static: bool = True
     min_path_length: float = DEFAULT_MIN_PATH_LENGTH
+    faults: dict | None = None
+    fault_seed: int = 0
 
 
 #: the full default study (what results/ holds)
@@ -116,6 +127,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         if m not in known and ":" not in m:
             log(f"[benchmark] {m}: not available in this build, skipped")
     fitted: dict = {}
+    ran: dict = {}  # method -> the artifacts its clean run used (the fault runs reuse them)
     encoder_weights = None
     if config.pretrain is not None and any(get_method(m).encoder_weights_field for m in methods):
         info = stage("pretrain encoder", lambda: _pretrain(dataset, config, progress))
@@ -134,6 +146,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
             log(f"[benchmark] {method}: needs a checkpoint and has no fit hook, skipped")
             continue
         info = fitted.get(method, {})
+        ran[method] = info
         summary = stage(f"run {method}", lambda m=method, i=info: {"summary": run_method(
             m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
             workers=config.workers, progress=progress, drop_static=config.drop_static,
@@ -143,10 +156,50 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
         log(summary["summary"])
     stage("tables", lambda: {"files": [str(p) for p in write_tables(results)]})
     stage("plots", lambda: {"files": len(_plots(results, config.data))})
+    if config.faults:
+        _fault_suite(config, ran, stage, progress, log)
     record.update(run_record(kind="benchmark"))
     formats.atomic_write_text(results / "benchmark.json", json.dumps(record, indent=2) + "\n")
     log((results / "tables" / "table2_rpe.md").read_text())
     return record
+
+
+def _fault_suite(config: BenchmarkConfig, ran: dict, stage, progress: bool, log) -> None:
+    """Every method of the clean run again under each fault set of ``config.faults``, then the
+    robustness tables and the degradation figure."""
+    from vobench.faults import standard_suite
+    from vobench.runner import run_method
+
+    results = Path(config.results)
+    for faults in standard_suite(config.fault_seed, config.faults):
+        for method, info in ran.items():
+            summary = stage(f"fault {faults.name} {method}", lambda m=method, i=info, f=faults: {"summary": run_method(
+                m, config.data, results, split=config.split, checkpoint=i.get("checkpoint"), config=i.get("config"),
+                workers=config.workers, progress=progress, drop_static=config.drop_static,
+                min_path_length=config.min_path_length, runs_dir=config.runs, faults=f,
+                replace_other_keys=True).line()})
+            log(summary["summary"])
+    stage("fault tables", lambda: {"files": [str(p) for p in write_fault_tables(results)]})
+
+
+def write_fault_tables(results) -> list:
+    """The robustness tables (``tables/robustness_rpe.md``, ``robustness_rpe_rot.md``,
+    ``robustness.csv``; :mod:`vobench.robustness`) and ``plots/degradation.png|pdf``."""
+    from vobench import robustness
+    from vobench.plots import plot_degradation
+
+    results = Path(results)
+    summary = robustness.summarise_faults(results)
+    written = [formats.atomic_write_text(results / "tables" / f"robustness_{stem}.md",
+                                         robustness.format_fault_table(summary, "md", part))
+               for part, stem in (("trans", "rpe"), ("rot", "rpe_rot"))]
+    written.append(formats.atomic_write_text(results / "tables" / "robustness.csv",
+                                             robustness.format_fault_table(summary, "csv")))
+    try:
+        written += plot_degradation(summary, results / "plots" / "degradation")
+    except DataError:
+        pass  # only reference methods ran: nothing to draw
+    return written
 
 
 def _sequences(dataset, split: str, config: BenchmarkConfig) -> list:

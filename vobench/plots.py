@@ -26,7 +26,7 @@ from vobench.style import GROUNDTRUTH_STYLE, REFERENCE_METHODS, SHORT_LABELS, or
 
 __all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
            "plot_error_over_time_by_condition", "error_over_time_frame", "plot_calibration", "plot_all",
-           "sample_frame", "UNITS"]
+           "sample_frame", "plot_degradation", "plot_fault_frames", "UNITS"]
 
 #: axis labels of the stored errors (RPE: delta 1 frame, so "per frame")
 UNITS = {"rpe_errors": "RPE translation (m per frame)", "rpe_rot_errors": "RPE rotation (deg per frame)"}
@@ -220,6 +220,83 @@ def plot_condition_boxes(results_dir, out_path, part: str = "trans", references:
         ax.grid(alpha=0.3, axis="y")
     axes[0, 0].set_ylabel("per-sequence RPE rotation RMSE (deg per frame)" if part == "rot"
                           else "per-sequence RPE RMSE (m per frame)")
+    return _save(fig, out_path)
+
+
+def plot_degradation(results, out_path, references: bool = False, condition: str = "all"):
+    """Degradation per method and fault: the ratio of each method's RPE under each fault to its
+    clean RPE (translation and rotation panels; :func:`vobench.robustness.summarise_faults` over
+    ``condition``), one bar per method in its colour with the ratio's 95 % interval, a line at 1
+    (no degradation), log scale, ``NR`` where the method lost every sequence to the fault.
+
+    ``results``: a results root with ``faults/`` folders, or a :func:`summarise_faults` frame.
+    """
+    from vobench.robustness import summarise_faults
+
+    plt = _plt()
+    summary = results if not isinstance(results, (str, Path)) else summarise_faults(results)
+    s = summary[summary["condition"] == condition]
+    methods = [m for m in ordered(s["method"].unique()) if _keep(m, references)]
+    faults = list(s["fault"].drop_duplicates())
+    if not methods or not faults:
+        raise DataError(f"{results}: no fault results to plot" + ("" if references else " (references left out)"))
+    width = 0.8 / len(methods)
+    fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 1.0 + 1.1 * len(faults)) * 2, 4.2), squeeze=False)
+    for ax, part, label in zip(axes[0], ("trans", "rot"), ("translation", "rotation")):
+        x = np.arange(len(faults))
+        for i, m in enumerate(methods):
+            g = s[(s["part"] == part) & (s["method"] == m)].set_index("fault").reindex(faults)
+            pos = x - 0.4 + width * (i + 0.5)
+            ratio = g["ratio"].to_numpy(np.float64)
+            ok = np.isfinite(ratio)
+            lo = np.where(np.isfinite(g["ratio_low"]), ratio - g["ratio_low"], 0.0)
+            hi = np.where(np.isfinite(g["ratio_high"]), g["ratio_high"] - ratio, 0.0)
+            ax.bar(pos[ok], ratio[ok], width, yerr=np.vstack([lo[ok], hi[ok]]), capsize=2,
+                   color=style_of(m)["color"], alpha=0.8, label=style_of(m)["label"])
+            for p in pos[~ok & g["n_lost"].fillna(0).to_numpy().astype(bool)]:
+                ax.text(p, 1.0, "NR", ha="center", va="bottom", fontsize=7, rotation=90, color=style_of(m)["color"])
+        ax.axhline(1.0, color="black", linewidth=1.0)
+        ax.set_yscale("log")
+        ax.set_xticks(x, faults, rotation=20, ha="right", fontsize=8)
+        ax.set_ylabel(f"RPE {label}: under fault / clean")
+        ax.set_title(f"{label} ({condition}; bars: 95 % CI)")
+        ax.grid(alpha=0.3, axis="y")
+    axes[0, 0].legend(fontsize=8)
+    return _save(fig, out_path)
+
+
+def plot_fault_frames(sequence, faults, out_path, camera: str | None = None, frames: int = 4):
+    """A faulted sequence's frames next to the clean ones: ``frames`` frames spread over the
+    sequence of ``camera`` (default: the default camera; for a camera the faults removed, its
+    clean frames over a "missing" label), each labelled with its time since the first frame.
+
+    ``faults``: a :class:`vobench.faults.FaultSet` or spec strings.
+    """
+    from vobench.faults import apply_faults, parse_faults
+
+    plt = _plt()
+    faults = parse_faults(faults)
+    view = apply_faults(sequence, faults)
+    channel = camera or sequence.default_camera
+    clean = sequence.camera(channel)
+    picks = np.unique(np.linspace(0, len(clean) - 1, frames).round().astype(int))
+    fig, axes = plt.subplots(2, len(picks), figsize=(2.6 * len(picks), 3.6), squeeze=False)
+    faulted = view.cameras.get(channel)
+    t0 = clean.timestamps[0]
+    for j, k in enumerate(picks):
+        axes[0, j].imshow(clean.image(int(k)))
+        axes[0, j].set_title(f"clean, t = {clean.timestamps[k] - t0:.1f} s", fontsize=8)
+        ax = axes[1, j]
+        if faulted is None:
+            ax.text(0.5, 0.5, "camera missing", ha="center", va="center", transform=ax.transAxes)
+        else:  # the faulted frame nearest in true time (dropped frames are gone)
+            i = int(np.argmin(np.abs(faulted.true_timestamps - clean.timestamps[k])))
+            ax.imshow(faulted.image(i))
+            ax.set_title(f"faulted, t = {faulted.true_timestamps[i] - t0:.1f} s", fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"{sequence.name} {channel}: {faults.spec}", fontsize=9)
     return _save(fig, out_path)
 
 

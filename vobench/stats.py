@@ -16,6 +16,9 @@ the seed is part of every result), so a table is reproducible to the last digit.
   (:func:`scipy.stats.wilcoxon`); the verdict is decided by the interval alone: ``A ahead`` when
   it lies below 0 (lower error), ``B ahead`` when above, ``tied`` when it contains 0. Sequences
   only one side has a number for are listed (``only_a`` / ``only_b``), never used on one side.
+* :func:`paired_ratio`: one method under two inputs on the same sequences (a fault against the
+  clean run): the ratio of the means ``mean(a) / mean(b)`` over the sequences both have a number
+  for, with a paired percentile bootstrap interval (sequences resampled with both their values).
 * :func:`condition_effect`: one method, condition ``B`` minus condition ``A``. When the data
   pair sequences across conditions (a pairing key such as a route id rendered under every
   condition) the difference is paired over the keys both conditions hold (bootstrap over keys,
@@ -49,6 +52,7 @@ __all__ = [
     "bootstrap_mean",
     "block_bootstrap_pooled",
     "paired_comparison",
+    "paired_ratio",
     "condition_effect",
 ]
 
@@ -293,6 +297,42 @@ def paired_comparison(a: dict, b: dict, name_a: str = "A", name_b: str = "B", le
     return PairedComparison(name_a, name_b, diff, wins, ties, losses, p, verdict, names, only_a, only_b,
                             float(xa.mean()) if len(xa) else float("nan"),
                             float(xb.mean()) if len(xb) else float("nan"))
+
+
+def paired_ratio(a: dict, b: dict, level: float = DEFAULT_LEVEL, resamples: int = DEFAULT_RESAMPLES,
+                 seed: int = DEFAULT_SEED) -> tuple[Interval, tuple]:
+    """``mean(a) / mean(b)`` over the sequences both have a number for, with its interval.
+
+    Args:
+        a, b: sequence name -> per-sequence value (e.g. RPE RMSE under a fault, and clean); None /
+            NaN: no number (NR, failed), and the sequence is used on neither side.
+
+    Returns:
+        ``(interval, sequences)``: the ratio of the means with the percentile bootstrap interval of
+        that ratio, resampling the paired sequences (each draw keeps a sequence's two values
+        together), and the paired sequence names. NaN interval with fewer than 2 pairs; NaN
+        ratio when ``mean(b)`` is 0.
+    """
+    _check(level, resamples)
+
+    def usable(d):
+        return {k: float(v) for k, v in d.items() if v is not None and np.isfinite(float(v))}
+
+    ua, ub = usable(a), usable(b)
+    names = tuple(k for k in a if k in ua and k in ub)
+    xa = np.array([ua[k] for k in names], dtype=np.float64)
+    xb = np.array([ub[k] for k in names], dtype=np.float64)
+    method = "paired percentile bootstrap of the ratio of means over sequences"
+    if len(names) == 0 or not np.mean(xb) > 0:
+        return Interval(float("nan"), float("nan"), float("nan"), len(names), level, int(resamples), int(seed),
+                        method), names
+
+    def ratio(u, v, axis=-1):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.mean(u, axis=axis) / np.mean(v, axis=axis)
+
+    low, high = _bootstrap((xa, xb), ratio, paired=True, level=level, resamples=resamples, seed=seed)
+    return Interval(float(ratio(xa, xb)), low, high, len(names), level, int(resamples), int(seed), method), names
 
 
 def _wilcoxon(d: np.ndarray) -> float:

@@ -11,6 +11,11 @@ def add_parser(p):
     p.add_argument("--runs", default=None, help="training runs root")
     p.add_argument("--workers", type=int, default=2, help="parallel processes (rendering, runner)")
     p.add_argument("--methods", nargs="+", default=None, help="subset of methods to run")
+    p.add_argument("--faults", action="store_true",
+                   help="after the clean benchmark, run every method on the test split under each camera fault of the "
+                        "standard suite (README 'Camera faults'; results/faults/<name>/) and write the robustness "
+                        "tables (tables/robustness_rpe*.md) and plots/degradation.png")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault suite's random draws")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -26,5 +31,9 @@ def run(args) -> int:
             cfg = dataclasses.replace(cfg, **{name: Path(getattr(args, name))})
     if args.methods:
         cfg = dataclasses.replace(cfg, methods=tuple(args.methods))
+    if args.faults:
+        from vobench.faults import STANDARD_SUITE
+
+        cfg = dataclasses.replace(cfg, faults=dict(STANDARD_SUITE), fault_seed=args.fault_seed)
     run_benchmark(cfg, progress=not args.no_progress)
     return 0

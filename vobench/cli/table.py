@@ -9,8 +9,10 @@ def add_parser(p):
     p.add_argument("--results", default=None, help=f"results root written by `vobench run` (default: {default_results_dir()})")
     p.add_argument("--split", default="all", choices=["all", "day", "rain", "night"],
                    help="restrict to sequences of one condition")
-    p.add_argument("--by", default="condition", choices=["condition", "camera"],
-                   help="condition: methods x conditions (paper Table II); camera: each camera vs fusion (Table I)")
+    p.add_argument("--by", default="condition", choices=["condition", "camera", "fault"],
+                   help="condition: methods x conditions (paper Table II); camera: each camera vs fusion (Table I); "
+                        "fault: each method's RPE under each camera fault (OUT/faults/<name>/) next to its clean "
+                        "value, per condition, with the ratio to clean and its interval")
     p.add_argument("--metric", default="rpe", choices=["rpe", "ape", "kitti"],
                    help="rpe: translation RPE, delta 1 frame (m); ape: translation APE (m); kitti: t_rel / r_rel")
     p.add_argument("--aggregate", default="sequence", choices=["sequence", "pooled"],
@@ -34,6 +36,8 @@ def run(args) -> int:
     from vobench import tables
 
     root = args.results or default_results_dir()
+    if args.by == "fault":
+        return _fault_table(root, args)
     results = tables.load_results(root, allow_incomplete=args.allow_incomplete)
     summary = tables.summarise(results, metric=args.metric, by=args.by, split=args.split, aggregate=args.aggregate,
                                part=args.part, seed=args.seed, resamples=args.resamples)
@@ -57,4 +61,18 @@ def run(args) -> int:
                               matching=None if args.by == "camera" else tables.matching_note(
                                   results if args.split == "all" else results[results["condition"] == args.split])),
           end="")
+    return 0
+
+
+def _fault_table(root, args) -> int:
+    """``--by fault``: the robustness table (:mod:`vobench.robustness`) of ``--part`` (md) or every row (csv)."""
+    from vobench import robustness
+    from vobench.errors import ConfigError
+
+    if args.metric != "rpe" or args.aggregate != "sequence" or args.split != "all" or args.format == "latex":
+        raise ConfigError("--by fault reports the RPE (--metric rpe), aggregated per sequence, over every condition "
+                          "(its rows are per condition), as md or csv")
+    rows = robustness.load_fault_results(root, allow_incomplete=args.allow_incomplete)
+    summary = robustness.summarise_faults(rows, seed=args.seed, resamples=args.resamples)
+    print(robustness.format_fault_table(summary, fmt=args.format, part=args.part), end="")
     return 0

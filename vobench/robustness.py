@@ -1,0 +1,181 @@
+"""The robustness table (``vobench table --by fault``): every method's RPE under each camera fault
+next to its clean value, per condition, with the ratio to clean and its confidence interval.
+
+Reads a results root as ``vobench run`` writes it: the clean results ``OUT/<method>/`` and each
+fault set's ``OUT/faults/<fault name>/<method>/`` (:func:`vobench.runner.results_folder`), each
+through :func:`vobench.tables.load_results` (so a fault folder is checked exactly like a clean
+one: missing, unfinished or other-key results are refused unless ``allow_incomplete``).
+
+One row per (fault, method, condition, part): over the sequences where the method has a number
+both clean and under the fault (``n_sequences``), the mean per-sequence RPE RMSE clean and under
+the fault, and their ratio ``mean(fault) / mean(clean)`` with its paired bootstrap interval
+(:func:`vobench.stats.paired_ratio`: sequences resampled with both their values). A ratio of 1
+is no degradation. Sequences the method finished clean but not under the fault are ``n_lost``
+(NR: e.g. the single-camera methods when their camera is missing; failed: crashed): they are in
+no mean, and a method that lost every sequence has no ratio (``NR`` in the table).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from vobench import stats
+from vobench.data.base import CONDITIONS
+from vobench.errors import DataError
+from vobench.method_api import Status
+from vobench.style import ordered
+
+__all__ = ["COLUMNS", "fault_names", "load_fault_results", "summarise_faults", "format_fault_table",
+           "least_degraded"]
+
+COLUMNS = ["fault", "spec", "method", "condition", "part", "n_sequences", "n_lost", "clean", "faulted", "ratio",
+           "ratio_low", "ratio_high"]
+_PREFIX = {"trans": "rpe", "rot": "rpe_rot"}
+_UNIT = {"trans": "m per frame", "rot": "deg per frame"}
+
+
+def fault_names(results_dir) -> list:
+    """``(name, spec)`` of every fault folder under ``results_dir/faults/`` that holds a run, in
+    the order of the standard suite first, then by name."""
+    from vobench.faults import STANDARD_SUITE
+    from vobench.runner import FAULTS_DIR
+
+    out = {}
+    for run_path in sorted(Path(results_dir).glob(f"{FAULTS_DIR}/*/*/run.json")):
+        try:
+            fault = json.loads(run_path.read_text()).get("fault") or {}
+        except json.JSONDecodeError:
+            raise DataError(f"{run_path}: corrupt run record; rerun that fault") from None
+        out.setdefault(run_path.parent.parent.name, fault.get("spec", ""))
+    order = list(STANDARD_SUITE)
+    return sorted(out.items(), key=lambda kv: (order.index(kv[0]) if kv[0] in order else len(order), kv[0]))
+
+
+def load_fault_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
+    """:func:`vobench.tables.load_results` rows of the clean results (``fault`` = ``""``) and of
+    every fault folder (``fault`` = its name, ``spec`` = its canonical spec), whole-method rows only.
+
+    Raises:
+        DataError: no fault folder, or a folder the tables refuse (see :func:`load_results`).
+    """
+    from vobench import tables
+    from vobench.runner import FAULTS_DIR
+
+    root = Path(results_dir)
+    faults = fault_names(root)
+    if not faults:
+        raise DataError(f"{root}: no fault results (no {FAULTS_DIR}/<name>/<method>/run.json); run "
+                        "`vobench run --fault SPEC` or `vobench benchmark --faults` first")
+    frames = [tables.load_results(root, allow_incomplete).assign(fault="", spec="")]
+    for name, spec in faults:
+        frames.append(tables.load_results(root / FAULTS_DIR / name, allow_incomplete).assign(fault=name, spec=spec))
+    df = pd.concat(frames, ignore_index=True)
+    return df[df["camera"] == ""].reset_index(drop=True)
+
+
+def summarise_faults(results, parts=("trans", "rot"), level: float = stats.DEFAULT_LEVEL,
+                     resamples: int = stats.DEFAULT_RESAMPLES, seed: int = stats.DEFAULT_SEED) -> pd.DataFrame:
+    """Rows with :data:`COLUMNS` (see the module docstring) from a results root or the frame of
+    :func:`load_fault_results`; conditions in the order day, rain, night, all (those present)."""
+    df = results if isinstance(results, pd.DataFrame) else load_fault_results(results)
+    clean = df[df["fault"] == ""]
+    rows = []
+    for name in [f for f in df["fault"].drop_duplicates() if f]:
+        fdf = df[df["fault"] == name]
+        spec = str(fdf["spec"].iloc[0])
+        for method in ordered(fdf["method"].unique()):
+            c_m, f_m = clean[clean["method"] == method], fdf[fdf["method"] == method]
+            if c_m.empty:
+                continue
+            present = [c for c in CONDITIONS if (f_m["condition"] == c).any()]
+            for cond in [*present, "all"]:
+                cc = c_m if cond == "all" else c_m[c_m["condition"] == cond]
+                ff = f_m if cond == "all" else f_m[f_m["condition"] == cond]
+                for part in parts:
+                    rows.append({"fault": name, "spec": spec, "method": method, "condition": cond, "part": part,
+                                 **_cell(cc, ff, _PREFIX[part], level, resamples, seed)})
+    frame = pd.DataFrame(rows, columns=COLUMNS)
+    frame.attrs["ci"] = {"level": float(level), "resamples": int(resamples), "seed": int(seed)}
+    return frame
+
+
+def _values(group: pd.DataFrame, prefix: str) -> dict:
+    col = f"{prefix}_rmse"
+    done = group[group["status"] == Status.COMPLETE]
+    if col not in done.columns:
+        return {}
+    return {s: v for s, v in zip(done["sequence"], done[col]) if v is not None and np.isfinite(v)}
+
+
+def _cell(clean: pd.DataFrame, faulted: pd.DataFrame, prefix: str, level, resamples, seed) -> dict:
+    c, f = _values(clean, prefix), _values(faulted, prefix)
+    iv, names = stats.paired_ratio(f, c, level=level, resamples=resamples, seed=seed)
+    lost = sum(1 for s in c if s in set(faulted["sequence"]) and s not in f)
+    return {"n_sequences": len(names), "n_lost": int(lost),
+            "clean": float(np.mean([c[s] for s in names])) if names else np.nan,
+            "faulted": float(np.mean([f[s] for s in names])) if names else np.nan,
+            "ratio": iv.estimate, "ratio_low": iv.low, "ratio_high": iv.high}
+
+
+def least_degraded(summary: pd.DataFrame, part: str = "trans", references: bool = False) -> list:
+    """Per fault, the method with the smallest ratio over all conditions: ``(fault, method, row,
+    overlapping)`` where ``overlapping`` lists the methods whose interval overlaps its interval
+    (no clear winner when not empty). Reference methods are left out unless ``references``."""
+    from vobench.style import REFERENCE_METHODS
+
+    out = []
+    s = summary[(summary["part"] == part) & (summary["condition"] == "all") & summary["ratio"].notna()]
+    if not references:
+        s = s[~s["method"].isin(REFERENCE_METHODS)]
+    for name in s["fault"].drop_duplicates():
+        g = s[s["fault"] == name].sort_values("ratio")
+        best = g.iloc[0]
+        overlap = [r.method for r in g.iloc[1:].itertuples()
+                   if np.isfinite(best.ratio_high) and np.isfinite(r.ratio_low) and r.ratio_low <= best.ratio_high]
+        out.append((name, best.method, best, overlap))
+    return out
+
+
+def _fmt(v: float, d: int) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.{d}f}"
+
+
+def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "trans") -> str:
+    """Markdown (``md``) of one part of :func:`summarise_faults`, or every row as ``csv``."""
+    if fmt == "csv":
+        return summary.to_csv(index=False, columns=COLUMNS, float_format="%.6g")
+    from vobench.tables import decimals_for
+
+    s = summary[summary["part"] == part]
+    if s.empty:
+        raise DataError("no fault results to tabulate")
+    vals = s[["clean", "faulted"]].to_numpy(np.float64).ravel()
+    vals = vals[np.isfinite(vals) & (vals > 0)]
+    d = decimals_for(float(vals.min())) if len(vals) else 3
+    lines = ["| fault | method | condition | n | clean | under fault | ratio [95 % CI] | lost |", "|---|---|---|---|---|---|---|---|"]
+    for r in s.itertuples():
+        ratio = "NR" if not np.isfinite(r.ratio) else (f"{r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]")
+        lines.append(f"| {r.fault} | {r.method} | {r.condition} | {r.n_sequences} | {_fmt(r.clean, d)} | "
+                     f"{_fmt(r.faulted, d)} | {ratio} | {r.n_lost} |")
+    ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
+                                     "seed": stats.DEFAULT_SEED}
+    what = "translation" if part == "trans" else "rotation"
+    notes = [f"RPE {what} ({_UNIT[part]}, delta 1 frame): the mean over the n sequences of each sequence's RMSE, "
+             "clean and under the fault, on the sequences where the method has both.",
+             f"Ratio: mean under the fault / mean clean (1 = no degradation); CI: {ci['level']:.0%} paired percentile "
+             f"bootstrap of that ratio, resampling sequences with both their values ({ci['resamples']:,} resamples, "
+             f"seed {ci['seed']}; vobench.stats.paired_ratio).",
+             "lost: sequences the method finished clean but not under the fault (NR by its own rule, e.g. its camera "
+             "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost.",
+             "Faults (results under faults/<name>/): " + "; ".join(
+                 f"{n} = `{sp}`" for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
+    best = least_degraded(summary, part)
+    if best:
+        notes.append("Least degraded over all conditions (reference methods left out): " + "; ".join(
+            f"{name}: {m} ({r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]"
+            + (f"; interval overlaps {', '.join(o)}" if o else "") + ")" for name, m, r, o in best) + ".")
+    return "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
