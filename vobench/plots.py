@@ -226,8 +226,9 @@ def plot_condition_boxes(results_dir, out_path, part: str = "trans", references:
 def plot_degradation(results, out_path, references: bool = False, condition: str = "all"):
     """Degradation per method and fault: the ratio of each method's RPE under each fault to its
     clean RPE (translation and rotation panels; :func:`vobench.robustness.summarise_faults` over
-    ``condition``), one bar per method in its colour with the ratio's 95 % interval, a line at 1
-    (no degradation), log scale, ``NR`` where the method lost every sequence to the fault.
+    ``condition``), one point per method in its colour with the ratio's 95 % interval, a line at 1
+    (no degradation), log scale when the ratios span more than 5x, ``NR`` where the method lost
+    every sequence to the fault.
 
     ``results``: a results root with ``faults/`` folders, or a :func:`summarise_faults` frame.
     """
@@ -240,7 +241,7 @@ def plot_degradation(results, out_path, references: bool = False, condition: str
     faults = list(s["fault"].drop_duplicates())
     if not methods or not faults:
         raise DataError(f"{results}: no fault results to plot" + ("" if references else " (references left out)"))
-    width = 0.8 / len(methods)
+    width = 0.8 / len(methods)  # each method's slot within a fault's group
     fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 1.0 + 1.1 * len(faults)) * 2, 4.2), squeeze=False)
     for ax, part, label in zip(axes[0], ("trans", "rot"), ("translation", "rotation")):
         x = np.arange(len(faults))
@@ -251,15 +252,22 @@ def plot_degradation(results, out_path, references: bool = False, condition: str
             ok = np.isfinite(ratio)
             lo = np.where(np.isfinite(g["ratio_low"]), ratio - g["ratio_low"], 0.0)
             hi = np.where(np.isfinite(g["ratio_high"]), g["ratio_high"] - ratio, 0.0)
-            ax.bar(pos[ok], ratio[ok], width, yerr=np.vstack([lo[ok], hi[ok]]), capsize=2,
-                   color=style_of(m)["color"], alpha=0.8, label=style_of(m)["label"])
+            ax.errorbar(pos[ok], ratio[ok], yerr=np.vstack([lo[ok], hi[ok]]), fmt="o", capsize=3,
+                        color=style_of(m)["color"], label=style_of(m)["label"])
             for p in pos[~ok & g["n_lost"].fillna(0).to_numpy().astype(bool)]:
                 ax.text(p, 1.0, "NR", ha="center", va="bottom", fontsize=7, rotation=90, color=style_of(m)["color"])
         ax.axhline(1.0, color="black", linewidth=1.0)
-        ax.set_yscale("log")
+        shown = s[(s["part"] == part) & s["method"].isin(methods)][["ratio", "ratio_low", "ratio_high"]].to_numpy(
+            np.float64)
+        shown = shown[np.isfinite(shown) & (shown > 0)]
+        if len(shown) and shown.max() / shown.min() > 5:  # a collapse next to a 10 % change: log scale
+            from matplotlib.ticker import ScalarFormatter
+
+            ax.set_yscale("log")
+            ax.yaxis.set_major_formatter(ScalarFormatter())
         ax.set_xticks(x, faults, rotation=20, ha="right", fontsize=8)
         ax.set_ylabel(f"RPE {label}: under fault / clean")
-        ax.set_title(f"{label} ({condition}; bars: 95 % CI)")
+        ax.set_title(f"{label} ({condition}; 95 % CI)")
         ax.grid(alpha=0.3, axis="y")
     axes[0, 0].legend(fontsize=8)
     return _save(fig, out_path)

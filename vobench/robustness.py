@@ -158,7 +158,10 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
     d = decimals_for(float(vals.min())) if len(vals) else 3
     lines = ["| fault | method | condition | n | clean | under fault | ratio [95 % CI] | lost |", "|---|---|---|---|---|---|---|---|"]
     for r in s.itertuples():
-        ratio = "NR" if not np.isfinite(r.ratio) else (f"{r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]")
+        if np.isfinite(r.ratio):
+            ratio = f"{r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]"
+        else:
+            ratio = "NR" if r.n_lost else "n/a (no clean result)"
         lines.append(f"| {r.fault} | {r.method} | {r.condition} | {r.n_sequences} | {_fmt(r.clean, d)} | "
                      f"{_fmt(r.faulted, d)} | {ratio} | {r.n_lost} |")
     ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
@@ -170,7 +173,8 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
              f"bootstrap of that ratio, resampling sequences with both their values ({ci['resamples']:,} resamples, "
              f"seed {ci['seed']}; vobench.stats.paired_ratio).",
              "lost: sequences the method finished clean but not under the fault (NR by its own rule, e.g. its camera "
-             "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost.",
+             "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost; n/a: the method "
+             "has no clean result to compare with. A condition with one sequence has no interval (–).",
              "Faults (results under faults/<name>/): " + "; ".join(
                  f"{n} = `{sp}`" for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
     best = least_degraded(summary, part)
