@@ -97,3 +97,18 @@ def test_robustness_tables_and_figure(fault_run, capsys):
     assert rc == 0 and "| fault | method | condition |" in out and "front-missing" in out
     rc = main(["table", "--by", "fault", "--results", str(cfg.results), "--metric", "ape"])
     assert rc == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_cli_benchmark_faults_runs_the_standard_suite(monkeypatch):
+    from vobench import benchmark
+    from vobench.cli import main
+    from vobench.faults import STANDARD_SUITE, standard_suite
+
+    seen = {}
+    monkeypatch.setattr(benchmark, "run_benchmark", lambda cfg, progress=True: seen.setdefault("cfg", cfg))
+    assert main(["benchmark", "--quick", "--faults", "--fault-seed", "4", "--no-progress"]) == 0
+    assert seen["cfg"].faults == STANDARD_SUITE and seen["cfg"].fault_seed == 4
+    suite = {f.name: f for f in standard_suite()}
+    assert set(suite) >= {"front-blackout-half", "random-camera-missing", "noise-all", "front-occluder", "drop-20pct"}
+    assert suite["front-blackout-half"].spec == "blackout:cams=CAM_FRONT:t=0.5-1"
+    assert suite["drop-20pct"].faults[0].params["rate"] == 0.2

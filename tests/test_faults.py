@@ -243,7 +243,7 @@ def test_canonical_spec_and_name(known):
 def test_cli_malformed_spec_is_one_line_and_exit_2(dataset, capsys):
     from vobench.cli import main
 
-    for spec in ("blackout:t=0.5", "blackout:cams=CAM_NOSE"):
+    for spec in ("blackout:t=0.5", "blackout:cams=CAM_NOSE", "missing:cams=random:7"):
         rc = main(["run", "--method", "zero-motion", "--data", str(dataset), "--fault", spec, "--out", "/nonexistent/x"])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and len(err.splitlines()) == 1 and "fault spec" in err, err

@@ -597,6 +597,11 @@ def _check_up_front(method: Method, dataset, camera, checkpoint, workers, faults
     if unknown:
         raise ConfigError(f"fault spec {faults.spec!r}: {', '.join(unknown)} is not a camera of {dataset.root} "
                           f"(cameras: {', '.join(cams)})")
+    too_many = [f for f in (faults.faults if faults is not None and cams else ()) if f.cameras[0] == "random"
+                and f.cameras[1] > len(cams)]
+    if too_many:
+        raise ConfigError(f"fault spec {too_many[0].canonical!r}: draws {too_many[0].cameras[1]} cameras, "
+                          f"{dataset.root} has {len(cams)}")
     if checkpoint is not None:
         if not Path(checkpoint).is_file():
             raise ConfigError(f"{checkpoint}: checkpoint file not found")
