@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
 
 import pytest
 
-SUITE = {"front-missing": "missing:cams=CAM_FRONT", "front-blackout-half": "blackout:cams=CAM_FRONT:t=0.5-1"}
+#: one fault keeps the added test time small (each method and fault starts a worker per sequence);
+#: the table's arithmetic under several faults is tested on cheap runs in tests/test_faults.py
+SUITE = {"front-missing": "missing:cams=CAM_FRONT"}
 #: DeepVO left out to keep the added test time small (~50 s on 2 busy cores): it takes the same
 #: missing-camera path as ORB and zero-motion (CameraMissingError -> NR, tests/test_faults.py)
 METHODS = ("zero-motion", "orb", "mcfusion", "ekf")
@@ -61,40 +64,24 @@ def test_defined_behaviour_when_the_front_camera_is_missing(fault_run):
                 assert "CAM_FRONT" not in st["info"]["own_pairs"] or st["info"]["own_pairs"]["CAM_FRONT"] == 0
 
 
-def test_blackout_scores_on_the_clean_ground_truth(fault_run):
-    cfg, _, _ = fault_run
-    for method in METHODS:
-        for name, st in _statuses(cfg.results, "front-blackout-half", method).items():
-            if st["status"] != "complete":
-                continue
-            faulted = (cfg.results / "faults" / "front-blackout-half" / method / name / "groundtruth.tum").read_text()
-            assert faulted == (cfg.results / method / name / "groundtruth.tum").read_text()
-            assert st["fault_effects"]["CAM_FRONT"]["frames_pixel_faulted"] > 0
-
-
 def test_robustness_tables_and_figure(fault_run, capsys):
     from vobench import robustness
     from vobench.cli import main
 
     cfg, _, _ = fault_run
     for name in ("robustness_rpe.md", "robustness_rpe_rot.md", "robustness.csv"):
-        text = (cfg.results / "tables" / name).read_text()
-        assert all(f in text for f in SUITE)
+        assert "front-missing" in (cfg.results / "tables" / name).read_text()
     assert (cfg.results / "plots" / "degradation.png").is_file()
     summary = robustness.summarise_faults(cfg.results, resamples=200)
-    zm = summary[(summary["method"] == "zero-motion") & (summary["fault"] == "front-blackout-half")]
-    # zero motion never looks at a pixel: its ratio under a blackout is exactly 1 (interval too, where
-    # defined: a condition with one sequence has none)
-    assert len(zm) and (zm["ratio"] == 1.0).all()
-    assert (zm[zm["condition"] == "all"][["ratio_low", "ratio_high"]] == 1.0).all().all()
-    assert zm[zm["n_sequences"] < 2]["ratio_low"].isna().all()
-    lost = summary[(summary["method"] == "orb") & (summary["fault"] == "front-missing") & (summary["condition"] == "all")]
-    clean_orb = {n for n, s in ((p.parent.name, json.loads(p.read_text())) for p in cfg.results.glob("orb/*/status.json"))
-                 if s["status"] == "complete"}
-    assert (lost["n_lost"] == len(clean_orb)).all() and lost["ratio"].isna().all()
+    every = summary[summary["condition"] == "all"].set_index(["method", "part"])
+    n = len(json.loads((cfg.results / "mcfusion" / "run.json").read_text())["sequences"])
+    for method in ("mcfusion", "ekf"):  # masked, so every sequence has a ratio
+        assert every.loc[(method, "trans"), "n_sequences"] == n and every.loc[(method, "trans"), "n_lost"] == 0
+        assert 0 < every.loc[(method, "trans"), "ratio"] < 10
+    assert every.loc[("zero-motion", "trans"), "n_lost"] == n and math.isnan(every.loc[("zero-motion", "rot"), "ratio"])
     rc = main(["table", "--by", "fault", "--results", str(cfg.results), "--resamples", "200"])
     out = capsys.readouterr().out
-    assert rc == 0 and "| fault | method | condition |" in out and "front-missing" in out
+    assert rc == 0 and "| fault | method | condition |" in out and "| front-missing | zero-motion | all | 0 |" in out
     rc = main(["table", "--by", "fault", "--results", str(cfg.results), "--metric", "ape"])
     assert rc == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
 

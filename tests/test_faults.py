@@ -238,6 +238,8 @@ def test_canonical_spec_and_name(known):
     assert parse_faults("blackout:cams=random:2:t=0.5-1").spec == "blackout:cams=random:2:t=0.5-1"
     with pytest.raises(ConfigError, match="fault name"):
         parse_faults("noise", name="a/b")
+    with pytest.raises(ConfigError, match="fault-seed"):
+        parse_faults("noise", seed=-1)
 
 
 def test_cli_malformed_spec_is_one_line_and_exit_2(dataset, capsys):
@@ -258,7 +260,7 @@ def test_run_under_faults_scores_on_the_unchanged_ground_truth_and_specs_stay_ap
     from vobench.runner import run_method
 
     out = tmp_path / "out"
-    kw = dict(split=None, progress=False)
+    kw = dict(split=None, progress=False, workers=2)
     clean = run_method("zero-motion", dataset, out, **kw)
     drop = run_method("zero-motion", dataset, out, faults=["drop:rate=0.2", "jitter:sigma=0.02"], fault_seed=1,
                       fault_name="drop-jitter", **kw)
@@ -293,3 +295,24 @@ def test_run_under_faults_scores_on_the_unchanged_ground_truth_and_specs_stay_ap
 
     assert set(tables.load_results(out)["method"]) == {"zero-motion"}  # the clean table never reads faults/
     assert len(tables.load_results(out / "faults" / "drop-jitter")) == len(names)
+
+    # the robustness table on these runs: zero motion never looks at a pixel, so under a blackout
+    # its ratio is exactly 1 (interval too); with its camera missing it lost every sequence
+    from vobench import robustness
+
+    run_method("zero-motion", dataset, out, faults="blackout:cams=CAM_FRONT:t=0.5-1", fault_name="front-blackout-half",
+               **kw)
+    summary = robustness.summarise_faults(out, resamples=200)
+    assert [n for n, _ in robustness.fault_names(out)] == ["front-blackout-half", "drop-jitter", "front-missing"]
+    every = summary[summary["condition"] == "all"].set_index(["fault", "part"])
+    for part in ("trans", "rot"):
+        black = every.loc[("front-blackout-half", part)]
+        assert black["ratio"] == 1.0 and black["ratio_low"] == 1.0 and black["ratio_high"] == 1.0
+        assert black["n_sequences"] == len(names) and black["n_lost"] == 0
+        gone = every.loc[("front-missing", part)]
+        assert gone["n_sequences"] == 0 and gone["n_lost"] == len(names) and np.isnan(gone["ratio"])
+        clean_mean = np.mean([json.loads((out / "zero-motion" / n / "metrics.json").read_text())
+                              ["rpe" if part == "trans" else "rpe_rot"]["rmse"] for n in names])
+        assert np.isclose(every.loc[("drop-jitter", part), "clean"], clean_mean)
+    text = robustness.format_fault_table(summary, "md", "trans")
+    assert "| front-missing | zero-motion | all | 0 | – | – | NR |" in text

@@ -23,7 +23,8 @@ Grammar (one fault; several join with ``+`` or repeat ``--fault``; applied in th
     kind        params (default)                  what the method sees in the window
     blackout    -                                 every pixel 0
     frozen      -                                 the last frame before the window, repeated
-                                                  (its timestamps keep advancing)
+                                                  (the window's first frame when none is before it;
+                                                  the timestamps keep advancing)
     noise       sigma=25                          + Gaussian noise, std in 8-bit levels, rounded, clipped
     saltpepper  p=0.05                            a fraction p of pixels 0 or 255 (half each)
     occluder    r=0.2 x=? y=? value=0             a disc of radius r * H at (x W, y H) set to value;
@@ -280,8 +281,8 @@ def parse_faults(specs, seed: int = 0, name: str | None = None) -> FaultSet | No
             faults.append(parse_fault(part))
     if not faults:
         return None
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ConfigError(f"--fault-seed must be a whole number, got {seed!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigError(f"--fault-seed must be a whole number >= 0, got {seed!r}")
     return FaultSet(tuple(faults), int(seed), name or "")
 
 
