@@ -240,7 +240,8 @@ def plot_degradation(results, out_path, references: bool = False, condition: str
     methods = [m for m in ordered(s["method"].unique()) if _keep(m, references)]
     faults = list(s["fault"].drop_duplicates())
     if not methods or not faults:
-        raise DataError(f"{results}: no fault results to plot" + ("" if references else " (references left out)"))
+        where = results if isinstance(results, (str, Path)) else "the summary"
+        raise DataError(f"{where}: no fault results to plot" + ("" if references else " (references left out)"))
     width = 0.8 / len(methods)  # each method's slot within a fault's group
     fig, axes = plt.subplots(1, 2, figsize=(max(6.0, 1.0 + 1.1 * len(faults)) * 2, 4.2), squeeze=False)
     for ax, part, label in zip(axes[0], ("trans", "rot"), ("translation", "rotation")):
