@@ -13,6 +13,11 @@ def add_parser(p):
     p.add_argument("--methods", nargs="+", default=None,
                    help="subset of methods to run: registered names (built-ins, installed plugins) or "
                         "package.module:Class")
+    p.add_argument("--faults", action="store_true",
+                   help="after the clean benchmark, run every method on the test split under each camera fault of the "
+                        "standard suite (README 'Camera faults'; results/faults/<name>/) and write the robustness "
+                        "tables (tables/robustness_rpe*.md) and plots/degradation.png")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the fault suite's random draws")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
@@ -35,5 +40,9 @@ def run(args) -> int:
             # line, what this build lacks); a plugin module that fails to import is named here too
             get_method(name)
         cfg = dataclasses.replace(cfg, methods=tuple(args.methods))
+    if args.faults:
+        from vobench.faults import STANDARD_SUITE
+
+        cfg = dataclasses.replace(cfg, faults=dict(STANDARD_SUITE), fault_seed=args.fault_seed)
     run_benchmark(cfg, progress=not args.no_progress)
     return 0
