@@ -23,36 +23,53 @@ from vobench.runner import CoverageError, score_estimate
 from vobench.trajectory import Trajectory
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
+#: two metrics.json files of the v1 committed results (schema 1, before the schema was recorded):
+#: MC-Fusion with its per-camera blocks, and a sequence with KITTI's t_rel / r_rel
+SCHEMA_1 = Path(__file__).resolve().parent / "fixtures" / "metrics_schema1"
 
 
-def test_every_committed_schema_1_file_reads_field_for_field():
+def _check_field_for_field(path: Path) -> bool:
+    """Read ``path`` with :func:`read_metrics` and compare every field with the raw JSON;
+    returns whether it carried KITTI's t_rel."""
+    raw = json.loads(path.read_text())
+    record = read_metrics(path)
+    schema = raw.get("schema_version", 1)
+    assert record.schema_version == schema and record.alignment == raw["alignment"]
+    assert (record.match.matched, record.match.expected) == (raw["n_matched"], raw["n_groundtruth"])
+    assert record.match.tolerance_s == (None if schema == 1 else raw["association_tolerance_s"])
+    for key in ("rpe", "rpe_rot", "ape"):
+        block = getattr(record, key)
+        for stat in ("rmse", "mean", "median", "std", "min", "max", "sse"):
+            assert getattr(block, stat) == raw[key][stat]
+        np.testing.assert_array_equal(block.errors, np.asarray(raw[key]["errors"]))
+    kitti = "t_rel" in raw["kitti"]
+    if kitti:
+        assert (record.kitti.t_rel, record.kitti.r_rel) == (raw["kitti"]["t_rel"], raw["kitti"]["r_rel"])
+        assert record.kitti.segment_errors["rmse"] == raw["kitti"]["rmse"]
+    else:
+        assert record.kitti.t_rel is None and record.kitti.unavailable == raw["kitti"]["unavailable"]
+    np.testing.assert_array_equal(record.sim3, np.asarray(raw["sim3"]))
+    for channel, cam in raw.get("cameras", {}).items():
+        assert record.cameras[channel].rpe.rmse == cam["rpe"]["rmse"]
+        assert record.cameras[channel].match.matched == cam["n_matched"]
+    return kitti
+
+
+def test_schema_1_files_read_field_for_field():
+    files = sorted(SCHEMA_1.glob("*.json"))
+    assert len(files) == 2
+    for path in files:
+        assert "schema_version" not in json.loads(path.read_text())  # written before the schema was recorded
+    assert [_check_field_for_field(p) for p in files] == [True, False]  # constant-velocity has t_rel
+    assert read_metrics(SCHEMA_1 / "mcfusion_scene-0055.json").cameras  # the per-camera blocks
+
+
+def test_every_committed_file_reads_field_for_field():
     files = sorted(RESULTS.glob("*/*/metrics.json"))
     if not files:
         pytest.skip("no committed results in this checkout")
-    kitti_seen = 0
     for path in files:
-        raw = json.loads(path.read_text())
-        assert "schema_version" not in raw  # written before the schema was recorded
-        record = read_metrics(path)
-        assert record.schema_version == 1 and record.alignment == raw["alignment"]
-        assert (record.match.matched, record.match.expected) == (raw["n_matched"], raw["n_groundtruth"])
-        assert record.match.tolerance_s is None
-        for key in ("rpe", "rpe_rot", "ape"):
-            block = getattr(record, key)
-            for stat in ("rmse", "mean", "median", "std", "min", "max", "sse"):
-                assert getattr(block, stat) == raw[key][stat]
-            np.testing.assert_array_equal(block.errors, np.asarray(raw[key]["errors"]))
-        if "t_rel" in raw["kitti"]:
-            kitti_seen += 1
-            assert (record.kitti.t_rel, record.kitti.r_rel) == (raw["kitti"]["t_rel"], raw["kitti"]["r_rel"])
-            assert record.kitti.segment_errors["rmse"] == raw["kitti"]["rmse"]
-        else:
-            assert record.kitti.t_rel is None and record.kitti.unavailable == raw["kitti"]["unavailable"]
-        np.testing.assert_array_equal(record.sim3, np.asarray(raw["sim3"]))
-        for channel, cam in raw.get("cameras", {}).items():
-            assert record.cameras[channel].rpe.rmse == cam["rpe"]["rmse"]
-            assert record.cameras[channel].match.matched == cam["n_matched"]
-    assert len(files) == 108 and kitti_seen > 0
+        _check_field_for_field(path)
 
 
 def test_scored_record_round_trips(trajgen, tmp_path):
