@@ -45,7 +45,8 @@ def _check_field_for_field(path: Path) -> bool:
     kitti = "t_rel" in raw["kitti"]
     if kitti:
         assert (record.kitti.t_rel, record.kitti.r_rel) == (raw["kitti"]["t_rel"], raw["kitti"]["r_rel"])
-        assert record.kitti.segment_errors["rmse"] == raw["kitti"]["rmse"]
+        segments = raw["kitti"]["rmse"] if schema == 1 else raw["kitti"]["segment_errors"]["rmse"]
+        assert record.kitti.segment_errors["rmse"] == segments
     else:
         assert record.kitti.t_rel is None and record.kitti.unavailable == raw["kitti"]["unavailable"]
     np.testing.assert_array_equal(record.sim3, np.asarray(raw["sim3"]))
