@@ -26,9 +26,11 @@ def test_epochs_fusion_refused_for_single_stage_methods(capsys):
     assert "--epochs-fusion is for mcfusion's stage 2 only" in capsys.readouterr().err
 
 
-def test_empty_validation_split_is_an_error(capsys, tiny_benchmark):
-    config, _ = tiny_benchmark  # 6 scenes, 2 per condition: no val scene
-    assert main(["train", "--method", "deepvo", "--data", str(config.data)]) == 2
+def test_empty_validation_split_is_an_error(capsys, tmp_path):
+    from vobench.synth import generate
+
+    data = generate(tmp_path / "two_routes", routes=2, frames=6, size=(32, 96), progress=False)  # no val route
+    assert main(["train", "--method", "deepvo", "--data", str(data)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "split 'val' holds no sequence" in err and "too small" in err and "--val-split ''" in err
