@@ -314,5 +314,13 @@ def test_run_under_faults_scores_on_the_unchanged_ground_truth_and_specs_stay_ap
         clean_mean = np.mean([json.loads((out / "zero-motion" / n / "metrics.json").read_text())
                               ["rpe" if part == "trans" else "rpe_rot"]["rmse"] for n in names])
         assert np.isclose(every.loc[("drop-jitter", part), "clean"], clean_mean)
+    # frames scored: every frame clean, under the drop only the frames it kept (their own status counts)
+    statuses = [json.loads((out / "faults" / "drop-jitter" / "zero-motion" / n / "status.json").read_text())
+                for n in names]
+    kept = sum(st["frames_matched"] for st in statuses) / sum(st["frames_expected"] for st in statuses)
+    drop = every.loc[("drop-jitter", "trans")]
+    assert drop["coverage_clean"] == 1.0 and np.isclose(drop["coverage_faulted"], kept) and 0.7 < kept < 0.9
+    assert every.loc[("front-blackout-half", "trans"), "coverage_faulted"] == 1.0
     text = robustness.format_fault_table(summary, "md", "trans")
     assert "| front-missing | zero-motion | all | 0 | – | – | NR |" in text
+    assert f"| {100 * kept:.0f} %" not in text and f"100 -> {100 * kept:.0f} % |" in text

@@ -228,7 +228,8 @@ def plot_degradation(results, out_path, references: bool = False, condition: str
     clean RPE (translation and rotation panels; :func:`vobench.robustness.summarise_faults` over
     ``condition``), one point per method in its colour with the ratio's 95 % interval, a line at 1
     (no degradation), log scale when the ratios span more than 5x, ``NR`` where the method lost
-    every sequence to the fault.
+    every sequence to the fault and ``K lost`` above a ratio over the sequences it kept when it lost
+    K others.
 
     ``results``: a results root with ``faults/`` folders, or a :func:`summarise_faults` frame.
     """
@@ -255,8 +256,13 @@ def plot_degradation(results, out_path, references: bool = False, condition: str
             hi = np.where(np.isfinite(g["ratio_high"]), g["ratio_high"] - ratio, 0.0)
             ax.errorbar(pos[ok], ratio[ok], yerr=np.vstack([lo[ok], hi[ok]]), fmt="o", capsize=3,
                         color=style_of(m)["color"], label=style_of(m)["label"])
-            for p in pos[~ok & g["n_lost"].fillna(0).to_numpy().astype(bool)]:
+            lost = g["n_lost"].fillna(0).to_numpy().astype(int)
+            for p in pos[~ok & (lost > 0)]:
                 ax.text(p, 1.0, "NR", ha="center", va="bottom", fontsize=7, rotation=90, color=style_of(m)["color"])
+            # a ratio over the sequences a method kept says nothing of the ones it lost: say how many
+            for p, top, k in zip(pos[ok & (lost > 0)], (ratio + hi)[ok & (lost > 0)], lost[ok & (lost > 0)]):
+                ax.annotate(f"{k} lost", (p, top), xytext=(0, 3), textcoords="offset points", ha="center",
+                            va="bottom", fontsize=7, rotation=90, color=style_of(m)["color"])
         ax.axhline(1.0, color="black", linewidth=1.0)
         shown = s[(s["part"] == part) & s["method"].isin(methods)][["ratio", "ratio_low", "ratio_high"]].to_numpy(
             np.float64)

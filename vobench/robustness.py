@@ -13,6 +13,13 @@ the fault, and their ratio ``mean(fault) / mean(clean)`` with its paired bootstr
 is no degradation. Sequences the method finished clean but not under the fault are ``n_lost``
 (NR: e.g. the single-camera methods when their camera is missing; failed: crashed): they are in
 no mean, and a method that lost every sequence has no ratio (``NR`` in the table).
+
+RPE only scores the poses a method returns, so a ratio alone can flatter a method that stops
+estimating where the fault starts (ORB losing track when its camera goes dark is scored on the
+frames before). ``coverage_clean`` / ``coverage_faulted`` say how much was scored: over the same
+n sequences, the estimate poses matched to ground-truth frames / the ground-truth frames
+(``frames_matched`` / ``frames_expected`` of :func:`vobench.tables.load_results`), clean and
+under the fault.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ __all__ = ["COLUMNS", "fault_names", "load_fault_results", "summarise_faults", "
            "least_degraded"]
 
 COLUMNS = ["fault", "spec", "method", "condition", "part", "n_sequences", "n_lost", "clean", "faulted", "ratio",
-           "ratio_low", "ratio_high"]
+           "ratio_low", "ratio_high", "coverage_clean", "coverage_faulted"]
 _PREFIX = {"trans": "rpe", "rot": "rpe_rot"}
 _UNIT = {"trans": "m per frame", "rot": "deg per frame"}
 
@@ -111,20 +118,38 @@ def _values(group: pd.DataFrame, prefix: str) -> dict:
     return {s: v for s, v in zip(done["sequence"], done[col]) if v is not None and np.isfinite(v)}
 
 
+def _coverage(group: pd.DataFrame, names) -> float:
+    """Matched / ground-truth frames summed over the sequences ``names`` of ``group`` (NaN when
+    not recorded)."""
+    if not names or not {"frames_matched", "frames_expected"} <= set(group.columns):
+        return np.nan
+    g = group[group["sequence"].isin(names)]
+    matched = pd.to_numeric(g["frames_matched"], errors="coerce").to_numpy(np.float64)
+    expected = pd.to_numeric(g["frames_expected"], errors="coerce").to_numpy(np.float64)
+    if len(g) != len(names) or not (np.isfinite(matched).all() and np.isfinite(expected).all()) or expected.sum() <= 0:
+        return np.nan
+    return float(matched.sum() / expected.sum())
+
+
 def _cell(clean: pd.DataFrame, faulted: pd.DataFrame, prefix: str, level, resamples, seed) -> dict:
     c, f = _values(clean, prefix), _values(faulted, prefix)
     iv, names = stats.paired_ratio(f, c, level=level, resamples=resamples, seed=seed)
     lost = sum(1 for s in c if s in set(faulted["sequence"]) and s not in f)
+    done_c, done_f = clean[clean["status"] == Status.COMPLETE], faulted[faulted["status"] == Status.COMPLETE]
     return {"n_sequences": len(names), "n_lost": int(lost),
             "clean": float(np.mean([c[s] for s in names])) if names else np.nan,
             "faulted": float(np.mean([f[s] for s in names])) if names else np.nan,
-            "ratio": iv.estimate, "ratio_low": iv.low, "ratio_high": iv.high}
+            "ratio": iv.estimate, "ratio_low": iv.low, "ratio_high": iv.high,
+            "coverage_clean": _coverage(done_c, names), "coverage_faulted": _coverage(done_f, names)}
 
 
 def least_degraded(summary: pd.DataFrame, part: str = "trans", references: bool = False) -> list:
-    """Per fault, the method with the smallest ratio over all conditions: ``(fault, method, row,
-    overlapping)`` where ``overlapping`` lists the methods whose interval overlaps its interval
-    (no clear winner when not empty). Reference methods are left out unless ``references``."""
+    """Per fault, the least degraded method over all conditions: the fewest sequences lost to the
+    fault first, then the smallest ratio (a method that gives up on most sequences is not the most
+    robust because the few it kept degraded little). Returns ``(fault, method, row, overlapping)``
+    where ``overlapping`` lists the methods that lost as few sequences and whose interval overlaps
+    its interval (no clear winner when not empty). Reference methods are left out unless
+    ``references``."""
     from vobench.style import REFERENCE_METHODS
 
     out = []
@@ -132,16 +157,25 @@ def least_degraded(summary: pd.DataFrame, part: str = "trans", references: bool 
     if not references:
         s = s[~s["method"].isin(REFERENCE_METHODS)]
     for name in s["fault"].drop_duplicates():
-        g = s[s["fault"] == name].sort_values("ratio")
+        g = s[s["fault"] == name].sort_values(["n_lost", "ratio"], kind="stable")
         best = g.iloc[0]
         overlap = [r.method for r in g.iloc[1:].itertuples()
-                   if np.isfinite(best.ratio_high) and np.isfinite(r.ratio_low) and r.ratio_low <= best.ratio_high]
+                   if r.n_lost == best.n_lost and np.isfinite(best.ratio_high) and np.isfinite(r.ratio_low)
+                   and r.ratio_low <= best.ratio_high]
         out.append((name, best.method, best, overlap))
     return out
 
 
 def _fmt(v: float, d: int) -> str:
     return "–" if v is None or not np.isfinite(v) else f"{v:.{d}f}"
+
+
+def _coverage_cell(row) -> str:
+    """``100 -> 50 %``: the frames scored clean and under the fault (percent of ground truth)."""
+    c, f = row.coverage_clean, row.coverage_faulted
+    if not (np.isfinite(c) and np.isfinite(f)):
+        return "–"
+    return f"{100 * c:.0f} -> {100 * f:.0f} %"
 
 
 def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "trans") -> str:
@@ -156,14 +190,15 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
     vals = s[["clean", "faulted"]].to_numpy(np.float64).ravel()
     vals = vals[np.isfinite(vals) & (vals > 0)]
     d = decimals_for(float(vals.min())) if len(vals) else 3
-    lines = ["| fault | method | condition | n | clean | under fault | ratio [95 % CI] | lost |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| fault | method | condition | n | clean | under fault | ratio [95 % CI] | lost | frames scored |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in s.itertuples():
         if np.isfinite(r.ratio):
             ratio = f"{r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]"
         else:
             ratio = "NR" if r.n_lost else "n/a (no clean result)"
         lines.append(f"| {r.fault} | {r.method} | {r.condition} | {r.n_sequences} | {_fmt(r.clean, d)} | "
-                     f"{_fmt(r.faulted, d)} | {ratio} | {r.n_lost} |")
+                     f"{_fmt(r.faulted, d)} | {ratio} | {r.n_lost} | {_coverage_cell(r)} |")
     ci = summary.attrs.get("ci") or {"level": stats.DEFAULT_LEVEL, "resamples": stats.DEFAULT_RESAMPLES,
                                      "seed": stats.DEFAULT_SEED}
     what = "translation" if part == "trans" else "rotation"
@@ -175,11 +210,16 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
              "lost: sequences the method finished clean but not under the fault (NR by its own rule, e.g. its camera "
              "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost; n/a: the method "
              "has no clean result to compare with. A condition with one sequence has no interval (–).",
+             "frames scored: over the same n sequences, the ground-truth frames matched by an estimate pose, clean -> "
+             "under the fault (RPE scores only the poses a method returns: a method that stops estimating when the "
+             "fault starts is scored on the frames before it).",
              "Faults (results under faults/<name>/): " + "; ".join(
                  f"{n} = `{sp}`" for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
     best = least_degraded(summary, part)
     if best:
-        notes.append("Least degraded over all conditions (reference methods left out): " + "; ".join(
+        notes.append("Least degraded over all conditions (fewest sequences lost, then the smallest ratio; reference "
+                     "methods left out): " + "; ".join(
             f"{name}: {m} ({r.ratio:.2f} [{_fmt(r.ratio_low, 2)}, {_fmt(r.ratio_high, 2)}]"
+            + (f", {r.n_lost} lost" if r.n_lost else "")
             + (f"; interval overlaps {', '.join(o)}" if o else "") + ")" for name, m, r, o in best) + ".")
     return "\n".join(lines) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n"
