@@ -66,7 +66,7 @@ def test_schema_1_files_read_field_for_field():
 
 
 def test_every_committed_file_reads_field_for_field():
-    files = sorted(RESULTS.glob("*/*/metrics.json"))
+    files = sorted(RESULTS.glob("*/*/metrics.json")) + sorted(RESULTS.glob("faults/*/*/*/metrics.json"))
     if not files:
         pytest.skip("no committed results in this checkout")
     for path in files:
