@@ -264,13 +264,15 @@ def load_model(checkpoint, device=None) -> tuple[DeepVONet, DeepVOConfig]:
         try:
             model.load_state_dict(blob["model"])
         except RuntimeError as exc:
-            raise CheckpointError(f"{path}: parameters do not fit its DeepVO config ({str(exc).splitlines()[0]})") from None
+            raise CheckpointError(f"{path}: parameters do not fit its DeepVO config "
+                                  f"({str(exc).splitlines()[0]})") from None
         return model.to(dev).eval(), config
 
     return load_model_cached(checkpoint, METHOD, build, device)
 
 
-def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, checkpoint=None, device=None) -> MethodResult:
+def run_sequence(sequence, config: DeepVOConfig | None = None, camera=None, checkpoint=None,
+                 device=None) -> MethodResult:
     """Run a trained DeepVO checkpoint over one sequence (contract: module doc)."""
     if checkpoint is None:
         raise CheckpointError("deepvo needs a trained checkpoint: run `vobench train --method deepvo` "

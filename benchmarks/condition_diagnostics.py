@@ -27,7 +27,8 @@ def load(results: Path, method: str) -> list:
         flags = st.get("flags") or {}
         rows.append({"sequence": st.get("sequence"), "condition": st.get("condition"), "route": flags.get("route"),
                      "rainy_night": bool(flags.get("night") and flags.get("rain")), "status": st.get("status"),
-                     "inliers": info.get("mean_inliers"), "tracked": st.get("fraction_tracked", info.get("fraction_tracked")),
+                     "inliers": info.get("mean_inliers"),
+                     "tracked": st.get("fraction_tracked", info.get("fraction_tracked")),
                      "losses": info.get("losses"), "reinit": info.get("reinitialisations")})
     return rows
 
@@ -40,7 +41,8 @@ def _median(values) -> float:
 def report(rows: list, method: str) -> str:
     conds = [c for c in ("day", "rain", "night") if any(r["condition"] == c for r in rows)]
     out = [f"**{method}: tracking diagnostics per condition** (medians over sequences; status.json info)", "",
-           "| condition | n | NR | mean inliers | tracked fraction | losses | re-inits |", "|---|---|---|---|---|---|---|"]
+           "| condition | n | NR | mean inliers | tracked fraction | losses | re-inits |",
+           "|---|---|---|---|---|---|---|"]
     for c in conds:
         sel = [r for r in rows if r["condition"] == c]
         nr = sum(r["status"] == "NR" for r in sel)
@@ -52,14 +54,18 @@ def report(rows: list, method: str) -> str:
         if r["route"] is not None:
             by_route.setdefault(r["route"], {})[r["condition"]] = r
     out += ["", "**paired by route** (same route under both conditions; median of B - A, share of routes where B < A)",
-            "", "| B - A | routes | inliers | inliers lower | tracked fraction | tracked lower |", "|---|---|---|---|---|---|"]
+            "", "| B - A | routes | inliers | inliers lower | tracked fraction | tracked lower |",
+            "|---|---|---|---|---|---|"]
     for a, b in (("day", "rain"), ("day", "night"), ("rain", "night")):
         pairs = [(v[a], v[b]) for v in by_route.values() if a in v and b in v]
         if not pairs:
             continue
-        di = [pb["inliers"] - pa["inliers"] for pa, pb in pairs if pa["inliers"] is not None and pb["inliers"] is not None]
-        dt = [pb["tracked"] - pa["tracked"] for pa, pb in pairs if pa["tracked"] is not None and pb["tracked"] is not None]
-        out.append(f"| {b} - {a} | {len(pairs)} | {_median(di):+.0f} | {np.mean(np.array(di) < 0) if di else float('nan'):.2f} | "
+        di = [pb["inliers"] - pa["inliers"] for pa, pb in pairs
+              if pa["inliers"] is not None and pb["inliers"] is not None]
+        dt = [pb["tracked"] - pa["tracked"] for pa, pb in pairs
+              if pa["tracked"] is not None and pb["tracked"] is not None]
+        out.append(f"| {b} - {a} | {len(pairs)} | {_median(di):+.0f} | "
+                   f"{np.mean(np.array(di) < 0) if di else float('nan'):.2f} | "
                    f"{_median(dt):+.3f} | {np.mean(np.array(dt) < 0) if dt else float('nan'):.2f} |")
     return "\n".join(out)
 

@@ -29,7 +29,8 @@ def features(encoder, sequences, size, mean, std):
     xs, ys, conds = [], [], []
     for seq in sequences:
         stream = seq.camera()
-        imgs = normalise_images(np.stack([stream.image(k, size=size, cache=True) for k in range(len(stream))]), mean, std)
+        imgs = normalise_images(np.stack([stream.image(k, size=size, cache=True) for k in range(len(stream))]),
+                                mean, std)
         with torch.no_grad():
             xs.append(encoder(torch.cat([imgs[:-1], imgs[1:]], dim=1)).flatten(1).double().numpy())
         ys.append(relative_pose_labels(stream.ego_poses.poses))
@@ -60,13 +61,15 @@ def main() -> None:
     a, b = (xt - mu) / sd, np.clip((xv - mu) / sd, -4, 4)
     rmse = lambda e: float(np.sqrt(np.mean(np.sum(e ** 2, axis=1))))  # noqa: E731
     print(f"{args.encoder or 'random encoder'}: {len(xt)} train / {len(xv)} val pairs, {xt.shape[1]} features")
-    print(f"  val translation RMSE: mean motion {rmse(yv[:, :3] - yt[:, :3].mean(axis=0)):.3f} m, zero motion {rmse(yv[:, :3]):.3f} m")
+    print(f"  val translation RMSE: mean motion {rmse(yv[:, :3] - yt[:, :3].mean(axis=0)):.3f} m, "
+          f"zero motion {rmse(yv[:, :3]):.3f} m")
     for lam in (float(v) for v in args.lambdas.split(",")):
         w = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (yt - yt.mean(axis=0)))
         pred = b @ w + yt.mean(axis=0)
         per = {c: rmse(pred[cv == c, :3] - yv[cv == c, :3]) for c in ("day", "rain", "night") if (cv == c).any()}
         print(f"  ridge {lam:g}: val translation RMSE {rmse(pred[:, :3] - yv[:, :3]):.3f} m "
-              f"({', '.join(f'{c} {v:.3f}' for c, v in per.items())}), yaw correlation {np.corrcoef(pred[:, 5], yv[:, 5])[0, 1]:.2f}")
+              f"({', '.join(f'{c} {v:.3f}' for c, v in per.items())}), "
+              f"yaw correlation {np.corrcoef(pred[:, 5], yv[:, 5])[0, 1]:.2f}")
 
 
 if __name__ == "__main__":

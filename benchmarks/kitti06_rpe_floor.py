@@ -41,7 +41,8 @@ def stereo_steps(sequence, max_corners: int = 3000, window: int = 11) -> np.ndar
     left, right = sequence.camera("image_0"), sequence.camera("image_1")
     K = np.asarray(left.intrinsics, dtype=np.float64)
     baseline = float(np.linalg.norm(right.T_vehicle_camera[:3, 3]))
-    lk = dict(winSize=(window, window), maxLevel=3, criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01))
+    lk = dict(winSize=(window, window), maxLevel=3,
+              criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 0.01))
     steps = []
     for k in range(len(left) - 1):
         l0, r0, l1 = left.image(k, gray=True), right.image(k, gray=True), left.image(k + 1, gray=True)
@@ -69,7 +70,8 @@ def stereo_steps(sequence, max_corners: int = 3000, window: int = 11) -> np.ndar
 def direction_deg(steps) -> tuple:
     """Mean (yaw, pitch) of the per-step translation direction in the camera frame (degrees)."""
     t = np.asarray(steps)[:, :3, 3]
-    return float(np.degrees(np.mean(np.arctan2(t[:, 0], t[:, 2])))), float(np.degrees(np.mean(np.arctan2(t[:, 1], t[:, 2]))))
+    return (float(np.degrees(np.mean(np.arctan2(t[:, 0], t[:, 2])))),
+            float(np.degrees(np.mean(np.arctan2(t[:, 1], t[:, 2])))))
 
 
 def main(argv=None):
@@ -96,7 +98,8 @@ def main(argv=None):
     rows = {"orb": orb, "orb first step, constant velocity": cv, "stereo VO (metric)": stereo}
 
     def rpe(traj, delta, relation="trans_part"):
-        return evaluate(gt, traj, metric="rpe", relation=relation, delta=delta, unit="frames", align="sim3").stats["rmse"]
+        return evaluate(gt, traj, metric="rpe", relation=relation, delta=delta, unit="frames",
+                        align="sim3").stats["rmse"]
 
     print("KITTI 06, 51 frames, Sim(3)-aligned; translation RPE RMSE (m) at delta frames, APE (m), rotation RPE (deg)")
     print(f"{'':36s}" + "".join(f"  d={d:<5d}" for d in DELTAS) + "   APE     rot")

@@ -66,10 +66,12 @@ def time_config(name: str, steps: int, warmup: int = 5, fold_batchnorm: bool = T
                 cpu.append(1000 * (cpu_mid - cpu_tick))
     params = sum(p.numel() for p in net.parameters())
     tag = ("" if fold_batchnorm else " BN unfolded") + ("" if batched else " LSTM loop")
-    return {"config": name + (f" ({tag.strip()})" if tag else ""), "image": f"{h}x{w}", "cameras": c, "share_encoder": config.share_encoder,
+    return {"config": name + (f" ({tag.strip()})" if tag else ""), "image": f"{h}x{w}", "cameras": c,
+            "share_encoder": config.share_encoder,
             "params_M": params / 1e6, "build_s": build, "median_ms": statistics.median(total),
             "mean_ms": statistics.fmean(total), "min_ms": min(total),
-            "cpu_ms": statistics.median(cpu), "encoder_min_ms": min(enc), "p90_ms": sorted(total)[int(0.9 * (len(total) - 1))],
+            "cpu_ms": statistics.median(cpu), "encoder_min_ms": min(enc),
+            "p90_ms": sorted(total)[int(0.9 * (len(total) - 1))],
             "encoder_ms": statistics.median(enc)}
 
 
@@ -86,7 +88,8 @@ def synthetic_run(data, out, epochs: int, epochs_fusion: int, stride: int = 4, w
     print(f"{data}: {', '.join(f'{k} {len(v)}' for k, v in seqs.items())} sequences")
     tick = time.perf_counter()
     first, second = train_two_stage(seqs["train"], seqs["val"], out, config="default", workers=workers,
-                                    overrides={"epochs": epochs, "epochs_fusion": epochs_fusion, "stride": stride}, progress=False)
+                                    overrides={"epochs": epochs, "epochs_fusion": epochs_fusion, "stride": stride},
+                                    progress=False)
     print(f"trained in {time.perf_counter() - tick:.0f} s: stage 1 best val {first.best_metric:.4f} m at epoch "
           f"{first.best_epoch}, stage 2 best val {second.best_metric:.4f} m at epoch {second.best_epoch}")
     from vobench.trajectory import associate

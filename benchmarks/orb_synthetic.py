@@ -48,7 +48,8 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=2, help="parallel processes")
     args = parser.parse_args(argv)
     if "test" in args.split:
-        parser.error(f"--split {args.split}: ORB settings are chosen on train/val only; the test split is for the tables")
+        parser.error(f"--split {args.split}: ORB settings are chosen on train/val only; "
+                     "the test split is for the tables")
     from vobench.data import open_dataset
     from vobench.data.splits import drop_static
 

@@ -136,7 +136,8 @@ def main() -> None:
             runs["base"].append(_run(Path(tmp), args))
             runs["current"].append(_run(repo, args))
     med = lambda rs, c, k: float(np.median([r[c][k] for r in rs]))  # noqa: E731
-    base, cur = ({c: {k: med(rs, c, k) for k in ("whole", "part", "whole_cpu", "part_cpu", "first", "images")} | {"vobench": rs[0][c]["vobench"]}
+    base, cur = ({c: {k: med(rs, c, k) for k in ("whole", "part", "whole_cpu", "part_cpu", "first", "images")}
+                  | {"vobench": rs[0][c]["vobench"]}
                   for c in CONDITIONS} for rs in (runs["base"], runs["current"]))
     px = size[0] * size[1]
     print(f"base: {base['day']['vobench']}, current: {cur['day']['vobench']}")

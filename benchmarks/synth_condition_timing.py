@@ -53,8 +53,8 @@ def main() -> None:
 
         full()
         v = sorted(full() for _ in range(int(sys.argv[2]) if len(sys.argv) > 2 else 3))
-        print(f"render_route_frame: median {np.median(v):6.1f} ms CPU per camera image (min {v[0]:.1f}, max {v[-1]:.1f}, "
-              f"n={len(v)})")
+        print(f"render_route_frame: median {np.median(v):6.1f} ms CPU per camera image "
+              f"(min {v[0]:.1f}, max {v[-1]:.1f}, n={len(v)})")
         return
     shade_all()  # compile / warm up
     if len(sys.argv) > 1 and sys.argv[1] == "prof":
@@ -68,7 +68,8 @@ def main() -> None:
     reps = [shade_all() for _ in range(int(sys.argv[1]) if len(sys.argv) > 1 else 5)]
     for c in CONDITIONS:
         v = sorted(r[c] / 6 * 1000 for r in reps)
-        print(f"{c:6s} median {np.median(v):6.1f} ms CPU per camera image (min {v[0]:.1f}, max {v[-1]:.1f}, n={len(v)})")
+        print(f"{c:6s} median {np.median(v):6.1f} ms CPU per camera image "
+              f"(min {v[0]:.1f}, max {v[-1]:.1f}, n={len(v)})")
     tot = sorted(sum(r.values()) / 18 * 1000 for r in reps)
     print(f"all    median {np.median(tot):6.1f} ms CPU per camera image (mean over the conditions)")
 

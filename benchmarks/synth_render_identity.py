@@ -23,7 +23,8 @@ for i, cond in enumerate(("day", "rain", "night")):
             out[f"{cond}_{cam.channel}_{k}_img"] = render_image(sc, cam, t, k, smap=smap)
             T_wc = sc.ego_poses_us([t])[0] @ cam.T_ego_cam
             hits = trace(sc.world, T_wc, cam.K, cam.size)
-            out[f"{cond}_{cam.channel}_{k}_rad"] = radiance(sc.world, hits, sc.lighting, ego_pose=sc.ego_poses_us([t])[0], smap=smap)
+            out[f"{cond}_{cam.channel}_{k}_rad"] = radiance(sc.world, hits, sc.lighting,
+                                                            ego_pose=sc.ego_poses_us([t])[0], smap=smap)
 if len(sys.argv) != 3 or sys.argv[1] not in ("save", "compare"):
     sys.exit(__doc__)
 if sys.argv[1] == "save":

@@ -59,6 +59,7 @@ if __name__ == "__main__":
     else:
         ref = np.load(sys.argv[2])
         missing = sorted(set(ref.files) ^ set(res))
-        bad = [k for k in res if k in ref.files and not (res[k].dtype == ref[k].dtype and np.array_equal(res[k], ref[k]))]
+        bad = [k for k in res
+               if k in ref.files and not (res[k].dtype == ref[k].dtype and np.array_equal(res[k], ref[k]))]
         print(len(res), "arrays;", "differing:", bad or "none", "; missing:", missing or "none")
         sys.exit(1 if bad or missing else 0)

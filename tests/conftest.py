@@ -95,7 +95,8 @@ def tiny_benchmark(tmp_path_factory):
     small = {"image_size": [32, 96], "epochs": 1}
     config = BenchmarkConfig(
         data=root / "data", results=root / "results", runs=root / "runs",
-        synth={"routes": 5, "frames": 18, "size": (32, 96), "seed": 22},  # train and test: a static route and a moving one each
+        # train and test: a static route and a moving one each
+        synth={"routes": 5, "frames": 18, "size": (32, 96), "seed": 22},
         train_overrides={"deepvo": small, "mcfusion": {**small, "epochs_fusion": 1}},
         pretrain={"image_size": [32, 96], "epochs": 1, "stride": 4}, workers=2)
     reads, current = [], ["other"]

@@ -117,7 +117,8 @@ def test_mcfusion_outputs_saved_with_the_run(tiny_benchmark):
     seq_dir = next(p.parent for p in sorted((config.results / "mcfusion").glob("*/mcfusion_outputs.npz")))
     pred = McFusionPrediction.load(seq_dir / "mcfusion_outputs.npz")
     # (C, P, ...): six cameras, each over its own frame pairs
-    assert pred.mean.shape[0] == 6 and pred.mean.shape[2] == 6 and pred.cov.shape[0] == 6 and pred.cov.shape[2:] == (6, 6)
+    assert (pred.mean.shape[0] == 6 and pred.mean.shape[2] == 6
+            and pred.cov.shape[0] == 6 and pred.cov.shape[2:] == (6, 6))
     ok = pred.available
     assert np.isfinite(pred.mean[ok]).all() and np.isnan(pred.mean[~ok]).all()
 

@@ -112,7 +112,8 @@ def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
     s = tables.summarise(out)
     night = s[(s.condition == "night")].iloc[0]
     assert night.n_sequences == 0 and night.n_nr == 1
-    rmses = [json.loads((out / "noisy" / n / "metrics.json").read_text())["rpe"]["rmse"] for n in ("scene-0061", "scene-0103")]
+    rmses = [json.loads((out / "noisy" / n / "metrics.json").read_text())["rpe"]["rmse"]
+             for n in ("scene-0061", "scene-0103")]
     assert s[s.condition == "all"].iloc[0].rmse == pytest.approx(np.mean(rmses), rel=1e-12)
 
 

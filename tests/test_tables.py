@@ -222,7 +222,8 @@ def test_kitti_statistics_have_their_own_named_columns(tmp_path, capsys):
                          max=float(e[0]), sse=float(np.sum(e**2)), errors=e, unit="m")
         write_metrics(d / "metrics.json", SequenceMetrics(rpe=rpe, ape=rpe, kitti=KittiScores(t_rel=t, r_rel=r)))
         assert json.loads((d / "metrics.json").read_text())["schema_version"] == 2
-    assert main(["table", "--results", str(tmp_path), "--metric", "kitti", "--format", "csv", "--resamples", "200"]) == 0
+    assert main(["table", "--results", str(tmp_path), "--metric", "kitti", "--format", "csv",
+                 "--resamples", "200"]) == 0
     out = capsys.readouterr().out
     assert out.splitlines()[0] == ("method,condition,camera,n_sequences,n_nr,n_failed,t_rel_pct,r_rel_deg_per_100m,"
                                    "ci_low,ci_high")

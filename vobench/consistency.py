@@ -70,7 +70,8 @@ def _sequence_consistency(outputs_path, groundtruth_path) -> dict:
     tested = (status == MeasurementStatus.ACCEPTED) | (status == MeasurementStatus.REJECTED)
     return {"nees": values, "steps": int(usable.sum()), "steps_total": int(len(stamps) - 1),
             "tested": int(tested.sum()), "rejected": int((status == MeasurementStatus.REJECTED).sum()),
-            "missing": int((status == MeasurementStatus.MISSING).sum()), "outside": int((status == MeasurementStatus.OUTSIDE).sum())}
+            "missing": int((status == MeasurementStatus.MISSING).sum()),
+            "outside": int((status == MeasurementStatus.OUTSIDE).sum())}
 
 
 def consistency_frame(results_dir, method: str = "ekf"):
@@ -142,7 +143,8 @@ def summarise_consistency(frame, by=("condition",), probability: float = 0.95, d
                      "median_nees": float(np.median(pooled)) if len(pooled) else float("nan"),
                      "dof": dof, "bound_low": lo, "bound_high": hi, "inside_bounds": bool(lo <= mean <= hi),
                      "within_3x": bool(dof / 3 <= mean <= 3 * dof),
-                     "steps_in_step_bounds": float(part["nees_in_step_bounds"].sum() / steps) if steps else float("nan"),
+                     "steps_in_step_bounds": (float(part["nees_in_step_bounds"].sum() / steps) if steps
+                                              else float("nan")),
                      "step_bounds": f"[{lo1:.2f}, {hi1:.2f}]",
                      "rejected_fraction": float(part["rejected"].sum() / tested) if tested else 0.0,
                      "tested": tested})

@@ -174,7 +174,8 @@ class EvaluationResult:
         out = {"metric": self.metric, "relation": None if self.relation is None else self.relation.value,
                "unit": self.unit}
         out.update({k: float(v) for k, v in self.stats.items()})
-        out["n_values" if self.metric == "ape" else "n_segments" if self.metric == "kitti" else "n_pairs"] = self.n_pairs
+        out[("n_values" if self.metric == "ape"
+             else "n_segments" if self.metric == "kitti" else "n_pairs")] = self.n_pairs
         out["n_matched"] = int(self.n_matched)
         if self.alignment is not None:
             out["align"] = self.alignment.mode
@@ -230,7 +231,8 @@ def relative_errors(ref: Trajectory, est: Trajectory, pairs, relation="trans_par
     relation = PoseRelation.parse(relation)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if len(ref) != len(est):
-        raise MetricError(f"trajectories must have the same number of poses (reference {len(ref)}, estimate {len(est)})")
+        raise MetricError("trajectories must have the same number of poses "
+                          f"(reference {len(ref)}, estimate {len(est)})")
     i, j = pairs[:, 0], pairs[:, 1]
     if relation in (PoseRelation.point_distance, PoseRelation.point_distance_error_ratio):
         q, p = ref.positions, est.positions

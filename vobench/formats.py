@@ -188,7 +188,8 @@ def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, wha
                 hint = " (fields must be separated by exactly one space: no tabs, no repeated or trailing spaces)"
             raise FileFormatError(
                 path, number, f"expected {'exactly' if exact else 'at least'} {n_fields} "
-                f"{'single-space' if sep == ' ' else repr(sep)}-separated fields ({what}), got {count}{hint}: {line[:80]!r}"
+                f"{'single-space' if sep == ' ' else repr(sep)}-separated fields ({what}), "
+                f"got {count}{hint}: {line[:80]!r}"
             )
     if not lines:
         raise FileFormatError(path, None, f"no poses in the file; expected lines of {what}")
@@ -259,8 +260,10 @@ def read_tum(path, name: str | None = None) -> Trajectory:
     _check_range(path, numbers, data, slice(1, 8), "position or quaternion component")
     zero = np.linalg.norm(data[:, 4:8], axis=1) < 1e-12
     if np.any(zero):
-        raise FileFormatError(path, numbers[int(np.flatnonzero(zero)[0])], "zero quaternion; expected a rotation qx qy qz qw")
-    poses = geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
+        raise FileFormatError(path, numbers[int(np.flatnonzero(zero)[0])],
+                              "zero quaternion; expected a rotation qx qy qz qw")
+    poses = (geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data)
+             else np.zeros((0, 4, 4)))
     return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem, True)
 
 
@@ -281,7 +284,8 @@ def read_euroc(path, name: str | None = None) -> Trajectory:
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")
-    poses = geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data) else np.zeros((0, 4, 4))
+    poses = (geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data)
+             else np.zeros((0, 4, 4)))
     return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem, True)
 
 

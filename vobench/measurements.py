@@ -73,7 +73,8 @@ class CameraMeasurements:
         if len(set(channels)) != n_cams:
             raise DataError(f"{who}: duplicate channel names {channels}")
         if self.camera_timestamps is None and stamps.shape[0] != n_steps + 1:
-            raise DataError(f"{who}: expected {n_steps + 1} timestamps (T + 1) for {n_steps} steps, got {stamps.shape[0]}")
+            raise DataError(f"{who}: expected {n_steps + 1} timestamps (T + 1) for {n_steps} steps, "
+                            f"got {stamps.shape[0]}")
         if stamps.shape[0] < 1:
             raise DataError(f"{who}: no timestamps")
         if not np.all(np.isfinite(stamps)):
@@ -153,7 +154,8 @@ class CameraMeasurements:
         channels = [channels] if isinstance(channels, str) else list(channels)
         missing = [c for c in channels if c not in self.channels]
         if missing:
-            raise ConfigError(f"measurements {self.name!r}: no camera {missing[0]!r}; cameras are {', '.join(self.channels)}")
+            raise ConfigError(f"measurements {self.name!r}: no camera {missing[0]!r}; "
+                              f"cameras are {', '.join(self.channels)}")
         idx = [self.channels.index(c) for c in channels]
         cam_t = None if self.camera_timestamps is None else self.camera_timestamps[:, idx]
         return CameraMeasurements(self.timestamps, self.means[:, idx], self.covariances[:, idx],

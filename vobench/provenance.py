@@ -16,7 +16,8 @@ from pathlib import Path
 
 __all__ = ["package_versions", "git_revision", "file_sha256", "run_record"]
 
-_PACKAGES = ("vobench", "numpy", "scipy", "torch", "opencv-python-headless", "filterpy", "pandas", "matplotlib", "numba", "evo")
+_PACKAGES = ("vobench", "numpy", "scipy", "torch", "opencv-python-headless", "filterpy", "pandas", "matplotlib",
+             "numba", "evo")
 
 
 def package_versions(packages=_PACKAGES) -> dict:

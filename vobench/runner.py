@@ -886,7 +886,8 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
                 try:
                     sequence = dataset.sequence(name)
                 except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run
-                    finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+                    finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}",
+                                                 traceback.format_exc()))
                     continue
                 job = (spec, cfg, sequence, str(attempt), camera, checkpoint, provenance, faults)
                 running[name] = (_launch(job, threads), {**record, "condition": sequence.condition})

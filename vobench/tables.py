@@ -148,7 +148,8 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
                 continue  # results of an older vobench: no key to compare
             st = _read_json(method_dir / str(name) / "status.json", "status")
             if st.get("key") != key:
-                diff = [k for k in sorted(set(key) | set(st.get("key") or {})) if (st.get("key") or {}).get(k) != key.get(k)]
+                diff = [k for k in sorted(set(key) | set(st.get("key") or {}))
+                        if (st.get("key") or {}).get(k) != key.get(k)]
                 problems.append((method_dir, str(name), f"made with another {'/'.join(diff) or 'key'} than run.json "
                                  f"describes (see run.json 'kept')", st.get("condition") or "unknown"))
     if problems and not allow_incomplete:
@@ -318,7 +319,8 @@ def summarise(results, metric: str = "rpe", by: str = "condition", split: str = 
                 group = mdf[mdf["camera"] == cam]
                 rows.append({"method": method, "condition": split, "camera": cam,
                              **_cell(group, metric, aggregate, prefix, ci)})
-    frame = pd.DataFrame(rows, columns=CSV_COLUMNS + [*KITTI_KEYS, "n_undefined"]).fillna({"n_undefined": 0, "n_failed": 0})
+    frame = (pd.DataFrame(rows, columns=CSV_COLUMNS + [*KITTI_KEYS, "n_undefined"])
+             .fillna({"n_undefined": 0, "n_failed": 0}))
     frame.attrs["ci"] = {**ci, "over": "sequences", "aggregate": aggregate, "metric": metric, "part": part}
     return frame
 
@@ -403,7 +405,8 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
         wide = wide[[c for c in (*CONDITIONS, "all") if c in wide.columns]]
     wide = wide.fillna("–")
     unit = {"rpe": "RPE translation (m per frame, delta 1 frame)",
-            "ape": "APE translation (m; methods without Sim(3) are compared after aligning their first pose, evo's --align_origin)",
+            "ape": "APE translation (m; methods without Sim(3) are compared after aligning their first pose, "
+                   "evo's --align_origin)",
             "kitti": "KITTI t_rel (%) / r_rel (deg/100 m)"}[metric]
     if part == "rot":
         unit = "RPE rotation (deg per frame, delta 1 frame; evo's angle_deg relation)"
@@ -436,9 +439,9 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
     if (summary["method"] == "constant-velocity").any():
         notes.append("constant-velocity is an oracle reference: it moves at the ground truth's mean velocity.")
     if by_camera:
-        notes.append("Cameras: each camera's MDN mean is scored on its own frames against its own ground truth (its ego "
-                     "poses at its own timestamps; only pairs it has, never zero-filled); FUSED is the fusion module's "
-                     "pose on the reference camera's (CAM_FRONT's) frames.")
+        notes.append("Cameras: each camera's MDN mean is scored on its own frames against its own ground truth "
+                     "(its ego poses at its own timestamps; only pairs it has, never zero-filled); FUSED is the "
+                     "fusion module's pose on the reference camera's (CAM_FRONT's) frames.")
     cols = list(wide.columns)
     first = "method" if not by_camera else "camera"
     if fmt == "md":

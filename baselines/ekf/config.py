@@ -12,7 +12,8 @@ from scipy.stats import chi2
 
 from vobench.errors import ConfigError
 
-__all__ = ["STATE_MODELS", "CORRELATION_MODELS", "ROBOT_LOCALIZATION_PROCESS_NOISE", "ROBOT_LOCALIZATION_ACCEL_PROCESS_NOISE", "EkfConfig", "load_config"]
+__all__ = ["STATE_MODELS", "CORRELATION_MODELS", "ROBOT_LOCALIZATION_PROCESS_NOISE",
+           "ROBOT_LOCALIZATION_ACCEL_PROCESS_NOISE", "EkfConfig", "load_config"]
 
 
 STATE_MODELS = ("constant_velocity", "constant_acceleration")
@@ -132,7 +133,8 @@ class EkfConfig:
         for key, value in dict(self.camera_covariance_scales or {}).items():
             v = float(value)
             if not (np.isfinite(v) and v > 0):
-                raise ConfigError(f"EkfConfig.camera_covariance_scales: expected positive numbers, got {key!r}: {value!r}")
+                raise ConfigError(f"EkfConfig.camera_covariance_scales: expected positive numbers, "
+                                  f"got {key!r}: {value!r}")
             scales[str(key)] = v
         self.camera_covariance_scales = scales
 

@@ -40,7 +40,8 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
         if checkpoint is None:
             raise ConfigError(
                 "ekf: the EKF fuses MC-Fusion's per-camera MDN means and covariances; pass "
-                "checkpoint=<MC-Fusion checkpoint> (vobench run --method ekf --checkpoint runs/mcfusion/fusion/best.pt) "
+                "checkpoint=<MC-Fusion checkpoint> (vobench run --method ekf "
+                "--checkpoint runs/mcfusion/fusion/best.pt) "
                 f"or measurements=CameraMeasurements(...) (sequence {getattr(sequence, 'name', sequence)!r})")
         measurements = mcfusion_measurements(sequence, checkpoint)
     if camera is not None:
@@ -54,8 +55,9 @@ def run_sequence(sequence, config: EkfConfig | None = None, camera: str | None =
         info["outputs"] = str(save_outputs(result, Path(output_dir) / "ekf_outputs.npz"))
     return MethodResult(result.trajectory(name=name), "complete",
                         frames_total=measurements.n_steps + 1, frames_tracked=measurements.n_steps + 1,
-                        reference_camera=getattr(sequence, "default_camera", None) if measurements.camera_timestamps is None
-                        else _mcfusion_reference_camera(checkpoint, sequence),
+                        reference_camera=(getattr(sequence, "default_camera", None)
+                                          if measurements.camera_timestamps is None
+                                          else _mcfusion_reference_camera(checkpoint, sequence)),
                         info=info)
 
 

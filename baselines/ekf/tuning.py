@@ -529,7 +529,8 @@ def tune(train_streams, truths, spec: TuneSpec | None = None, progress: bool = T
         search["gate_probability" if n == "gate_tail" else n] = {
             "values": [shown(v) for v in grid], "chosen": shown(value), "widened": widened[n],
             "on_edge": bool(on_edge), "stopped_by": stopped[n] if on_edge else None}
-    best_row = dict(best_row, calibration=calibration, evaluations=len(table), seconds=round(time.perf_counter() - tick, 2),
+    best_row = dict(best_row, calibration=calibration, evaluations=len(table),
+                    seconds=round(time.perf_counter() - tick, 2),
                     objective=spec.objective, rotation_weight=spec.rotation_weight)
     result = TuneResult(chosen, table, spec, [{"name": s.name, "split": s.split, "steps": s.n_steps} for s in streams],
                         search=search, correlation=correlation, best=best_row)

@@ -271,7 +271,8 @@ class MonoVO:
             return "static"
         tv = self._two_view(p_ref, p_cur)
         if not tv.ok or tv.n_inliers < c.lost_min_inliers:
-            return self._lose(k, image, tv.reason or f"{tv.n_inliers} E inliers < lost_min_inliers={c.lost_min_inliers}")
+            return self._lose(k, image,
+                              tv.reason or f"{tv.n_inliers} E inliers < lost_min_inliers={c.lost_min_inliers}")
         flipped = self.moving and float(tv.t_ref_cur @ self.direction) < 0.0
         if flipped:
             # E's translation reversed against the last motion while moving: the two-fold

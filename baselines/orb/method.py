@@ -64,7 +64,8 @@ def run_sequence(sequence, config: OrbConfig | None = None, camera: str | None =
     stream = sequence.camera(camera)
     n_frames = len(stream)
     if n_frames < 2:
-        return MethodResult(None, "NR", f"camera {stream.channel} has {n_frames} frame(s); monocular VO needs at least 2",
+        return MethodResult(None, "NR",
+                            f"camera {stream.channel} has {n_frames} frame(s); monocular VO needs at least 2",
                             n_frames, 0, {"camera": stream.channel})
     size = config.size or tuple(int(v) for v in stream.image_size)
     K = _check_intrinsics(stream, stream.intrinsics if config.size is None else

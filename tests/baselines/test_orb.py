@@ -349,7 +349,8 @@ def test_kitti06_beats_zero_motion_and_constant_velocity(kitti06):
     gt, est = seq.groundtruth, res.estimate
 
     def score(traj, metric):
-        return evaluate(gt, traj, metric=metric, relation="trans_part", delta=1, unit="frames", align="sim3").stats["rmse"]
+        return evaluate(gt, traj, metric=metric, relation="trans_part", delta=1, unit="frames",
+                        align="sim3").stats["rmse"]
 
     # zero motion: every relative pose is identity (RPE = RMS of the true steps; no Sim(3) fit
     # exists for coincident points, and a scale cannot change zero motion); APE = RMS distance

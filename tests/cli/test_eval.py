@@ -38,7 +38,8 @@ def _json(capsys, argv):
     (["--metric", "ape", "--relation", "full", "--align", "se3", "--n-to-align", "40"],
      dict(metric="ape", relation="full", align="se3", n_to_align=40)),
     (["--metric", "ape", "--align", "scale"], dict(metric="ape", align="scale")),
-    (["--metric", "ape", "--align", "origin", "--relation", "rot_part"], dict(metric="ape", align="origin", relation="rot_part")),
+    (["--metric", "ape", "--align", "origin", "--relation", "rot_part"],
+     dict(metric="ape", align="origin", relation="rot_part")),
 ])
 def test_json_equals_library(capsys, files, argv, kw):
     ref_path, est_path = files
@@ -117,8 +118,10 @@ GOOD3 = "1.0 0 0 0 0 0 0 1\n2.0 1 0 0 0 0 0 1\n3.0 2 1 0 0 0 0 1\n"
     (lambda d: (_bad(d, "r.txt", GOOD3), _bad(d, "e.txt", GOOD3)), ["--metric", "ape", "--align", "sim3",
                                                                    "--n-to-align", "2"], "at least 3 poses"),
     (lambda d: (_bad(d, "r.txt", GOOD3), _bad(d, "e.txt", GOOD3.replace("1.0 ", "101.0 ").replace("2.0 ", "102.0 ")
-                                                              .replace("3.0 ", "103.0 "))), [], "no timestamps matched"),
-    (lambda d: (_bad(d, "r.txt", GOOD3), _bad(d, "e.txt", GOOD3)), ["--delta", "50", "--unit", "meters"], "empty pair list"),
+                                                              .replace("3.0 ", "103.0 "))),
+     [], "no timestamps matched"),
+    (lambda d: (_bad(d, "r.txt", GOOD3), _bad(d, "e.txt", GOOD3)), ["--delta", "50", "--unit", "meters"],
+     "empty pair list"),
     (lambda d: (_bad(d, "r.txt", GOOD3), _bad(d, "e.txt", GOOD3)), ["--delta", "1.5"], "integer"),
 ])
 def test_bad_input_one_line_exit_2(capsys, tmp_path, make, extra, match):
@@ -180,7 +183,8 @@ def test_low_coverage_refused_with_counts(trajgen, capsys, tmp_path):
 def test_table_states_matched_counts(capsys, files):
     ref_path, est_path = files
     assert main(["eval", str(ref_path), str(est_path)]) == 0
-    assert "120 matched poses of 120 reference / 120 estimate poses (100.0% of the reference)" in capsys.readouterr().out
+    assert ("120 matched poses of 120 reference / 120 estimate poses (100.0% of the reference)"
+            in capsys.readouterr().out)
 
 
 @pytest.mark.parametrize("preset", [None, "2"])

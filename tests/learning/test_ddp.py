@@ -49,7 +49,8 @@ def _train_worker(rank, world, port, config, sequences, out_dir):
     _env(rank, world, port)
     result = train("baselines.deepvo", sequences[:2], sequences[2:], out_dir, config=config, progress=False)
     torch.save(result.config.image_mean, os.path.join(out_dir, f"mean{rank}.pt"))
-    torch.save({"steps": result.global_step, "state": result.model.state_dict()}, os.path.join(out_dir, f"params{rank}.pt"))
+    torch.save({"steps": result.global_step, "state": result.model.state_dict()},
+               os.path.join(out_dir, f"params{rank}.pt"))
 
 
 def test_ddp_gradient_equals_single_process_gradient(tiny_sequences, tiny_config, tmp_path):
@@ -62,7 +63,8 @@ def test_ddp_gradient_equals_single_process_gradient(tiny_sequences, tiny_config
     method = deepvo.build_method(config)
     method.model.eval()
     dataset = method.train_dataset(tiny_sequences[:2])
-    both = EpochShardSampler(len(dataset), 0, 0, 0, 2).shard()[:2] + EpochShardSampler(len(dataset), 0, 0, 1, 2).shard()[:2]
+    both = (EpochShardSampler(len(dataset), 0, 0, 0, 2).shard()[:2]
+            + EpochShardSampler(len(dataset), 0, 0, 1, 2).shard()[:2])
     loss, _ = method.loss(method.model, _batch(dataset, both), torch.device("cpu"))
     loss.backward()
     for name, p in method.model.named_parameters():

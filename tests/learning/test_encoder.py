@@ -80,6 +80,7 @@ def test_encoder_loads_from_a_vobench_deepvo_checkpoint(tmp_path):
         assert torch.equal(target.state_dict()[k], v), k
     with pytest.raises(CheckpointError, match="shape mismatch"):
         load_flownet_weights(FlowNetEncoder(width=0.25), path)
-    empty = save_checkpoint(tmp_path / "other.pt", {"method": "ekf", "config_json": "{}", "model": {"w": torch.zeros(1)}})
+    empty = save_checkpoint(tmp_path / "other.pt",
+                            {"method": "ekf", "config_json": "{}", "model": {"w": torch.zeros(1)}})
     with pytest.raises(CheckpointError, match="no encoder"):
         load_flownet_weights(target, empty)

@@ -51,7 +51,8 @@ def test_pretraining_learns_flow_and_feeds_the_downstream_encoder(tmp_path, tiny
     assert load_flownet_weights(encoder, tmp_path / "enc" / "encoder.pt") > 0
     # a finished run of the same config is reused, another config retrains
     mtime = (tmp_path / "enc" / "encoder.pt").stat().st_mtime_ns
-    assert pretrain_encoder(tiny_sequences[:2], [], tmp_path / "enc", config, progress=False)["history"] == saved["history"]
+    assert (pretrain_encoder(tiny_sequences[:2], [], tmp_path / "enc", config, progress=False)["history"]
+            == saved["history"])
     assert (tmp_path / "enc" / "encoder.pt").stat().st_mtime_ns == mtime
 
 
@@ -82,7 +83,8 @@ def test_pretraining_refuses_test_split_sequences(tmp_path, tiny_sequences):
 
     on_test = replace(tiny_sequences[1], split="test")
     config = FlowPretrainConfig(image_size=(32, 96), encoder_width=0.125, epochs=1, stride=8)
-    for train, val, role in (([tiny_sequences[0], on_test], [], "training"), ([tiny_sequences[0]], [on_test], "validation")):
+    for train, val, role in (([tiny_sequences[0], on_test], [], "training"),
+                             ([tiny_sequences[0]], [on_test], "validation")):
         with pytest.raises(ConfigError, match=f"{role} sequence\\(s\\) {on_test.name} belong to the test split"):
             pretrain_encoder(train, val, tmp_path / "enc", config, progress=False)
         assert not (tmp_path / "enc").exists()

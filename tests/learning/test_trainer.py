@@ -40,7 +40,8 @@ def test_resume_mid_epoch_matches_an_uninterrupted_run(tiny_sequences, tiny_conf
     stopped = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", config=config,
                     progress=False, max_steps=3)  # killed in the middle of epoch 1
     assert stopped.stopped and stopped.global_step == 3
-    resumed = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", resume=True, progress=False)
+    resumed = train("baselines.deepvo", tiny_sequences[:2], tiny_sequences[2:], tmp_path / "cut", resume=True,
+                    progress=False)
     assert resumed.epochs_done == 2
     full, cut = _params(tmp_path / "full" / "last.pt"), _params(tmp_path / "cut" / "last.pt")
     assert full.keys() == cut.keys()
@@ -100,7 +101,8 @@ def test_checkpoint_of_another_method_is_refused(tiny_sequences, tiny_config, tm
 
 def test_window_longer_than_the_data(tiny_sequences, tiny_config, tmp_path):
     with pytest.raises(DataError, match="shorter than the window of 25 frames"):
-        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(window=25), progress=False)
+        train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "run", config=tiny_config(window=25),
+              progress=False)
 
 
 def test_nan_loss_stops_naming_the_step_and_keeps_the_checkpoint(tiny_sequences, tiny_config, tmp_path, monkeypatch):
@@ -147,8 +149,8 @@ def test_every_preset_schedule_acts_within_its_epochs_or_is_off():
 
 
 def test_schedule_off_keeps_the_rate_and_an_active_one_lowers_it(tiny_sequences, tiny_config, tmp_path):
-    off = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "off", config=tiny_config(epochs=2, lr_factor=1.0),
-                progress=False)
+    off = train("baselines.deepvo", tiny_sequences[:1], [], tmp_path / "off",
+                config=tiny_config(epochs=2, lr_factor=1.0), progress=False)
     assert [h["lr"] for h in off.history] == [1e-3, 1e-3]
     assert load_checkpoint(tmp_path / "off" / "last.pt", "deepvo")["scheduler"] is None
     # a learning rate so high that the loss cannot improve on epoch 1: patience 0 halves it at once

@@ -67,8 +67,10 @@ def test_arm_window_representation_matches_explicit_bilstm(tiny_encoder_factory)
             torch.testing.assert_close(r[bi, ti], torch.cat([h[-2, 0], h[-1, 0]]), rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("share,layers,cov,fusion", [(True, 1, "diagonal", "window"), (False, 1, "isotropic", "sequence"),
-                                                     (True, 2, "diagonal", "window"), (True, 1, "diagonal", "sequence")])
+@pytest.mark.parametrize("share,layers,cov,fusion", [(True, 1, "diagonal", "window"),
+                                                     (False, 1, "isotropic", "sequence"),
+                                                     (True, 2, "diagonal", "window"),
+                                                     (True, 1, "diagonal", "sequence")])
 def test_streaming_equals_offline_with_missing_cameras(tiny_encoder_factory, share, layers, cov, fusion):
     """Batched fast path (1 layer) and per-camera fallback (2 layers) both equal the offline pass,
     with the fusion over sliding training-length windows or over the whole sequence."""
@@ -216,7 +218,8 @@ def test_tiny_two_stage_training_reduces_both_losses(tiny_encoder_factory):
     assert not net.arms.training and net.fusion.training
     frozen = {k: v.clone() for k, v in net.state_dict().items() if k.startswith("arms.")}
     opt2 = torch.optim.Adam(net.fusion_parameters(), lr=1e-2)
-    assert all(not n.startswith("arms.") for n, p in net.named_parameters() if any(p is q for q in net.fusion_parameters()))
+    assert all(not n.startswith("arms.") for n, p in net.named_parameters()
+               if any(p is q for q in net.fusion_parameters()))
     flosses = []
     for _ in range(40):
         opt2.zero_grad()

@@ -47,7 +47,8 @@ def _camera(rng):
     """A pose ``T_world_cam`` at 1.5 m with a random yaw and a few degrees of pitch and roll, and K."""
     yaw, pitch, roll = rng.uniform(-np.pi, np.pi), rng.uniform(-4, 4), rng.uniform(-3, 3)
     level = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # camera x, y, z in a yaw-0 world
-    R = Rotation.from_euler("z", yaw).as_matrix() @ level @ Rotation.from_euler("xz", [pitch, roll], degrees=True).as_matrix()
+    R = (Rotation.from_euler("z", yaw).as_matrix() @ level
+         @ Rotation.from_euler("xz", [pitch, roll], degrees=True).as_matrix())
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, [*rng.uniform(-3, 3, 2), 1.5]
     K = np.array([[40.0, 0, 31.5], [0, 40.0, 19.5], [0, 0, 1]])
@@ -247,7 +248,8 @@ def test_ground_materials_follow_the_street_cross_section():
 def test_facade_materials_windows_glass_and_lit_windows():
     """A building wall with windows: glass only on window panes, emission only on lit panes, none on a
     blank wall or the sky; the roof is flat grey; texture filtering tends to the mean far away."""
-    world = dataclasses.replace(_world(np.random.default_rng(2), n=1), boxes=np.array([[0.0, 0.0, 0.0, 30.0, 20.0, 25.0]]),
+    world = dataclasses.replace(_world(np.random.default_rng(2), n=1),
+                                boxes=np.array([[0.0, 0.0, 0.0, 30.0, 20.0, 25.0]]),
                                 facade=np.array([[3.0, 3.0, 0.5, 0.5]], np.float32))
     b = world.boxes[0]
     h = np.linspace(b[1] + 0.2, b[4] - 0.2, 60)

@@ -96,7 +96,8 @@ def test_default_intrinsics_are_the_nuscenes_ones_scaled():
                              [0, K_real[1, 1] * s, (K_real[1, 2] + 0.5) * s - 0.5], [0, 0, 1]])
         assert np.allclose(cam.K, expected, rtol=1e-9, atol=1e-9)
         if cam.channel in real:
-            assert np.allclose(cam.translation, real[cam.channel][1]) and np.allclose(cam.rotation_wxyz, real[cam.channel][2])
+            assert (np.allclose(cam.translation, real[cam.channel][1])
+                    and np.allclose(cam.rotation_wxyz, real[cam.channel][2]))
 
 
 def test_photometric_constants_are_within_their_cited_ranges():

@@ -85,7 +85,8 @@ def test_timing_chains_and_poses(tiny):
     sd_by_tok = {r["token"]: r for r in t["sample_data"]}
     ego = {r["token"]: r for r in t["ego_pose"]}
     sample = {r["token"]: r for r in t["sample"]}
-    chan = {c["token"]: {s["token"]: s["channel"] for s in t["sensor"]}[c["sensor_token"]] for c in t["calibrated_sensor"]}
+    chan = {c["token"]: {s["token"]: s["channel"] for s in t["sensor"]}[c["sensor_token"]]
+            for c in t["calibrated_sensor"]}
     grid = frame_grid_us(TINY["frames"])
     assert list(np.diff(grid[:7])) == [100_000, 100_000, 50_000, 100_000, 100_000, 50_000]
     for scene in t["scene"]:
@@ -262,7 +263,8 @@ def test_manifest_is_written_last(tmp_path, monkeypatch):
     written = []
     for name in ("atomic_write_bytes", "atomic_write_text"):
         real = getattr(writer, name)
-        monkeypatch.setattr(writer, name, lambda path, data, _real=real: written.append(Path(path)) or _real(path, data))
+        monkeypatch.setattr(writer, name,
+                            lambda path, data, _real=real: written.append(Path(path)) or _real(path, data))
     root = generate(tmp_path / "ds", routes=1, frames=4, size=(32, 96), progress=False)
     assert written[-1] == root / "vobench_synth.json"
     assert any(p.suffix == ".jpg" for p in written)  # images went through the atomic writer too

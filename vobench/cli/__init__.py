@@ -28,7 +28,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "train": ("vobench.cli.train", "train a learned method (deepvo, mcfusion) or tune the EKF (ekf)"),
     "pretrain": ("vobench.cli.pretrain", "pretrain the learned methods' encoder on OpenCV DIS optical flow"),
     "plot": ("vobench.cli.plot", "draw trajectories, error over time and per-condition box plots"),
-    "benchmark": ("vobench.cli.benchmark", "the whole study on the embedded default data: render, train, run, tables, plots"),
+    "benchmark": ("vobench.cli.benchmark",
+                  "the whole study on the embedded default data: render, train, run, tables, plots"),
 }
 
 

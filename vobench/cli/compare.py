@@ -14,7 +14,8 @@ def add_parser(p):
     p.add_argument("--all", action="store_true", help="every pair of methods in the results")
     p.add_argument("--conditions", action="store_true",
                    help="instead: each method's condition effects (rain - day, night - day, night - rain)")
-    p.add_argument("--results", default=None, help=f"results root written by `vobench run` (default: {default_results_dir()})")
+    p.add_argument("--results", default=None,
+                   help=f"results root written by `vobench run` (default: {default_results_dir()})")
     p.add_argument("--metric", default="rpe", choices=["rpe", "ape", "kitti"],
                    help="per-sequence RMSE of rpe (m per frame) / ape (m), or KITTI t_rel (%%)")
     p.add_argument("--split", default="all", choices=["all", "day", "rain", "night"],

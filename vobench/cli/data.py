@@ -35,7 +35,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     lst = sub.add_parser("list", help="print every split and its size, or the sequence names of one split",
                          description="print every split and its size, or (--split) the sequence names of one "
                                      "split, one per line; an empty split is an error that says why",
-                         epilog="example:\n  vobench data list data/default --split test", formatter_class=HelpFormatter)
+                         epilog="example:\n  vobench data list data/default --split test",
+                         formatter_class=HelpFormatter)
     lst.add_argument("dir", metavar="DIR")
     lst.add_argument("--split", default=None, help="print the sequence names of this split (train, val, test, "
                                                    "mini_train, ..., a vobench_splits.json split, or all); "

@@ -53,7 +53,8 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--all-pairs", action="store_true",
                         help="RPE: use all pairs at distance delta instead of consecutive ones (evo's --all_pairs)")
     parser.add_argument("--pairs-from-reference", action="store_true",
-                        help="RPE: select the pairs on the reference instead of the estimate (evo's --pairs_from_reference)")
+                        help="RPE: select the pairs on the reference instead of the estimate "
+                             "(evo's --pairs_from_reference)")
     parser.add_argument("--align", choices=_ALIGN, default="none",
                         help="align the estimate first: se3 (evo -a), sim3 (evo -as), scale (evo -s alone: "
                              "positions times the Sim(3) scale), origin (evo --align_origin)")

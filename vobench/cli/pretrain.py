@@ -33,7 +33,8 @@ def run(args) -> int:
     config = config_from_dict(FlowPretrainConfig, _overrides(args), "--set")
     for option, split in (("--train-split", args.train_split), ("--val-split", args.val_split)):
         if split == "test":
-            raise ConfigError(f"{option} test: the encoder is pretrained on train/val only (the test split is for the tables)")
+            raise ConfigError(f"{option} test: the encoder is pretrained on train/val only "
+                              "(the test split is for the tables)")
     from vobench.data.splits import empty_split_message
 
     dataset = open_dataset(args.data)
@@ -48,7 +49,9 @@ def run(args) -> int:
     _say_static(dataset, {args.train_split: train, args.val_split: val}, "pretrain")
     record = pretrain_encoder(train, val, Path(args.out), config, progress=not args.no_progress, resume=not args.force)
     last = record["history"][-1] if record["history"] else {}
-    val_part = (f", validation EPE {last['val_epe_conv6']:.3f} px at conv6 (zero flow {last['val_zero_flow_epe_conv6']:.3f})"
+    val_part = (f", validation EPE {last['val_epe_conv6']:.3f} px at conv6 "
+                f"(zero flow {last['val_zero_flow_epe_conv6']:.3f})"
                 if "val_epe_conv6" in last else "")
-    print(f"vobench pretrain: {record['train_pairs']} pairs, {len(record['history'])} epochs{val_part} -> {record['encoder']}")
+    print(f"vobench pretrain: {record['train_pairs']} pairs, {len(record['history'])} epochs{val_part} "
+          f"-> {record['encoder']}")
     return 0

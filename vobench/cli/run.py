@@ -13,7 +13,8 @@ def add_parser(p):
                    help=f"method to run: {', '.join(available_methods())}, or package.module:Class of a method "
                         "outside vobench (see the README's 'Bring your own method')")
     p.add_argument("--data", default=None,
-                   help=f"dataset folder, nuScenes layout or KITTI (default: the embedded default dataset, {default_data_dir()})")
+                   help=f"dataset folder, nuScenes layout or KITTI (default: the embedded default dataset, "
+                        f"{default_data_dir()})")
     p.add_argument("--split", default="test", help="split to run ('all' for every sequence)")
     p.add_argument("--config", default=None,
                    help="config preset name or JSON file (default: the tuned config under --runs for the EKF, the "
@@ -23,8 +24,10 @@ def add_parser(p):
                         "`vobench benchmark` wrote under --runs")
     p.add_argument("--runs", default=None,
                    help=f"where fitted checkpoints and tuned configs are looked up (default: {default_runs_dir()})")
-    p.add_argument("--camera", default=None, help="camera to use for single-camera methods (default: CAM_FRONT / image_0)")
-    p.add_argument("--out", default=None, help=f"results root (default: {default_results_dir()}); writes OUT/<method>/<sequence>/")
+    p.add_argument("--camera", default=None,
+                   help="camera to use for single-camera methods (default: CAM_FRONT / image_0)")
+    p.add_argument("--out", default=None,
+                   help=f"results root (default: {default_results_dir()}); writes OUT/<method>/<sequence>/")
     p.add_argument("--workers", type=int, default=1, help="sequences processed in parallel, each in its own process")
     p.add_argument("--rerun", action="store_true",
                    help="redo sequences that already finished (complete or NR), and replace results made with another "

@@ -27,14 +27,15 @@ def add_parser(parser: argparse.ArgumentParser) -> None:
                         help="number of routes, each rendered under every condition")
     parser.add_argument("--frames", type=int, default=DEFAULTS["frames"],
                         help="camera frames per camera per scene (12 Hz; keyframe every 6th)")
-    parser.add_argument("--size", type=_size, default=DEFAULTS["size"], metavar="HxW", help=f"image size (default: {DEFAULTS['size'][0]}x{DEFAULTS['size'][1]})")
+    parser.add_argument("--size", type=_size, default=DEFAULTS["size"], metavar="HxW",
+                        help=f"image size (default: {DEFAULTS['size'][0]}x{DEFAULTS['size'][1]})")
     parser.add_argument("--conditions", default=",".join(DEFAULTS["conditions"]),
                         help="comma-separated conditions, each route rendered under all of them")
     parser.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="dataset seed")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (output does not depend on it)")
     parser.add_argument("--report", metavar="DIR",
-                        help="instead of rendering: the realism report of the synthetic dataset DIR against real frames "
-                             "(markdown table on stdout; see vobench/synth/report.py for the metrics)")
+                        help="instead of rendering: the realism report of the synthetic dataset DIR against "
+                             "real frames (markdown table on stdout; see vobench/synth/report.py for the metrics)")
     parser.add_argument("--report-out", metavar="FILE", default=None,
                         help="also write the report to FILE: .md (the table) or .json (every row and ratio)")
     parser.add_argument("--report-window", type=int, default=10, metavar="N",

@@ -63,7 +63,8 @@ def add_parser(parser) -> None:
     parser.add_argument("--val-split", default="val",
                         help="split to validate on and pick best.pt by; an empty split is an error, --val-split '' "
                              "trains without validation (best.pt is then the last epoch)")
-    parser.add_argument("--max-sequences", type=int, default=0, help="use at most this many training sequences (0: all)")
+    parser.add_argument("--max-sequences", type=int, default=0,
+                        help="use at most this many training sequences (0: all)")
     parser.add_argument("--max-steps", type=int, default=None, help="stop (with a checkpoint) after this many steps")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar / log lines")
 
@@ -164,7 +165,8 @@ def run(args) -> int:
     from vobench.paths import default_runs_dir
 
     # the default config's run lands where `vobench run` looks for the method's artifacts
-    out = Path(args.out or default_runs_dir() / (args.method if config_name == "default" else f"{args.method}-{config_name}"))
+    out = Path(args.out or default_runs_dir() / (args.method if config_name == "default"
+                                                 else f"{args.method}-{config_name}"))
     spec = get_method(args.method)
     if not spec.can_fit:
         raise ConfigError(f"method {args.method} has nothing to train or tune")
@@ -172,7 +174,8 @@ def run(args) -> int:
     out_info = spec.fit(train_seqs, val_seqs, out, config=args.config, overrides=overrides or None,
                    resume=args.resume, checkpoint=args.checkpoint, progress=not args.no_progress,
                    workers=args.workers, device=args.device, max_steps=args.max_steps, data_source=str(args.data))
-    print(f"vobench train: {args.method} -> " + ", ".join(f"{k} {v}" for k, v in out_info.items() if k in ("checkpoint", "config"))
+    print(f"vobench train: {args.method} -> "
+          + ", ".join(f"{k} {v}" for k, v in out_info.items() if k in ("checkpoint", "config"))
           + (f" (encoder from {encoder})" if encoder else ""))
     return 0
 

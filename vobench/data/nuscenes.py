@@ -654,7 +654,8 @@ class NuScenes(Dataset):
         if k.shape != (3, 3) or not np.all(np.isfinite(k)) or k[0, 0] <= 0 or k[1, 1] <= 0:
             return fail(f"{where}: camera_intrinsic must be a 3x3 matrix with fx, fy > 0 ({channel})")
         try:
-            t_vc = geometry.poses_from_translation_quat_wxyz(_vec3(cs, "translation", where), _quat(cs, "rotation", where))
+            t_vc = geometry.poses_from_translation_quat_wxyz(_vec3(cs, "translation", where),
+                                                             _quat(cs, "rotation", where))
         except GeometryError as exc:
             return fail(f"{where}: {exc}")
         e = self._sd_ego[rows]
@@ -683,7 +684,8 @@ class NuScenes(Dataset):
         sample_data rows ``rows`` and of the ego_pose / calibrated_sensor records they reference."""
         out = []
         for r in rows:
-            for table, token in ((self._bad_sd, bytes(self._sd_token[r])), (self._bad_tokens, bytes(self._sd_ego_tok[r])),
+            for table, token in ((self._bad_sd, bytes(self._sd_token[r])),
+                                 (self._bad_tokens, bytes(self._sd_ego_tok[r])),
                                  (self._bad_cs, _tok(self._sd_cs[r]))):
                 msg = table.get(token)
                 if msg is not None and msg not in out:

@@ -109,7 +109,8 @@ def load_checkpoint(path, method: str | None = None, map_location="cpu") -> dict
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a vobench checkpoint (no format tag {FORMAT!r})")
     if blob.get("version") != VERSION:
-        raise CheckpointError(f"{path}: checkpoint format version {blob.get('version')!r}, this vobench reads {VERSION}")
+        raise CheckpointError(f"{path}: checkpoint format version {blob.get('version')!r}, "
+                              f"this vobench reads {VERSION}")
     for key in ("method", "config_json", "model"):
         if key not in blob:
             raise CheckpointError(f"{path}: checkpoint lacks {key!r}")

@@ -91,7 +91,8 @@ class TrainConfig:
             raise ConfigError(f"{type(self).__name__}.window must be >= 2 frames (one pair), got {self.window}")
         object.__setattr__(self, "frame_skips", tuple(int(v) for v in self.frame_skips))
         if not self.frame_skips or min(self.frame_skips) < 1 or len(set(self.frame_skips)) != len(self.frame_skips):
-            raise ConfigError(f"{type(self).__name__}.frame_skips must be distinct integers >= 1, got {self.frame_skips}")
+            raise ConfigError(f"{type(self).__name__}.frame_skips must be distinct integers >= 1, "
+                              f"got {self.frame_skips}")
         if self.stride < 1 or self.batch_size < 1 or self.epochs < 0:
             raise ConfigError(f"{type(self).__name__}: stride and batch_size must be >= 1 and epochs >= 0")
         if len(self.image_size) != 2 or min(self.image_size) < 8:

@@ -15,7 +15,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import Sampler
 
-__all__ = ["DistContext", "setup_distributed", "teardown_distributed", "EpochShardSampler", "all_min", "broadcast_float"]
+__all__ = ["DistContext", "setup_distributed", "teardown_distributed", "EpochShardSampler", "all_min",
+           "broadcast_float"]
 
 
 @dataclass

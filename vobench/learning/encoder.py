@@ -140,7 +140,8 @@ def load_flownet_weights(encoder: FlowNetEncoder, path) -> int:
         if missing:
             parts.append(f"{len(missing)} missing key(s): {', '.join(missing[:6])}{' ...' if len(missing) > 6 else ''}")
         if mismatched:
-            parts.append(f"{len(mismatched)} shape mismatch(es): {'; '.join(mismatched[:4])}{' ...' if len(mismatched) > 4 else ''}")
+            parts.append(f"{len(mismatched)} shape mismatch(es): "
+                         f"{'; '.join(mismatched[:4])}{' ...' if len(mismatched) > 4 else ''}")
         raise CheckpointError(f"{path}: FlowNet weights do not fit the encoder (width {encoder.channels}): "
                               + "; ".join(parts))
     encoder.load_state_dict(load, strict=False)

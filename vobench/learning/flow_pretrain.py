@@ -83,8 +83,10 @@ class FlowPretrainConfig:
         if self.cameras is not None:
             object.__setattr__(self, "cameras", tuple(self.cameras))
         if self.dis_preset not in _DIS_PRESETS:
-            raise ConfigError(f"FlowPretrainConfig.dis_preset must be one of {', '.join(_DIS_PRESETS)}, got {self.dis_preset!r}")
-        if not self.frame_skips or min(self.frame_skips) < 1 or self.stride < 1 or self.batch_size < 1 or self.epochs < 0:
+            raise ConfigError(f"FlowPretrainConfig.dis_preset must be one of {', '.join(_DIS_PRESETS)}, "
+                              f"got {self.dis_preset!r}")
+        if (not self.frame_skips or min(self.frame_skips) < 1 or self.stride < 1 or self.batch_size < 1
+                or self.epochs < 0):
             raise ConfigError("FlowPretrainConfig: frame_skips and stride must be >= 1, batch_size >= 1, epochs >= 0")
 
 
@@ -168,7 +170,8 @@ class FlowPretrainNet(nn.Module):
 
     def __init__(self, config: FlowPretrainConfig):
         super().__init__()
-        self.encoder = FlowNetEncoder(6, config.encoder_width, dropout=(0.0,) * len(LAYERS), batch_norm=config.batch_norm)
+        self.encoder = FlowNetEncoder(6, config.encoder_width, dropout=(0.0,) * len(LAYERS),
+                                      batch_norm=config.batch_norm)
         channels = dict(zip((name for name, *_ in LAYERS), self.encoder.channels))
         self.heads = nn.ModuleDict({tap: nn.Conv2d(channels[tap], 2, 1) for tap in TAPS})
 
@@ -236,7 +239,8 @@ def pretrain_encoder(train_sequences, val_sequences, out_dir, config: FlowPretra
     val = FlowPairs(val_sequences, config, mean, std, progress) if val_sequences else None
     flow_seconds = time.perf_counter() - tick
     gen = torch.Generator().manual_seed(config.seed)
-    loader = torch.utils.data.DataLoader(train, batch_size=config.batch_size, shuffle=True, generator=gen, drop_last=True)
+    loader = torch.utils.data.DataLoader(train, batch_size=config.batch_size, shuffle=True, generator=gen,
+                                         drop_last=True)
     val_loader = torch.utils.data.DataLoader(val, batch_size=64) if val is not None else None
     net = FlowPretrainNet(config)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
@@ -244,7 +248,8 @@ def pretrain_encoder(train_sequences, val_sequences, out_dir, config: FlowPretra
     for epoch in range(1, config.epochs + 1):
         net.train()
         start, total, count = time.perf_counter(), 0.0, 0
-        with tqdm(loader, desc=f"flow pretrain epoch {epoch}/{config.epochs}", unit="batch", disable=not progress) as bar:
+        with tqdm(loader, desc=f"flow pretrain epoch {epoch}/{config.epochs}", unit="batch",
+                  disable=not progress) as bar:
             for batch in bar:
                 epe = _epe(net(batch["images"]), batch["flow"])
                 loss = torch.stack(list(epe.values())).mean()

@@ -36,8 +36,8 @@ from vobench.learning.checkpoint import load_checkpoint, rng_state, save_checkpo
 from vobench.learning.method import method_module
 from vobench.learning.metrics import consecutive_rpe
 
-__all__ = ["TrainingError", "TrainResult", "resolve_config", "make_optimizer", "seed_everything", "release_freed_memory",
-           "validate", "train"]
+__all__ = ["TrainingError", "TrainResult", "resolve_config", "make_optimizer", "seed_everything",
+           "release_freed_memory", "validate", "train"]
 
 
 class TrainingError(VobenchError):
@@ -297,7 +297,8 @@ def train(method, train_sequences, val_sequences, out_dir, *, config=None, overr
         def payload(epoch, step):
             states = _gather_rng(ctx)
             return {"method": method, "config_json": config_to_json(config), "model": model.state_dict(),
-                    "optimizer": optimizer.state_dict(), "scheduler": None if scheduler is None else scheduler.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": None if scheduler is None else scheduler.state_dict(),
                     "epoch": epoch, "step_in_epoch": step, "global_step": global_step,
                     "best_metric": best_metric, "best_epoch": best_epoch, "history": history,
                     "epoch_sums": dict(sums), "rng": states, "world_size": ctx.world_size}
@@ -329,10 +330,12 @@ def train(method, train_sequences, val_sequences, out_dir, *, config=None, overr
                 finite = ddp_util.all_min(float(torch.isfinite(loss.detach()).all()), ctx)
                 if finite < 1:
                     bar.close()
-                    kept = f"last good checkpoint {last_path} left untouched" if last_path.exists() else "no checkpoint written"
+                    kept = (f"last good checkpoint {last_path} left untouched" if last_path.exists()
+                            else "no checkpoint written")
                     raise TrainingError(
                         f"non-finite loss ({float(loss.detach()):.4g} on rank {ctx.rank}) at epoch {epoch + 1}, "
-                        f"step {step + 1} (global step {global_step + 1}); stopped, {kept}. Lower lr or check the data.")
+                        f"step {step + 1} (global step {global_step + 1}); stopped, {kept}. "
+                        "Lower lr or check the data.")
                 optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 if config.grad_clip > 0:

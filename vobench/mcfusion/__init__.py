@@ -18,5 +18,5 @@ from vobench.mcfusion.config import NUSCENES_CAMERAS, McFusionConfig
 from vobench.mcfusion.inference import METHOD, McFusionPrediction, load_model, predict, run_sequence
 from vobench.mcfusion.method import PRESETS, build_method, prepare_config, train_two_stage
 
-__all__ = ["METHOD", "NUSCENES_CAMERAS", "McFusionConfig", "McFusionPrediction", "PRESETS", "build_method", "prepare_config",
-           "train_two_stage", "predict", "load_model", "run_sequence"]
+__all__ = ["METHOD", "NUSCENES_CAMERAS", "McFusionConfig", "McFusionPrediction", "PRESETS", "build_method",
+           "prepare_config", "train_two_stage", "predict", "load_model", "run_sequence"]

@@ -126,14 +126,16 @@ class McFusionConfig(TrainConfig):
         object.__setattr__(self, "cameras", tuple(self.cameras))
         object.__setattr__(self, "image_size", tuple(int(v) for v in self.image_size))
         checks = [
-            (len(self.cameras) >= 1 and len(set(self.cameras)) == len(self.cameras), "cameras must be distinct and non-empty"),
+            (len(self.cameras) >= 1 and len(set(self.cameras)) == len(self.cameras),
+             "cameras must be distinct and non-empty"),
             (self.reference_camera in self.cameras, f"reference_camera {self.reference_camera!r} is not in cameras"),
             (len(self.image_size) == 2 and min(self.image_size) >= 16, "image_size must be (H, W) >= 16"),
             (self.lstm_window >= 1, "lstm_window must be >= 1"),
             (self.num_components >= 1, "num_components must be >= 1"),
             (self.covariance in ("diagonal", "isotropic"), "covariance must be 'diagonal' or 'isotropic'"),
             (self.sigma_min > 0, "sigma_min must be > 0"),
-            (self.vo_estimate in ("mixture_mean", "mode_component"), "vo_estimate must be 'mixture_mean' or 'mode_component'"),
+            (self.vo_estimate in ("mixture_mean", "mode_component"),
+             "vo_estimate must be 'mixture_mean' or 'mode_component'"),
             (self.fusion_sigma_input in ("sigma", "log_sigma"), "fusion_sigma_input must be 'sigma' or 'log_sigma'"),
             (0.0 <= self.camera_dropout < 1.0, "camera_dropout must be in [0, 1)"),
             (self.max_pair_dt > 0, "max_pair_dt must be > 0"),

@@ -55,7 +55,8 @@ from vobench.mcfusion.model import McFusionNet
 from vobench.measurements import CameraMeasurements
 from vobench.method_api import MethodResult
 
-__all__ = ["METHOD", "McFusionPrediction", "reference_camera_of", "sequence_clocks", "predict", "load_model", "run_sequence", "own_clock_labels"]
+__all__ = ["METHOD", "McFusionPrediction", "reference_camera_of", "sequence_clocks", "predict", "load_model",
+           "run_sequence", "own_clock_labels"]
 
 METHOD = "mcfusion"
 
@@ -88,7 +89,8 @@ class McFusionPrediction:
 
     def camera_index(self, camera: str) -> int:
         if camera not in self.cameras:
-            raise DataError(f"MC-Fusion prediction of {self.sequence}: no camera {camera!r}; has {', '.join(self.cameras)}")
+            raise DataError(f"MC-Fusion prediction of {self.sequence}: no camera {camera!r}; "
+                            f"has {', '.join(self.cameras)}")
         return self.cameras.index(camera)
 
     def fused_trajectory(self):
@@ -236,7 +238,8 @@ def predict(net: McFusionNet, config: McFusionConfig, sequence, device=None) -> 
 
     return McFusionPrediction(
         sequence=sequence.name, cameras=tuple(config.cameras), timestamps=ref_times + origin,
-        camera_timestamps=clocks.times + origin, available=clocks.available, log_alpha=own(phys.log_alpha), mu=own(phys.mu),
+        camera_timestamps=clocks.times + origin, available=clocks.available,
+        log_alpha=own(phys.log_alpha), mu=own(phys.mu),
         sigma=own(phys.sigma), mean=own(mean), cov=own(cov), vo=own(vo),
         reference_available=ref_avail[0].cpu().numpy(), reference_share=share[0].double().cpu().numpy(),
         fused=fused[0].double().cpu().numpy(), vo_estimate=config.vo_estimate)
@@ -255,7 +258,8 @@ def load_model(checkpoint, device=None) -> tuple[McFusionNet, McFusionConfig, di
         try:
             net.load_state_dict(blob["model"])
         except RuntimeError as exc:
-            raise CheckpointError(f"{path}: parameters do not fit its MC-Fusion config ({str(exc).splitlines()[0]})") from None
+            raise CheckpointError(f"{path}: parameters do not fit its MC-Fusion config "
+                                  f"({str(exc).splitlines()[0]})") from None
         summary = {"epoch": blob.get("epoch"), "best_metric": blob.get("best_metric"), "stage": config.stage}
         return net.to(dev).eval(), config, summary
 

@@ -72,7 +72,8 @@ class MixtureParams:
     def join(mixtures, op, **kwargs) -> MixtureParams:
         """Combine mixtures field by field: ``op`` (``torch.stack`` / ``torch.cat``) over each tensor."""
         mixtures = list(mixtures)
-        return MixtureParams(*(op([getattr(m, name) for m in mixtures], **kwargs) for name in ("log_alpha", "mu", "sigma")))
+        return MixtureParams(*(op([getattr(m, name) for m in mixtures], **kwargs)
+                               for name in ("log_alpha", "mu", "sigma")))
 
 
 class MDNHead(nn.Module):

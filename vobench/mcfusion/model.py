@@ -336,7 +336,8 @@ class McFusionNet(nn.Module):
         device, dtype = mixtures.mu.device, mixtures.mu.dtype
         with torch.no_grad():
             phys = self.scaler.mixture_to_physical(mixtures.map(lambda x: x.detach().double()))
-            la, mu, sigma = (x.cpu().numpy().swapaxes(1, 2) for x in (phys.log_alpha, phys.mu, phys.sigma))  # (B,C,P,..)
+            la, mu, sigma = (x.cpu().numpy().swapaxes(1, 2)
+                             for x in (phys.log_alpha, phys.mu, phys.sigma))                           # (B,C,P,..)
             cam_t = np.asarray(torch.as_tensor(camera_times).double().cpu())
             ref_t = np.asarray(torch.as_tensor(reference_times).double().cpu())
             own_avail = available.cpu().numpy().swapaxes(1, 2)                                         # (B, C, P)
@@ -401,7 +402,8 @@ class McFusionNet(nn.Module):
             mix = self.arm_mixtures(pairs, available)
         mix, ref_avail, share = self.align_to_reference(mix, available, camera_times, reference_times)
         if self.training and self.config.camera_dropout > 0:
-            keep = torch.rand(ref_avail.shape, generator=generator, device=ref_avail.device) >= self.config.camera_dropout
+            keep = (torch.rand(ref_avail.shape, generator=generator, device=ref_avail.device)
+                    >= self.config.camera_dropout)
             ref_avail = ref_avail & keep
         fused, _ = self.fuse(mix, ref_avail, share)
         return fusion_loss(fused, targets.to(fused.dtype), self.config.lambda_rot)

@@ -103,7 +103,8 @@ class McFusionStream:
         c, h, w = len(self.net.arms), self.hidden, self.window
         proj = torch.cat([torch.cat([wf @ feats[i], wr @ feats[i]]) for i, (wf, wr) in enumerate(self.w_ih)])
         proj = proj.reshape(c, 8 * h) + self.b                                      # (C, 8H)
-        self.proj = proj[None] if self.proj is None else torch.cat([self.proj[-(w - 1):], proj[None]]) if w > 1 else proj[None]
+        self.proj = (proj[None] if self.proj is None
+                     else torch.cat([self.proj[-(w - 1):], proj[None]]) if w > 1 else proj[None])
         self.length = torch.where(avail, (self.length + 1).clamp(max=w), torch.zeros_like(self.length))
         n = self.proj.shape[0]
         out = []

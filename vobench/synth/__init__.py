@@ -172,8 +172,9 @@ def generate(out_dir, routes: int = DEFAULTS["routes"], frames: int = DEFAULTS["
     scene_objs = [build_scene(seed, i, conditions, frames, (h, w)) for i in range(n_scenes)]
     splits = writer.route_splits({r: [s.name for s in scene_objs if s.route_index == r] for r in range(routes)},
                                  SPLIT_FRACTIONS)
-    manifest = {"generator": "vobench.synth", "format_version": writer.FORMAT_VERSION, "routes": routes, "scenes": n_scenes,
-                "frames": frames, "size": [h, w], "conditions": list(conditions), "seed": int(seed),
+    manifest = {"generator": "vobench.synth", "format_version": writer.FORMAT_VERSION, "routes": routes,
+                "scenes": n_scenes, "frames": frames, "size": [h, w], "conditions": list(conditions),
+                "seed": int(seed),
                 "scene_conditions": {s.name: s.condition for s in scene_objs},
                 "scene_routes": {s.name: s.route_name for s in scene_objs},
                 "night_rain": sorted(s.name for s in scene_objs if s.condition == "night" and s.lighting.raining)}

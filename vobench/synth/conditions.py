@@ -130,7 +130,8 @@ def _lights_on(rng: np.random.Generator, lit_fraction: float, street_lamps: bool
         headlight_glare=candela(float(rng.uniform(250.0, 600.0))),
         # An oncoming head lamp seen from above its cut-off: ~350-600 cd over ~0.012 m2 of lens,
         # i.e. ~3e4-5e4 cd/m2; a tail lamp (ECE R7 position lamp, 4-17 cd over ~0.02 m2) ~2e2-8e2.
-        car_lights=True, car_lamp=cd_m2(float(rng.uniform(3e4, 5e4))), tail_lamp=cd_m2(float(rng.uniform(200.0, 800.0))),
+        car_lights=True, car_lamp=cd_m2(float(rng.uniform(3e4, 5e4))),
+        tail_lamp=cd_m2(float(rng.uniform(200.0, 800.0))),
         # A lit room seen from the street through glass, blinds or curtains: ~8-40 cd/m2, i.e.
         # 10-50x the ~0.5-2 cd/m2 of a lit road (EN 13201 ME classes).
         window_lit_fraction=lit_fraction, emission_scale=cd_m2(float(rng.uniform(8.0, 40.0))),
@@ -186,7 +187,8 @@ def sample_lighting(condition: str, rng: np.random.Generator, night_rain: bool =
     return Lighting(**common, **_lights_on(rng, lit_fraction, street_lamps=True), sun=0.0, sun_colour=_v(0, 0, 0),
                     sky=lux(glow), sky_colour=orange, sky_zenith=orange * np.float32(cd_m2(zenith)),
                     sky_horizon=orange * np.float32(cd_m2(4.0 * zenith)), cloud_cover=0.0, cloud_colour=_v(0, 0, 0),
-                    fog_distance=float(rng.uniform(800.0, 3000.0) if night_rain else rng.uniform(3000.0, 6000.0)) / 3.912,
+                    fog_distance=float(rng.uniform(800.0, 3000.0) if night_rain
+                                       else rng.uniform(3000.0, 6000.0)) / 3.912,
                     fog_colour=orange * np.float32(cd_m2(2.0 * zenith)), sky_fog_floor=0.0,
                     wet=float(rng.uniform(0.7, 1.0)) if night_rain else 0.0,
                     rain_rate=float(rng.uniform(2.0, 15.0)) if night_rain else 0.0,

@@ -442,7 +442,8 @@ def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: 
     _wet_mirror_kernel(out, g, fresnel, wetness.astype(np.float32), refl, by_pixel)
     if lighting.lamp_intensity > 0 and len(world.lamps):
         near6 = np.argsort(np.linalg.norm(world.lamps[:, :2] - hits.centre[:2], axis=1), kind="stable")[:6]
-        _wet_highlight_kernel(out, g, hits.points, hits.centre, unit, (world.lamps[near6] - hits.centre).astype(np.float32),
+        _wet_highlight_kernel(out, g, hits.points, hits.centre, unit,
+                              (world.lamps[near6] - hits.centre).astype(np.float32),
                               np.float32(lighting.lamp_intensity) * wetness, lighting.lamp_colour)
 
 

@@ -137,7 +137,8 @@ METRICS = (
 )
 _FRAME_KEYS = ("mean", "top", "middle", "bottom", "dark", "clipped", "contrast", "noise",
                "grad2", "grad8", "grad32", "hf", "fast", "fast_cells", "orb")
-_PHOTOMETRIC = ("mean", "top", "middle", "bottom", "dark", "clipped", "contrast", "noise", "grad2", "grad8", "grad32", "hf")
+_PHOTOMETRIC = ("mean", "top", "middle", "bottom", "dark", "clipped", "contrast", "noise",
+                "grad2", "grad8", "grad32", "hf")
 
 
 def default_real_dir() -> Path:
@@ -452,7 +453,8 @@ def _load_synthetic(root: Path):
     for frames in streams.values():
         frames.sort(key=lambda r: r["timestamp"])
     listed = list(manifest.get("conditions", []))
-    found = sorted({c for c, _, _ in streams}, key=lambda c: (c != "day", listed.index(c) if c in listed else len(listed), c))
+    found = sorted({c for c, _, _ in streams},
+                   key=lambda c: (c != "day", listed.index(c) if c in listed else len(listed), c))
     return streams, K, sizes.pop(), found
 
 
@@ -498,7 +500,8 @@ def realism_report(root, real_dir=None, window: int = 10, max_scenes: int | None
             if g.shape != (H, W):
                 raise DataError(f"{root / sd['filename']}: image is {g.shape[0]}x{g.shape[1]}, its record says {H}x{W}")
         accs.setdefault((cond, ch), _Acc()).add_window(grays, K[ch])
-    report = RealismReport(dataset=str(root), size=(H, W), view_aspect=view_aspect, window=window, seed=seed, real_sizes={})
+    report = RealismReport(dataset=str(root), size=(H, W), view_aspect=view_aspect, window=window, seed=seed,
+                           real_sizes={})
     for cond in conditions:
         chans = sorted(ch for c, ch in accs if c == cond)
         for ch in chans:
@@ -534,7 +537,8 @@ def _real_rows(report: RealismReport, real: Path) -> None:
     found = [(f, c) for f, c in ACDC_FILES.items() if (acdc / f).is_file()]
     missing = [f for f in ACDC_FILES if not (acdc / f).is_file()]
     if missing:
-        report.notes.append(f"ACDC reference: {len(missing)} of {len(ACDC_FILES)} frames missing under {acdc} ({', '.join(missing)})")
+        report.notes.append(f"ACDC reference: {len(missing)} of {len(ACDC_FILES)} frames missing under {acdc} "
+                            f"({', '.join(missing)})")
     for f, cond in sorted(found, key=lambda fc: list(ACDC_FILES.values()).index(fc[1])):
         img = _gray(acdc / f)
         report.real_sizes.setdefault("acdc", f"{img.shape[1]}x{img.shape[0]} (un-squashed to 16:9)")
@@ -557,7 +561,8 @@ def _real_rows(report: RealismReport, real: Path) -> None:
             a.add_window(grays, K2)
         report.rows.append(ReportRow("kitti", "day", "cam0", len(a.frames), len(a.pairs), a.values()))
     else:
-        report.notes.append(f"KITTI reference skipped: needs >= {report.window} images under {seq / 'image_0'} and {seq / 'calib.txt'}")
+        report.notes.append(f"KITTI reference skipped: needs >= {report.window} images under {seq / 'image_0'} "
+                            f"and {seq / 'calib.txt'}")
     for src, native in report.real_sizes.items():
         report.real_sizes[src] = f"{native} -> centre crop to {aspect:.3f}:1 -> {size[1]}x{size[0]}"
 
@@ -592,12 +597,14 @@ def _ratio_rows(report: RealismReport) -> None:
     for cam in ("CAM_FRONT", "all"):
         for c in syn_conds:
             if c != "day":
-                add(f"synthetic {c} / synthetic day", report.row("synthetic", c, cam), report.row("synthetic", "day", cam))
+                add(f"synthetic {c} / synthetic day", report.row("synthetic", c, cam),
+                    report.row("synthetic", "day", cam))
     for c in ("night", "rain", "fog", "snow"):
         add(f"ACDC {c} / ACDC day", report.row("acdc", c, "front"), report.row("acdc", "day", "front"))
     frame_keys = {k for k, _, _ in METRICS} - {"klt", "fb_err", "track_len", "inliers"}
     for cam in ("CAM_FRONT", "all"):
-        add("synthetic day / nuScenes day", report.row("synthetic", "day", cam), report.row("nuscenes", "day", cam), frame_keys)
+        add("synthetic day / nuScenes day", report.row("synthetic", "day", cam), report.row("nuscenes", "day", cam),
+            frame_keys)
     add("synthetic day / KITTI 06", report.row("synthetic", "day", "CAM_FRONT"), report.row("kitti", "day", "cam0"))
 
 
@@ -618,7 +625,8 @@ def _fmt_ratio(v) -> str:
 
 
 _GROUPS = (("photometry", _PHOTOMETRIC),
-           ("features and tracking", ("fast", "fast_cv", "fast_cells", "orb", "orb_cv", "klt", "fb_err", "track_len", "inliers")))
+           ("features and tracking",
+            ("fast", "fast_cv", "fast_cells", "orb", "orb_cv", "klt", "fb_err", "track_len", "inliers")))
 
 
 def format_report(report: RealismReport, cameras=("CAM_FRONT", "all")) -> str:
@@ -646,14 +654,16 @@ def format_report(report: RealismReport, cameras=("CAM_FRONT", "all")) -> str:
                   "|---|---|---|---|" + "---|" * len(keys)]
         for r in rows:
             n = f"{r.n_images}" + (f"/{r.n_pairs}" if r.n_pairs else "")
-            lines.append(f"| {r.source} | {r.condition} | {r.camera} | {n} | " + " | ".join(_fmt(k, r.values[k]) for k in keys) + " |")
+            lines.append(f"| {r.source} | {r.condition} | {r.camera} | {n} | "
+                         + " | ".join(_fmt(k, r.values[k]) for k in keys) + " |")
         if report.ratios:
             lines += ["", f"**{title}: ratios**", "",
                       "| ratio | camera | " + " | ".join(head[k] for k in keys) + " |",
                       "|---|---|" + "---|" * len(keys)]
             for q in report.ratios:
                 if cameras is None or q.camera in cameras or q.numerator[0] not in multi:
-                    lines.append(f"| {q.label} | {q.camera} | " + " | ".join(_fmt_ratio(q.values[k]) for k in keys) + " |")
+                    lines.append(f"| {q.label} | {q.camera} | "
+                                 + " | ".join(_fmt_ratio(q.values[k]) for k in keys) + " |")
     lines += ["", "n = images/consecutive pairs measured; - = does not apply (single frames have no "
               "tracking or spread) or a zero denominator."]
     return "\n".join(lines) + "\n"

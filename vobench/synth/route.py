@@ -318,7 +318,8 @@ def plan_route(rng: np.random.Generator, duration: float, start_stopped: bool | 
             s_stop = l_down + float(rng.uniform(0.1, 0.9)) * (seg_len - l_down - l_up)
             dwell = float(rng.uniform(0.8, 3.0))
             to_stop = _phases_for_length(s_stop, v, 0.0, v_cruise, accel)
-            new = to_stop + [_Phase(dwell, 0.0, 0.0)] + _phases_for_length(seg_len - s_stop, 0.0, v_end, v_cruise, accel)
+            new = (to_stop + [_Phase(dwell, 0.0, 0.0)]
+                   + _phases_for_length(seg_len - s_stop, 0.0, v_end, v_cruise, accel))
             maneuvers.append((time_used + sum(p.duration for p in to_stop), "stop"))
         else:
             new = _phases_for_length(seg_len, v, v_end, v_cruise, accel)
@@ -390,9 +391,12 @@ def plan_route(rng: np.random.Generator, duration: float, start_stopped: bool | 
                                   crossings=tuple(sorted(st["crossings"]))))
     k = 4
     bumps = np.stack([
-        np.column_stack([rng.uniform(0.0004, 0.0015, k), 2 * np.pi / rng.uniform(3.0, 25.0, k), rng.uniform(0, 2 * np.pi, k)]),
-        np.column_stack([rng.uniform(0.0003, 0.0010, k), 2 * np.pi / rng.uniform(2.0, 20.0, k), rng.uniform(0, 2 * np.pi, k)]),
-        np.column_stack([rng.uniform(0.0005, 0.003, k), 2 * np.pi / rng.uniform(2.0, 15.0, k), rng.uniform(0, 2 * np.pi, k)]),
+        np.column_stack([rng.uniform(0.0004, 0.0015, k), 2 * np.pi / rng.uniform(3.0, 25.0, k),
+                         rng.uniform(0, 2 * np.pi, k)]),
+        np.column_stack([rng.uniform(0.0003, 0.0010, k), 2 * np.pi / rng.uniform(2.0, 20.0, k),
+                         rng.uniform(0, 2 * np.pi, k)]),
+        np.column_stack([rng.uniform(0.0005, 0.003, k), 2 * np.pi / rng.uniform(2.0, 15.0, k),
+                         rng.uniform(0, 2 * np.pi, k)]),
     ])
     return Route(s_table=s, xy_table=xy, yaw_table=yaw, phase_t=phase_t, phase_s=phase_s,
                  phase_v0=v0, phase_v1=v1, streets=tuple(out_streets), maneuvers=tuple(maneuvers),

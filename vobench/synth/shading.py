@@ -347,7 +347,8 @@ def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
     albedo, emission = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
     glass, road, kind = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, np.int64)
     lit_rank, window_emission = np.empty(n, np.float32), np.empty((n, 3), np.float32)
-    _materials_kernel(np.ascontiguousarray(hits.surface, dtype=np.int32), np.ascontiguousarray(hits.points, dtype=np.float64),
+    _materials_kernel(np.ascontiguousarray(hits.surface, dtype=np.int32),
+                      np.ascontiguousarray(hits.points, dtype=np.float64),
                       np.ascontiguousarray(fp, dtype=np.float64), pad(world.boxes, (k, 6), np.float64),
                       pad(world.kind, (k,), np.int64), pad(world.albedo, (k, 3), np.float32),
                       pad(world.facade, (k, 4), np.float32), pad(world.box_seed, (k,), np.int64), st, cr, n_cross,

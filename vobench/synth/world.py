@@ -197,7 +197,8 @@ def plan_traffic(route: Route, rng: np.random.Generator) -> Traffic:
                 cols["paint"].append(_CAR_PAINT[rng.integers(len(_CAR_PAINT))])
                 cols["seed"].append(int(rng.integers(1, 2**31 - 1)))
     f64 = {k: np.asarray(v, dtype=np.float64) for k, v in cols.items() if k not in ("axis", "paint", "seed")}
-    return Traffic(axis=np.asarray(cols["axis"], dtype=np.int64), paint=np.asarray(cols["paint"], np.float32).reshape(-1, 3),
+    return Traffic(axis=np.asarray(cols["axis"], dtype=np.int64),
+                   paint=np.asarray(cols["paint"], np.float32).reshape(-1, 3),
                    seed=np.asarray(cols["seed"], dtype=np.uint32), **f64)
 
 
