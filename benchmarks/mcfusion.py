@@ -4,8 +4,9 @@ One "frame" is one causal streaming step (:class:`vobench.mcfusion.stream.McFusi
 six cameras' new image pairs through their encoders, each camera's BiLSTM over its last 5
 features, the six MDN heads (``step``), the re-expression of the six mixtures over the reference
 interval (:meth:`McFusionNet.align_to_reference`, here of cameras firing together) and one fusion
-step (``fuse_step``): the per-frame work of a vehicle running the model live. Random inputs, eval mode, ``torch.no_grad``. Also reports the encoder share and the
-parameter count. The paper reports 20 ms per frame on a Titan X GPU.
+step (``fuse_step``): the per-frame work of a vehicle running the model live. Random inputs, eval
+mode, ``torch.no_grad``. Also reports the encoder share and the parameter count. The paper reports
+20 ms per frame on a Titan X GPU.
 
 Usage::
 

@@ -139,8 +139,8 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
         from vobench.runner import run_method
-        run_method("vobench_test_noisy:Noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False,
-                   drop_static=False)
+        run_method("vobench_test_noisy:Noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None,
+                   config={{"delay": 1.5}}, progress=False, drop_static=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
     deadline = time.time() + 60

@@ -39,7 +39,8 @@ def nees_bounds(dof: int, n_runs: int, probability: float = 0.95):
 def save_outputs(result, path):
     """Write what the consistency check needs of ``result`` (the EKF's ``FusedResult``), atomically,
     as ``.npz``: ``timestamps (T + 1,)`` (those of the estimate), ``twists (T, 6)``,
-    ``twist_covariances (T, 6, 6)``, ``status (P, C)``, ``mahalanobis_sq (P, C)``, ``channels``, ``correlation_model``. No ground truth is involved."""
+    ``twist_covariances (T, 6, 6)``, ``status (P, C)``, ``mahalanobis_sq (P, C)``, ``channels``,
+    ``correlation_model``. No ground truth is involved."""
     import io
 
     from vobench.formats import atomic_write_bytes
@@ -84,8 +85,9 @@ def consistency_frame(results_dir, method: str = "ekf"):
 
     Returns:
         pandas DataFrame, one row per sequence: sequence, condition, steps, nees_sum, mean_nees,
-        median_nees, nees_steps (the per-step values), nees_in_step_bounds (steps inside the per-step 95 % chi-square(6) interval), tested,
-        rejected, rejected_fraction, missing, outside. Empty when none has outputs.
+        median_nees, nees_steps (the per-step values), nees_in_step_bounds (steps inside the
+        per-step 95 % chi-square(6) interval), tested, rejected, rejected_fraction, missing,
+        outside. Empty when none has outputs.
     """
     from pathlib import Path
 

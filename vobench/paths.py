@@ -2,8 +2,9 @@
 
 ``VOBENCH_DATA`` overrides the default dataset folder (else ``./data/default`` under the current
 directory, where ``vobench benchmark`` renders it); ``VOBENCH_RESULTS`` the results folder
-(else ``./results``); ``VOBENCH_RUNS`` the fitted artifacts (else ``./runs``); ``VOBENCH_SHARED_DATA`` the folder of real data excerpts that tests and
-benchmarks use when present (else ``../shared/data`` beside the repository).
+(else ``./results``); ``VOBENCH_RUNS`` the fitted artifacts (else ``./runs``);
+``VOBENCH_SHARED_DATA`` the folder of real data excerpts that tests and benchmarks use when present
+(else ``../shared/data`` beside the repository).
 """
 
 from __future__ import annotations

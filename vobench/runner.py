@@ -6,7 +6,8 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/estimate.tum      the method's estimate, world <- vehicle (TUM, x,y,z,w),
                                               at the frames it tracked, with the sequence's timestamps
     OUT/<method>/<sequence>/groundtruth.tum   the ground truth it is scored against (same frames)
-    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times (multi-camera methods only)
+    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times
+                                                (multi-camera methods only)
     OUT/<method>/<sequence>/groundtruth_<CAM>.tum  that camera's own ground truth (its ego poses at its timestamps)
     OUT/<method>/<sequence>/metrics.json      the score record (:mod:`vobench.records`): matched / expected
                                               frames, RPE / APE / KITTI statistics and per-pair errors

@@ -378,7 +378,8 @@ def umeyama(source, target, with_scale: bool):
 @dataclass(frozen=True)
 class Alignment:
     """Result of :func:`align`: the aligned estimate and the applied similarity
-    ``p' = scale * rotation @ p + translation`` (also what :attr:`vobench.evaluate.EvaluationResult.alignment` holds)."""
+    ``p' = scale * rotation @ p + translation`` (also what
+    :attr:`vobench.evaluate.EvaluationResult.alignment` holds)."""
 
     estimate: Trajectory
     mode: str

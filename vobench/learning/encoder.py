@@ -97,10 +97,11 @@ def load_flownet_weights(encoder: FlowNetEncoder, path) -> int:
 
     The file may hold a bare state dict, ``{"state_dict": ...}`` (FlowNetPytorch checkpoints), or
     be a vobench checkpoint whose model has an ``encoder`` (DeepVO's: its ``encoder.*`` tensors are
-    used, so MC-Fusion can start from a DeepVO encoder trained on the same split); keys may carry a ``module.`` prefix (saved from DataParallel). Extra keys (conv6_1, decoder)
-    are ignored. Every encoder parameter and buffer must be present with the same shape
-    (BatchNorm's ``num_batches_tracked`` counter excepted: old files lack it). Returns the number
-    of tensors loaded.
+    used, so MC-Fusion can start from a DeepVO encoder trained on the same split); keys may carry a
+    ``module.`` prefix (saved from DataParallel). Extra keys (conv6_1, decoder) are ignored. Every
+    encoder parameter and buffer must be present with the same shape (BatchNorm's
+    ``num_batches_tracked`` counter excepted: old files lack it). Returns the number of tensors
+    loaded.
 
     Raises:
         CheckpointError: missing/unreadable file, or any encoder key missing or of another shape

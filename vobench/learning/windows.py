@@ -6,7 +6,8 @@ frames are consecutive; two training augmentations (:func:`window_index`) reuse 
 with other motions, so that a network cannot memorise "this scene moves at this speed" and has to
 read the motion from the images: *frame skips* (every ``s``-th frame: the same views, ``s`` times
 the motion) and *time reversal* (the frames backwards: the inverse motions). Labels are always
-computed from the ego poses of the frames actually served, by full SE(3) composition. :class:`WindowDataset` serves them to a ``torch.utils.data.DataLoader``;
+computed from the ego poses of the frames actually served, by full SE(3) composition.
+:class:`WindowDataset` serves them to a ``torch.utils.data.DataLoader``;
 :class:`MultiCameraWindowDataset` serves windows of several cameras, each on its own clock, spanning
 a reference camera's window (MC-Fusion's input).
 
