@@ -112,7 +112,8 @@ def test_layout_and_scores_equal_evo(dataset, noisy_method, tmp_path):
     s = tables.summarise(out)
     night = s[(s.condition == "night")].iloc[0]
     assert night.n_sequences == 0 and night.n_nr == 1
-    rmses = [json.loads((out / "noisy" / n / "metrics.json").read_text())["rpe"]["rmse"] for n in ("scene-0061", "scene-0103")]
+    rmses = [json.loads((out / "noisy" / n / "metrics.json").read_text())["rpe"]["rmse"]
+             for n in ("scene-0061", "scene-0103")]
     assert s[s.condition == "all"].iloc[0].rmse == pytest.approx(np.mean(rmses), rel=1e-12)
 
 
@@ -138,8 +139,8 @@ def test_killed_run_resumes_to_the_same_table(dataset, noisy_method, tmp_path):
         import sys
         sys.path.insert(0, {str(tmp_path)!r})
         from vobench.runner import run_method
-        run_method("vobench_test_noisy:Noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None, config={{"delay": 1.5}}, progress=False,
-                   drop_static=False)
+        run_method("vobench_test_noisy:Noisy", {str(dataset)!r}, {str(out_killed)!r}, split=None,
+                   config={{"delay": 1.5}}, progress=False, drop_static=False)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], start_new_session=True)
     deadline = time.time() + 60

@@ -39,7 +39,8 @@ def nees_bounds(dof: int, n_runs: int, probability: float = 0.95):
 def save_outputs(result, path):
     """Write what the consistency check needs of ``result`` (the EKF's ``FusedResult``), atomically,
     as ``.npz``: ``timestamps (T + 1,)`` (those of the estimate), ``twists (T, 6)``,
-    ``twist_covariances (T, 6, 6)``, ``status (P, C)``, ``mahalanobis_sq (P, C)``, ``channels``, ``correlation_model``. No ground truth is involved."""
+    ``twist_covariances (T, 6, 6)``, ``status (P, C)``, ``mahalanobis_sq (P, C)``, ``channels``,
+    ``correlation_model``. No ground truth is involved."""
     import io
 
     from vobench.formats import atomic_write_bytes
@@ -70,7 +71,8 @@ def _sequence_consistency(outputs_path, groundtruth_path) -> dict:
     tested = (status == MeasurementStatus.ACCEPTED) | (status == MeasurementStatus.REJECTED)
     return {"nees": values, "steps": int(usable.sum()), "steps_total": int(len(stamps) - 1),
             "tested": int(tested.sum()), "rejected": int((status == MeasurementStatus.REJECTED).sum()),
-            "missing": int((status == MeasurementStatus.MISSING).sum()), "outside": int((status == MeasurementStatus.OUTSIDE).sum())}
+            "missing": int((status == MeasurementStatus.MISSING).sum()),
+            "outside": int((status == MeasurementStatus.OUTSIDE).sum())}
 
 
 def consistency_frame(results_dir, method: str = "ekf"):
@@ -83,8 +85,9 @@ def consistency_frame(results_dir, method: str = "ekf"):
 
     Returns:
         pandas DataFrame, one row per sequence: sequence, condition, steps, nees_sum, mean_nees,
-        median_nees, nees_steps (the per-step values), nees_in_step_bounds (steps inside the per-step 95 % chi-square(6) interval), tested,
-        rejected, rejected_fraction, missing, outside. Empty when none has outputs.
+        median_nees, nees_steps (the per-step values), nees_in_step_bounds (steps inside the
+        per-step 95 % chi-square(6) interval), tested, rejected, rejected_fraction, missing,
+        outside. Empty when none has outputs.
     """
     from pathlib import Path
 
@@ -142,7 +145,8 @@ def summarise_consistency(frame, by=("condition",), probability: float = 0.95, d
                      "median_nees": float(np.median(pooled)) if len(pooled) else float("nan"),
                      "dof": dof, "bound_low": lo, "bound_high": hi, "inside_bounds": bool(lo <= mean <= hi),
                      "within_3x": bool(dof / 3 <= mean <= 3 * dof),
-                     "steps_in_step_bounds": float(part["nees_in_step_bounds"].sum() / steps) if steps else float("nan"),
+                     "steps_in_step_bounds": (float(part["nees_in_step_bounds"].sum() / steps) if steps
+                                              else float("nan")),
                      "step_bounds": f"[{lo1:.2f}, {hi1:.2f}]",
                      "rejected_fraction": float(part["rejected"].sum() / tested) if tested else 0.0,
                      "tested": tested})

@@ -6,7 +6,8 @@ Results layout (one folder per method and sequence; every file written atomicall
     OUT/<method>/<sequence>/estimate.tum      the method's estimate, world <- vehicle (TUM, x,y,z,w),
                                               at the frames it tracked, with the sequence's timestamps
     OUT/<method>/<sequence>/groundtruth.tum   the ground truth it is scored against (same frames)
-    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times (multi-camera methods only)
+    OUT/<method>/<sequence>/estimate_<CAM>.tum  per-camera estimates on that camera's own frame times
+                                                (multi-camera methods only)
     OUT/<method>/<sequence>/groundtruth_<CAM>.tum  that camera's own ground truth (its ego poses at its timestamps)
     OUT/<method>/<sequence>/metrics.json      the score record (:mod:`vobench.records`): matched / expected
                                               frames, RPE / APE / KITTI statistics and per-pair errors
@@ -886,7 +887,8 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
                 try:
                     sequence = dataset.sequence(name)
                 except Exception as exc:  # noqa: BLE001 - one unreadable sequence must not stop the run
-                    finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}", traceback.format_exc()))
+                    finished(name, _write_failed(attempt, record, f"{type(exc).__name__}: {exc}",
+                                                 traceback.format_exc()))
                     continue
                 job = (spec, cfg, sequence, str(attempt), camera, checkpoint, provenance, faults)
                 running[name] = (_launch(job, threads), {**record, "condition": sequence.condition})
