@@ -35,7 +35,8 @@ def fault_run(tiny_benchmark, tmp_path_factory):
 
 
 def _statuses(results, fault, method):
-    return {p.parent.name: json.loads(p.read_text()) for p in (results / "faults" / fault / method).glob("*/status.json")}
+    return {p.parent.name: json.loads(p.read_text())
+            for p in (results / "faults" / fault / method).glob("*/status.json")}
 
 
 def test_every_method_ran_under_every_fault_and_clean_results_were_untouched(fault_run):

@@ -46,7 +46,8 @@ def known(tmp_path_factory):
         T[:3, 3] = [1.0, 0.2 * c, 1.5]
         poses = geometry.identity(len(TIMES))
         poses[:, 0, 3] = np.arange(len(TIMES)) * 1.5
-        streams[cam] = CameraStream(cam, TIMES + 0.001 * c, tuple(paths), np.array([[30.0, 0, 20], [0, 30, 10], [0, 0, 1]]),
+        streams[cam] = CameraStream(cam, TIMES + 0.001 * c, tuple(paths),
+                                    np.array([[30.0, 0, 20], [0, 30, 10], [0, 0, 1]]),
                                     (H, W), T, Trajectory(poses, TIMES + 0.001 * c))
     return Sequence("seq-known", "nuscenes", streams, "CAM_FRONT")
 
@@ -153,7 +154,8 @@ def test_dropped_frames_remove_round_rate_n_of_the_window(known):
         assert np.array_equal(s.image(k), _clean(known, "CAM_FRONT", src))
         assert np.array_equal(s.ego_poses.poses[k], clean.ego_poses.poses[src])
     half = apply_faults(known, parse_faults("drop:cams=CAM_FRONT:rate=0.5:t=0.5-1", seed=3)).camera()
-    assert set(clean.timestamps[:5]) <= set(half.timestamps) and len(half) == 11 - 3  # round(0.5 * 6) of the 6 in [0.5, 1]
+    # round(0.5 * 6) of the 6 in [0.5, 1]
+    assert set(clean.timestamps[:5]) <= set(half.timestamps) and len(half) == 11 - 3
 
 
 def test_jitter_moves_stamps_within_bounds_and_restamp_undoes_it(known):
@@ -222,7 +224,8 @@ def test_a_fault_never_changes_the_clean_sequence(known):
     ("missing:cams=CAM_FRONT:t=0-0.5", "takes no time window"), ("noise:sigma=-3", "must be in"),
     ("noise:sigma=loud", "not a number"), ("drop:rate=1.5", "must be in"), ("blackout:cams=random:0", "count >= 1"),
     ("blackout:cams=", "camera names"), ("blackout:cams=A,A", "named twice"), ("occluder:sides=3", "unknown key"),
-    ("noise:sigma=1:sigma=2", "given twice"), ("extrinsic:axis=w", "expected one of"), ("blackout:CAM_FRONT", "KEY=VALUE"),
+    ("noise:sigma=1:sigma=2", "given twice"), ("extrinsic:axis=w", "expected one of"),
+    ("blackout:CAM_FRONT", "KEY=VALUE"),
 ])
 def test_malformed_specs_are_refused_with_one_line(spec, words):
     with pytest.raises(ConfigError, match=words) as exc:
@@ -246,7 +249,8 @@ def test_cli_malformed_spec_is_one_line_and_exit_2(dataset, capsys):
     from vobench.cli import main
 
     for spec in ("blackout:t=0.5", "blackout:cams=CAM_NOSE", "missing:cams=random:7"):
-        rc = main(["run", "--method", "zero-motion", "--data", str(dataset), "--fault", spec, "--out", "/nonexistent/x"])
+        rc = main(["run", "--method", "zero-motion", "--data", str(dataset), "--fault", spec,
+                   "--out", "/nonexistent/x"])
         err = capsys.readouterr().err.strip()
         assert rc == 2 and len(err.splitlines()) == 1 and "fault spec" in err, err
 

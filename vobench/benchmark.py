@@ -323,7 +323,8 @@ def write_tables(results) -> list:
             write(f"compare_rpe{suffix}.md", comparison.format_comparisons(pairs, "md"))
             write(f"compare_rpe{suffix}.csv", comparison.format_comparisons(pairs, "csv"))
         effects = [e for m in tables.summarise(rows, metric="rpe").method.drop_duplicates()
-                   for e in comparison.condition_effects(rows, m, "rpe", part, keys=comparison.pairing_keys(results, m))]
+                   for e in comparison.condition_effects(rows, m, "rpe", part,
+                                                         keys=comparison.pairing_keys(results, m))]
         if effects:
             write(f"conditions_rpe{suffix}.md", comparison.format_effects(effects, "md", "rpe", part))
     from vobench.mcfusion.calibration import calibration_frame, summarise_calibration
@@ -333,14 +334,16 @@ def write_tables(results) -> list:
         for by, name in ((("camera",), "calibration"), (("condition", "camera"), "calibration_by_condition")):
             table = summarise_calibration(frame, by=by)
             written.append(formats.atomic_write_text(out / f"{name}.md", tables.frame_to_markdown(table)))
-            written.append(formats.atomic_write_text(out / f"{name}.csv", table.to_csv(index=False, float_format="%.6g")))
+            written.append(formats.atomic_write_text(out / f"{name}.csv",
+                                                     table.to_csv(index=False, float_format="%.6g")))
     from vobench.consistency import consistency_frame, summarise_consistency
 
     frame = consistency_frame(results)  # EKF NEES vs chi-square bounds, rejected fraction (test split)
     if len(frame):
         table = summarise_consistency(frame)
         written.append(formats.atomic_write_text(out / "ekf_consistency.md", tables.frame_to_markdown(table)))
-        written.append(formats.atomic_write_text(out / "ekf_consistency.csv", table.to_csv(index=False, float_format="%.6g")))
+        written.append(formats.atomic_write_text(out / "ekf_consistency.csv",
+                                                 table.to_csv(index=False, float_format="%.6g")))
     return written
 
 

@@ -55,7 +55,8 @@ def sequence_results(results_dir, sequence: str) -> dict:
         if not status_path.is_file():
             continue
         status = json.loads(status_path.read_text())
-        entry = {"status": status.get("status"), "condition": status.get("condition"), "reason": status.get("reason", "")}
+        entry = {"status": status.get("status"), "condition": status.get("condition"),
+                 "reason": status.get("reason", "")}
         if status.get("status") == Status.COMPLETE and (seq_dir / "estimate_aligned.tum").is_file():
             entry["estimate"] = formats.read_tum(seq_dir / "estimate_aligned.tum")
             entry["groundtruth"] = formats.read_tum(seq_dir / "groundtruth.tum")

@@ -208,13 +208,14 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
              f"bootstrap of that ratio, resampling sequences with both their values ({ci['resamples']:,} resamples, "
              f"seed {ci['seed']}; vobench.stats.paired_ratio).",
              "lost: sequences the method finished clean but not under the fault (NR by its own rule, e.g. its camera "
-             "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost; n/a: the method "
-             "has no clean result to compare with. A condition with one sequence has no interval (–).",
+             "is missing, or failed); they are in no mean. NR in the ratio column: every sequence lost; n/a: the "
+             "method has no clean result to compare with. A condition with one sequence has no interval (–).",
              "frames scored: over the same n sequences, the ground-truth frames matched by an estimate pose, clean -> "
              "under the fault (RPE scores only the poses a method returns: a method that stops estimating when the "
              "fault starts is scored on the frames before it).",
              "Faults (results under faults/<name>/): " + "; ".join(
-                 f"{n} = `{sp}`" for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
+                 f"{n} = `{sp}`"
+                 for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
     best = least_degraded(summary, part)
     if best:
         notes.append("Least degraded over all conditions (fewest sequences lost, then the smallest ratio; reference "

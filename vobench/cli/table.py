@@ -6,7 +6,8 @@ from vobench.paths import default_results_dir
 
 
 def add_parser(p):
-    p.add_argument("--results", default=None, help=f"results root written by `vobench run` (default: {default_results_dir()})")
+    p.add_argument("--results", default=None,
+                   help=f"results root written by `vobench run` (default: {default_results_dir()})")
     p.add_argument("--split", default="all", choices=["all", "day", "rain", "night"],
                    help="restrict to sequences of one condition")
     p.add_argument("--by", default="condition", choices=["condition", "camera", "fault"],
