@@ -203,3 +203,36 @@ def test_benchmark_refuses_synthetic_data_rendered_with_other_arguments(tmp_path
         _check_synthetic_args(tmp_path, {})
     (tmp_path / MANIFEST).unlink()
     _check_synthetic_args(tmp_path, {})  # not a synthetic dataset: nothing to compare
+
+
+def test_quick_benchmark_keeps_a_moving_route_in_every_split():
+    # the static rule drops a sequence whose ground-truth path is under 10 m; a quick dataset with
+    # a stationary train or test route would fail ("no training sequence") before anything ran
+    from vobench.benchmark import QUICK
+    from vobench.data.splits import DEFAULT_MIN_PATH_LENGTH
+    from vobench.synth import DEFAULTS, SPLIT_FRACTIONS
+    from vobench.synth.route import plan_route
+    from vobench.synth.scene import frame_grid_us
+    from vobench.synth.writer import route_splits
+
+    synth = {**DEFAULTS, **QUICK.synth}
+    t = frame_grid_us(synth["frames"]) * 1e-6
+    lengths = {}
+    for route in range(synth["routes"]):
+        # the route's motion as vobench.synth.scene.make_scene draws it: first from (seed, route)
+        path = plan_route(np.random.default_rng([int(synth["seed"]), route, 0x5CE7E]), t[-1] + 0.1)
+        lengths[route] = float(np.linalg.norm(np.diff(path.poses_at(t)[:, :3, 3], axis=0), axis=1).sum())
+    splits = route_splits({r: [r] for r in lengths}, SPLIT_FRACTIONS)
+    for split in ("train", "val", "test"):
+        assert splits[split] and all(lengths[r] >= DEFAULT_MIN_PATH_LENGTH for r in splits[split]), (split, lengths)
+
+
+def test_route_as_redrawn_is_the_route_a_scene_drives():
+    # the check above re-draws the route; make sure that is the route a scene of the dataset drives
+    from vobench.synth.route import plan_route
+    from vobench.synth.scene import frame_grid_us, make_scene
+
+    scene = make_scene(4, 1, "day", 24, (36, 64))
+    t = frame_grid_us(24) * 1e-6
+    path = plan_route(np.random.default_rng([4, 1, 0x5CE7E]), t[-1] + 0.1)
+    np.testing.assert_allclose(path.poses_at(t), scene.route.poses_at(t), atol=0)

@@ -78,10 +78,12 @@ class BenchmarkConfig:
 #: the full default study (what results/ holds)
 FULL = BenchmarkConfig()
 
-#: a few-minute smoke version on a tiny dataset, kept apart from the committed results
+#: a few-minute smoke version on a tiny dataset, kept apart from the committed results: 4 routes
+#: (train, val, 2 test) of a seed whose every route drives at least 30 m in its 48 frames (with v2's
+#: paired routes, seed 0's train route is stationary and the static rule emptied the train split)
 QUICK = BenchmarkConfig(
     data=Path("data/quick"), results=Path("runs/quick/results"), runs=Path("runs/quick"),
-    synth={"routes": 2, "frames": 48},
+    synth={"routes": 4, "frames": 48, "seed": 4},
     train_overrides={"deepvo": {"epochs": 1}, "mcfusion": {"epochs": 1, "epochs_fusion": 1}},
     pretrain={"epochs": 1, "stride": 8},
 )
