@@ -122,3 +122,15 @@ def test_plot_all_writes_into_the_given_folder_only(tmp_path, trajgen):
     assert written and all(p.parent == tmp_path / "figs" for p in written)
     assert {p.name for p in written} >= {"rpe_by_condition.png", "rpe_over_time_by_condition.png"}
     assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
+
+
+def test_plot_on_a_truncated_status_file_is_one_line_and_exit_2(tmp_path, trajgen, capsys):
+    from vobench.cli import main
+
+    root = _results(tmp_path / "r", trajgen, ["orb"], conditions=("day",))
+    status = root / "orb" / "scene-0000" / "status.json"
+    status.write_text(status.read_text()[:20])  # cut mid-record, as a full disk leaves it
+    assert main(["plot", "--results", str(root), "--out", str(tmp_path / "figs")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(status) in err and "corrupt status file" in err, err
+    assert "Traceback" not in err

@@ -12,7 +12,6 @@ is shown only with its label (camera, time).
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,7 @@ from vobench import formats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
 from vobench.method_api import Status
-from vobench.records import read_metrics
+from vobench.records import read_metrics, read_status_file
 from vobench.style import GROUNDTRUTH_STYLE, REFERENCE_METHODS, SHORT_LABELS, ordered, style_of
 
 __all__ = ["sequence_results", "plot_trajectories", "plot_error_over_time", "plot_condition_boxes",
@@ -54,7 +53,7 @@ def sequence_results(results_dir, sequence: str) -> dict:
         status_path = seq_dir / "status.json"
         if not status_path.is_file():
             continue
-        status = json.loads(status_path.read_text())
+        status = read_status_file(status_path)
         entry = {"status": status.get("status"), "condition": status.get("condition"),
                  "reason": status.get("reason", "")}
         if status.get("status") == Status.COMPLETE and (seq_dir / "estimate_aligned.tum").is_file():

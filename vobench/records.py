@@ -35,7 +35,8 @@ from vobench.method_api import Alignment
 from vobench.trajectory import ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
 
 __all__ = ["SCHEMA_VERSION", "ASSOCIATION_TOLERANCE_S", "MIN_COVERAGE", "STAT_KEYS", "ErrorStats", "KittiScores",
-           "FrameMatch", "CameraMetrics", "SequenceMetrics", "write_metrics", "read_metrics", "metrics_from_json"]
+           "FrameMatch", "CameraMetrics", "SequenceMetrics", "write_metrics", "read_metrics", "metrics_from_json",
+           "read_json_file", "read_status_file"]
 
 SCHEMA_VERSION = 2
 
@@ -316,3 +317,29 @@ def write_metrics(path, metrics: SequenceMetrics) -> Path:
 
     return formats.atomic_write_text(path, json.dumps(metrics.to_json(), indent=2) + "\n")
 
+
+
+def read_json_file(path, what: str):
+    """The parsed JSON of ``path`` (a ``status.json`` / ``run.json``), whatever its shape.
+
+    Raises:
+        DataError: not JSON or not UTF-8 text (naming the file and ``what`` it should be).
+        FileNotFoundError: no such file.
+    """
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{path}: corrupt {what} file ({exc.msg}, line {exc.lineno} column {exc.colno}); "
+                        "rerun that sequence") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: corrupt {what} file (not UTF-8 text); rerun that sequence") from None
+
+
+def read_status_file(path) -> dict:
+    """A sequence's ``status.json`` (the runner's record of it; see :mod:`vobench.runner`).
+
+    Raises:
+        DataError: unreadable (naming the file); FileNotFoundError: no such file.
+    """
+    return read_json_file(path, "status")
