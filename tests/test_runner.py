@@ -248,3 +248,24 @@ def test_a_corrupted_metrics_file_is_redone_not_skipped(dataset, tmp_path):
     metrics.write_text("{bad")  # damaged after the run
     summary = run_method("zero-motion", dataset, out, split=None, progress=False)
     assert summary.counts == {"complete": 2} and metrics.read_text() == good
+
+
+def test_status_and_run_files_that_are_not_records_are_redone_not_a_traceback(dataset, tmp_path):
+    out = tmp_path / "r"
+    run_method("zero-motion", dataset, out, split=None, progress=False)
+    method_dir = out / "zero-motion"
+    status = method_dir / "scene-0061" / "status.json"
+    good = json.loads(status.read_text())
+    for bad in ([], 3, "x", {}, {"status": "complete", "key": 3}, {**good, "flags": []}):
+        status.write_text(json.dumps(bad))
+        summary = run_method("zero-motion", dataset, out, split=None, progress=False)
+        # that sequence redone (its record could not say it was finished), the other one skipped
+        assert summary.counts == {"complete": 2} and summary.skipped == 1, bad
+        assert read_status(method_dir / "scene-0061")["key"] == good["key"]
+    assert read_status(method_dir / "scene-0061") is not None
+    for bad in ([], 3, {"sequences": 3}, {"sequences": ["scene-0061"], "key": 3}, {"kept": []}):
+        (method_dir / "run.json").write_text(json.dumps(bad))
+        summary = run_method("zero-motion", dataset, out, split=None, progress=False)
+        assert summary.skipped == 2, bad  # the results are current; the run record is written anew
+        assert json.loads((method_dir / "run.json").read_text())["key"] == good["key"]
+    assert main(["table", "--results", str(out)]) == 0

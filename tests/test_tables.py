@@ -238,3 +238,40 @@ def test_kitti_statistics_have_their_own_named_columns(tmp_path, capsys):
     assert tables.format_table(rpe, "csv").splitlines()[0] == ",".join(tables.CSV_COLUMNS)
     md = tables.format_table(kitti, "md", metric="kitti")
     assert "| 5.00 [" in md and "% / 1.67 deg/100m (n=3)" in md and "t_rel (%) [95 % CI] / r_rel (deg/100 m)" in md
+
+
+# ---------------------------------------------------------------------- records that are JSON but not records
+@pytest.mark.parametrize("content, words", [
+    ([], "expected a JSON object"), (3, "expected a JSON object"), ("x", "expected a JSON object"),
+    ({}, "no 'status' field"), ({"method": "a", "sequence": "scene-0000"}, "no 'status' field"),
+    ({"status": "done"}, "unknown status 'done'"), ({"status": ["complete"]}, "unknown status"),
+    ({"status": "complete", "key": []}, "'key' is not an object"),
+    ({"status": "complete", "condition": 3}, "'condition' is not a string"),
+])
+def test_a_status_file_that_is_not_a_record_is_one_line_naming_it(results, capsys, content, words):
+    root, _ = results
+    status = root / "a" / "scene-0000" / "status.json"
+    status.write_text(json.dumps(content))
+    for argv in (["table"], ["table", "--by", "camera"], ["compare", "a", "orb"], ["plot", "--out", str(root / "p")]):
+        assert main([*argv, "--results", str(root)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and str(status) in err and words in err, (argv, err)
+
+
+@pytest.mark.parametrize("content, words", [
+    ([], "expected a JSON object"), (3, "expected a JSON object"), ("x", "expected a JSON object"),
+    ({"sequences": 3}, "'sequences' is not a list of sequence names"),
+    ({"sequences": [1, 2]}, "'sequences' is not a list of sequence names"),
+    ({"sequences": ["scene-0000"], "key": ["method"]}, "'key' is not an object"),
+    ({"sequences": ["scene-0000"], "conditions": ["day"]}, "'conditions' is not an object"),
+    ({"alignment": ["sim3"]}, "'alignment' is not a string"),
+    ({"static_dropped": "scene-0009"}, "'static_dropped' is not a list"),
+])
+def test_a_run_record_that_is_not_a_record_is_one_line_naming_it(results, capsys, content, words):
+    root, _ = results
+    run = root / "orb" / "run.json"
+    run.write_text(json.dumps(content))
+    for argv in (["table"], ["compare", "a", "orb"], ["compare", "--conditions"]):
+        assert main([*argv, "--results", str(root)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and str(run) in err and words in err, (argv, err)

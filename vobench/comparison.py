@@ -12,7 +12,6 @@ a pairing key when the data have one (see :func:`pairing_keys`).
 from __future__ import annotations
 
 import itertools
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +21,7 @@ import pandas as pd
 from vobench import stats, tables
 from vobench.data.base import CONDITIONS
 from vobench.errors import ConfigError, DataError
+from vobench.records import read_status_file
 
 __all__ = ["MethodComparison", "compare", "compare_all", "condition_effects", "pairing_keys",
            "format_comparisons", "format_effects", "PAIRING_FLAGS"]
@@ -126,11 +126,8 @@ def pairing_keys(results_dir, method: str) -> dict:
     ``flags`` in ``status.json`` (:data:`PAIRING_FLAGS`), or None where it has none."""
     out = {}
     for status_path in sorted(Path(results_dir, method).glob("*/status.json")):
-        try:
-            status = json.loads(status_path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            continue
-        flags = status.get("flags") if isinstance(status, dict) else None
+        status = read_status_file(status_path)
+        flags = status.get("flags")
         key = None
         if isinstance(flags, dict):
             key = next((flags[f] for f in PAIRING_FLAGS if flags.get(f) not in (None, "", False)), None)

@@ -9,8 +9,6 @@ against the ground truth the runner wrote afterwards (``results/tables/ekf_consi
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 from scipy.stats import chi2
 
@@ -93,15 +91,14 @@ def consistency_frame(results_dir, method: str = "ekf"):
 
     import pandas as pd
 
+    from vobench.records import read_status_file
+
     lo1, hi1 = nees_bounds(6, 1)
     rows = []
     for status_path in sorted(Path(results_dir).glob(f"{method}/*/status.json")):
         seq_dir = status_path.parent
         outputs, gt = seq_dir / "ekf_outputs.npz", seq_dir / "groundtruth.tum"
-        try:
-            status = json.loads(status_path.read_text())
-        except json.JSONDecodeError:
-            continue
+        status = read_status_file(status_path)
         if status.get("status") != "complete" or not outputs.is_file() or not gt.is_file():
             continue
         c = _sequence_consistency(outputs, gt)

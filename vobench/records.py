@@ -36,7 +36,7 @@ from vobench.trajectory import ASSOCIATION_TOLERANCE_S, MIN_COVERAGE
 
 __all__ = ["SCHEMA_VERSION", "ASSOCIATION_TOLERANCE_S", "MIN_COVERAGE", "STAT_KEYS", "ErrorStats", "KittiScores",
            "FrameMatch", "CameraMetrics", "SequenceMetrics", "write_metrics", "read_metrics", "metrics_from_json",
-           "read_json_file", "read_status_file"]
+           "read_json_file", "read_status_file", "read_run_file"]
 
 SCHEMA_VERSION = 2
 
@@ -319,27 +319,87 @@ def write_metrics(path, metrics: SequenceMetrics) -> Path:
 
 
 
-def read_json_file(path, what: str):
+def read_json_file(path, what: str, advice: str = "rerun that sequence"):
     """The parsed JSON of ``path`` (a ``status.json`` / ``run.json``), whatever its shape.
 
     Raises:
-        DataError: not JSON or not UTF-8 text (naming the file and ``what`` it should be).
+        DataError: not JSON or not UTF-8 text: ``<path>: corrupt <what> (why); <advice>``.
         FileNotFoundError: no such file.
     """
     path = Path(path)
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: corrupt {what} file ({exc.msg}, line {exc.lineno} column {exc.colno}); "
-                        "rerun that sequence") from None
+        raise DataError(f"{path}: corrupt {what} ({exc.msg}, line {exc.lineno} column {exc.colno}); {advice}") from None
     except UnicodeDecodeError:
-        raise DataError(f"{path}: corrupt {what} file (not UTF-8 text); rerun that sequence") from None
+        raise DataError(f"{path}: corrupt {what} (not UTF-8 text); {advice}") from None
+
+
+#: fields of a ``status.json`` / ``run.json`` that, when present (and not null), must be a string / an object / a list
+_STRING_FIELDS = ("method", "sequence", "condition", "camera", "alignment", "reason")
+_OBJECT_FIELDS = ("key", "flags", "info", "fault", "conditions", "kept")
+
+
+def _record_problem(record, required: dict, lists: dict) -> str | None:
+    """What makes ``record`` (parsed JSON) no record of its kind, in words; None when it is one."""
+    if not isinstance(record, dict):
+        return "expected a JSON object"
+    for name, check in required.items():
+        if name not in record:
+            return f"no {name!r} field"
+        problem = check(record[name])
+        if problem:
+            return problem
+    for name in _STRING_FIELDS:
+        if record.get(name) is not None and not isinstance(record[name], str):
+            return f"{name!r} is not a string"
+    for name in _OBJECT_FIELDS:
+        if record.get(name) is not None and not isinstance(record[name], dict):
+            return f"{name!r} is not an object"
+    for name, what in lists.items():
+        value = record.get(name)
+        if value is not None and not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+            return f"{name!r} is not a list of {what}"
+    return None
+
+
+def _status_value(value) -> str | None:
+    from vobench.method_api import STATUSES
+
+    if isinstance(value, str) and value in STATUSES:
+        return None
+    return f"unknown status {value!r} (expected {', '.join(STATUSES)})"
 
 
 def read_status_file(path) -> dict:
-    """A sequence's ``status.json`` (the runner's record of it; see :mod:`vobench.runner`).
+    """A sequence's ``status.json`` (the runner's record of it; see :mod:`vobench.runner`): a JSON
+    object with a ``status`` of :data:`vobench.method_api.STATUSES`; ``key``, ``flags``, ``info``,
+    ``fault`` objects and ``method``, ``sequence``, ``condition``, ``camera``, ``alignment``,
+    ``reason`` strings where present.
 
     Raises:
-        DataError: unreadable (naming the file); FileNotFoundError: no such file.
+        DataError: unreadable, or JSON that is not such a record (naming the file and what is
+            wrong); FileNotFoundError: no such file.
     """
-    return read_json_file(path, "status")
+    record = read_json_file(path, "status file")
+    problem = _record_problem(record, {"status": _status_value}, {})
+    if problem:
+        raise DataError(f"{path}: corrupt status file ({problem}); rerun that sequence")
+    return record
+
+
+def read_run_file(path) -> dict:
+    """A method folder's ``run.json`` (see :mod:`vobench.runner`): a JSON object whose fields, where
+    present, have their types: ``sequences`` and ``static_dropped`` lists of names, ``key``,
+    ``conditions``, ``kept``, ``fault`` objects, ``alignment``, ``method``, ``camera`` strings.
+    Every field may be absent (hand-written records, results of an older vobench).
+
+    Raises:
+        DataError: unreadable, or JSON that is not such a record (naming the file and what is
+            wrong); FileNotFoundError: no such file.
+    """
+    record = read_json_file(path, "run record", "rerun that method")
+    problem = _record_problem(record, {}, {"sequences": "sequence names", "static_dropped": "sequence names"})
+    if problem:
+        raise DataError(f"{path}: corrupt run record ({problem}); rerun that method")
+    return record

@@ -24,7 +24,6 @@ under the fault.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +33,7 @@ from vobench import stats
 from vobench.data.base import CONDITIONS
 from vobench.errors import DataError
 from vobench.method_api import Status
+from vobench.records import read_run_file
 from vobench.style import ordered
 
 __all__ = ["COLUMNS", "fault_names", "load_fault_results", "summarise_faults", "format_fault_table",
@@ -53,10 +53,7 @@ def fault_names(results_dir) -> list:
 
     out = {}
     for run_path in sorted(Path(results_dir).glob(f"{FAULTS_DIR}/*/*/run.json")):
-        try:
-            fault = json.loads(run_path.read_text()).get("fault") or {}
-        except json.JSONDecodeError:
-            raise DataError(f"{run_path}: corrupt run record; rerun that fault") from None
+        fault = read_run_file(run_path).get("fault") or {}
         out.setdefault(run_path.parent.parent.name, fault.get("spec", ""))
     order = list(STANDARD_SUITE)
     return sorted(out.items(), key=lambda kv: (order.index(kv[0]) if kv[0] in order else len(order), kv[0]))

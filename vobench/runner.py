@@ -71,6 +71,8 @@ from vobench.records import (
     KittiScores,
     SequenceMetrics,
     read_metrics,
+    read_run_file,
+    read_status_file,
     write_metrics,
 )
 from vobench.trajectory import Trajectory, align, associate
@@ -212,11 +214,11 @@ def score_estimate(estimate: Trajectory, groundtruth: Trajectory, alignment: str
 
 
 def read_status(seq_dir) -> dict | None:
-    """The ``status.json`` of a sequence folder, or None when absent or unreadable."""
-    path = Path(seq_dir) / "status.json"
+    """The ``status.json`` of a sequence folder, or None when absent, unreadable or not a status
+    record (:func:`vobench.records.read_status_file`): such a sequence is redone, never skipped."""
     try:
-        return json.loads(path.read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        return read_status_file(Path(seq_dir) / "status.json")
+    except (FileNotFoundError, DataError):
         return None
 
 
@@ -942,11 +944,12 @@ def _set_aside(method_dir: Path, name: str) -> Path:
 
 
 def _read_run_json(method_dir) -> dict | None:
+    """The folder's ``run.json``, or None when absent, unreadable or not a run record
+    (:func:`vobench.records.read_run_file`): the run then writes a new one."""
     try:
-        run = json.loads((Path(method_dir) / "run.json").read_text())
-    except (FileNotFoundError, json.JSONDecodeError):
+        return read_run_file(Path(method_dir) / "run.json")
+    except (FileNotFoundError, DataError):
         return None
-    return run if isinstance(run, dict) else None
 
 
 if __name__ == "__main__":  # pragma: no cover - the worker entry point, exercised by every run

@@ -31,7 +31,6 @@ the evaluator next to the translation RPE.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +39,15 @@ import pandas as pd
 from vobench import stats
 from vobench.data.base import CONDITIONS
 from vobench.errors import ConfigError, DataError
-from vobench.method_api import STATUSES, Status
-from vobench.records import MIN_COVERAGE, CameraMetrics, SequenceMetrics, read_metrics
+from vobench.method_api import Status
+from vobench.records import (
+    MIN_COVERAGE,
+    CameraMetrics,
+    SequenceMetrics,
+    read_metrics,
+    read_run_file,
+    read_status_file,
+)
 from vobench.style import METHOD_ORDER, ordered
 
 __all__ = [
@@ -110,9 +116,7 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
     seen = set()
     for status_path in sorted(root.glob("*/*/status.json")):
         seq_dir = status_path.parent
-        status = _read_json(status_path, "status")
-        if not isinstance(status, dict):
-            raise DataError(f"{status_path}: corrupt status file (expected a JSON object); rerun that sequence")
+        status = read_status_file(status_path)
         seen.add((seq_dir.parent.name, seq_dir.name))
         base = {
             "method": str(status.get("method", seq_dir.parent.name)),
@@ -121,8 +125,6 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
             "status": status.get("status", Status.FAILED.value),
             "alignment": status.get("alignment", "none"),
         }
-        if base["status"] not in STATUSES:
-            raise DataError(f"{status_path}: unknown status {base['status']!r} (expected {', '.join(STATUSES)})")
         if base["status"] == Status.COMPLETE and (seq_dir / "metrics.json").is_file():
             record = read_metrics(seq_dir / "metrics.json")
             rows.append({**base, "camera": "", **_flatten(record)})
@@ -134,23 +136,21 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
             rows.append({**base, "camera": ""})
     for run_path in sorted(root.glob("*/run.json")):
         method_dir = run_path.parent
-        run = _read_json(run_path, "run record")
-        if not isinstance(run, dict) or not isinstance(run.get("sequences", []), list):
-            raise DataError(f"{run_path}: corrupt run record (expected an object with a 'sequences' list)")
+        run = read_run_file(run_path)
         key = run.get("key")
-        conditions = run.get("conditions") if isinstance(run.get("conditions"), dict) else {}
+        conditions = run.get("conditions") or {}
         for name in run.get("sequences") or []:
-            if (method_dir.name, str(name)) not in seen:
-                problems.append((method_dir, str(name), "unfinished or missing (no status.json)",
+            if (method_dir.name, name) not in seen:
+                problems.append((method_dir, name, "unfinished or missing (no status.json)",
                                  conditions.get(name, "unknown")))
                 continue
             if key is None:
                 continue  # results of an older vobench: no key to compare
-            st = _read_json(method_dir / str(name) / "status.json", "status")
+            st = read_status_file(method_dir / name / "status.json")
             if st.get("key") != key:
                 diff = [k for k in sorted(set(key) | set(st.get("key") or {}))
                         if (st.get("key") or {}).get(k) != key.get(k)]
-                problems.append((method_dir, str(name), f"made with another {'/'.join(diff) or 'key'} than run.json "
+                problems.append((method_dir, name, f"made with another {'/'.join(diff) or 'key'} than run.json "
                                  f"describes (see run.json 'kept')", st.get("condition") or "unknown"))
     if problems and not allow_incomplete:
         method_dir, name, why, _ = problems[0]
@@ -164,15 +164,6 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
                      "alignment": "none", "camera": "", "incomplete_reason": why})
     columns = ["method", "sequence", "condition", "camera", "status", "alignment"]
     return pd.DataFrame(rows, columns=None if rows else columns)
-
-
-def _read_json(path: Path, what: str) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise DataError(f"{path}: corrupt {what} file ({exc.msg} at line {exc.lineno}); rerun that sequence") from None
-    except UnicodeDecodeError:
-        raise DataError(f"{path}: corrupt {what} file (not UTF-8 text); rerun that sequence") from None
 
 
 def _flatten(record: SequenceMetrics | CameraMetrics) -> dict:
@@ -457,27 +448,20 @@ def format_table(summary: pd.DataFrame, fmt: str = "md", metric: str = "rpe", al
 
 
 def alignments_of(results_dir) -> dict:
-    """method -> alignment used, from the run records."""
+    """method -> alignment used, from the run records (DataError naming a corrupt one)."""
     out = {}
     for run in sorted(Path(results_dir).glob("*/run.json")):
-        try:
-            out[run.parent.name] = json.loads(run.read_text()).get("alignment", "none")
-        except json.JSONDecodeError:
-            continue
+        out[run.parent.name] = read_run_file(run).get("alignment") or "none"
     return out
 
 
 def static_dropped_of(results_dir) -> dict:
     """method -> names of the static sequences its run dropped (``run.json`` ``static_dropped``),
-    or None for a run recorded before the static-scene rule."""
+    or None for a run recorded before the static-scene rule (DataError naming a corrupt record)."""
     out = {}
     for run in sorted(Path(results_dir).glob("*/run.json")):
-        try:
-            record = json.loads(run.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            continue
-        dropped = record.get("static_dropped") if isinstance(record, dict) else None
-        out[run.parent.name] = None if dropped is None else [str(n) for n in dropped]
+        dropped = read_run_file(run).get("static_dropped")
+        out[run.parent.name] = None if dropped is None else list(dropped)
     return out
 
 

@@ -117,14 +117,15 @@ def calibration_frame(results_dir, method: str = "mcfusion"):
     nll_mixture, coverage_1sigma / coverage_2sigma (mean over the 6 dimensions),
     mahalanobis_1sigma / mahalanobis_2sigma (6-D). Empty when no sequence has them.
     """
-    import json
     from pathlib import Path
 
     import pandas as pd
 
+    from vobench.records import read_status_file
+
     rows = []
     for status_path in sorted(Path(results_dir).glob(f"{method}/*/status.json")):
-        status = json.loads(status_path.read_text())
+        status = read_status_file(status_path)
         for camera, cal in ((status.get("info") or {}).get("calibration") or {}).items():
             rows.append({"sequence": status.get("sequence"), "condition": status.get("condition"), "camera": camera,
                          "n": cal["n"], "nll_gaussian": cal["nll_gaussian"], "nll_mixture": cal["nll_mixture"],
