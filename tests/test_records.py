@@ -102,6 +102,8 @@ def test_scored_record_round_trips(trajgen, tmp_path):
     ({"alignment": "scale"}, "alignment 'scale' is not one of sim3, se3, none"),
     ({"cameras": []}, "'cameras' is not an object"),
     ([1, 2], "the file is not an object"),
+    ({"ape": {"rmse": 1.0, "errors": [1.0]}, "n_matched": 2, "n_groundtruth": 2}, "no 'rpe' entry"),
+    ({"rpe": {}, "ape": {"rmse": 1.0, "errors": [1.0]}}, "no 'rpe' entry"),
 ])
 def test_bad_files_are_refused_naming_the_file(tmp_path, content, message):
     path = tmp_path / "metrics.json"

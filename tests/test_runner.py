@@ -269,3 +269,13 @@ def test_status_and_run_files_that_are_not_records_are_redone_not_a_traceback(da
         assert summary.skipped == 2, bad  # the results are current; the run record is written anew
         assert json.loads((method_dir / "run.json").read_text())["key"] == good["key"]
     assert main(["table", "--results", str(out)]) == 0
+
+
+def test_a_metrics_file_without_its_rpe_is_redone_not_skipped(dataset, tmp_path):
+    out = tmp_path / "r"
+    run_method("zero-motion", dataset, out, split=None, progress=False)
+    metrics = out / "zero-motion" / "scene-0061" / "metrics.json"
+    good = metrics.read_text()
+    metrics.write_text(json.dumps({k: v for k, v in json.loads(good).items() if k != "rpe"}))
+    summary = run_method("zero-motion", dataset, out, split=None, progress=False)
+    assert summary.counts == {"complete": 2} and summary.skipped == 1 and metrics.read_text() == good

@@ -275,3 +275,15 @@ def test_a_run_record_that_is_not_a_record_is_one_line_naming_it(results, capsys
         assert main([*argv, "--results", str(root)]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(run) in err and words in err, (argv, err)
+
+
+def test_a_metrics_file_without_its_rpe_is_refused_not_a_finished_result(results, capsys):
+    root, _ = results
+    metrics = root / "a" / "scene-0000" / "metrics.json"
+    record = json.loads(metrics.read_text())
+    record.pop("rpe")  # a partial file: the other blocks are there
+    metrics.write_text(json.dumps(record))
+    for argv in (["table"], ["table", "--metric", "ape"], ["compare", "a", "orb"]):
+        assert main([*argv, "--results", str(root)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and str(metrics) in err and "no 'rpe' entry" in err, (argv, err)

@@ -17,7 +17,9 @@ File layout (schema :data:`SCHEMA_VERSION`; JSON object)::
 
 Files without ``schema_version`` (schema 1, as committed under ``results/``) are read: their KITTI
 block holds the segment statistics and t_rel / r_rel side by side, and they record no tolerance.
-A file of a newer schema is refused with a message naming it.
+A file of a newer schema is refused with a message naming it, and so is one without its ``rpe``
+block (every scored sequence has one: such a file is partial, and its sequence is redone by the
+runner and refused by the tables, never counted as a finished result).
 """
 
 from __future__ import annotations
@@ -225,7 +227,8 @@ class SequenceMetrics:
         alignment: what the evaluator did before scoring.
         match: matched / expected frames and the tolerance.
         rpe: translation RPE (m per frame, delta 1 frame); rpe_rot: rotation RPE (deg per frame);
-            ape: translation APE (m). None where a (hand-written or schema-1) file lacks one.
+            ape: translation APE (m). ``rpe_rot`` / ``ape`` are None where a (hand-written or
+            schema-1) file lacks one; a file without ``rpe`` is refused (:func:`metrics_from_json`).
         kitti: the KITTI segment metric.
         scale: the APE alignment's scale (1 without Sim(3)).
         sim3: ``(4, 4)`` the APE alignment (None when not stored).
@@ -284,11 +287,14 @@ def metrics_from_json(data, source: str = "metrics") -> SequenceMetrics:
             except (TypeError, ValueError):
                 raise _Bad("sim3 is not a 4x4 matrix") from None
         scale = _number(data.get("scale", 1.0), "scale")
+        camera_blocks = {str(ch): CameraMetrics.from_json(block, f"cameras.{ch}") for ch, block in cameras.items()}
+        match = _match(data, data.get("association_tolerance_s"), "the file")
+        if blocks["rpe"] is None:  # every scored sequence has it: a file without it is partial, not a result
+            raise _Bad("no 'rpe' entry, the translation RPE every scored sequence has")
         return SequenceMetrics(
-            alignment=alignment, match=_match(data, data.get("association_tolerance_s"), "the file"), **blocks,
+            alignment=alignment, match=match, **blocks,
             kitti=KittiScores.from_json(data.get("kitti")), scale=1.0 if scale is None else scale, sim3=sim3,
-            cameras={str(ch): CameraMetrics.from_json(block, f"cameras.{ch}") for ch, block in cameras.items()},
-            schema_version=version)
+            cameras=camera_blocks, schema_version=version)
     except _Bad as exc:
         raise DataError(f"{source}: corrupt metrics file ({exc}); rerun that sequence") from None
 
