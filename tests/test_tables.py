@@ -287,3 +287,36 @@ def test_a_metrics_file_without_its_rpe_is_refused_not_a_finished_result(results
         assert main([*argv, "--results", str(root)]) == 2, argv
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and str(metrics) in err and "no 'rpe' entry" in err, (argv, err)
+
+
+# ---------------------------------------------------------------------- one dataset per table
+def test_results_of_different_datasets_are_refused_not_mixed(dataset, tmp_path, capsys):
+    import shutil
+
+    from vobench.runner import run_method
+
+    other = tmp_path / "other"  # the same layout with one table changed: another dataset (another data_sha256)
+    shutil.copytree(dataset, other)
+    scenes = other / "v1.0-mini" / "scene.json"
+    scenes.write_text(scenes.read_text().replace('"description": "', '"description": "copy: ', 1))
+    same = tmp_path / "same"  # the same content at another path: the same dataset
+    shutil.copytree(dataset, same)
+    kw = dict(split=None, progress=False)
+    out = tmp_path / "out"
+    run_method("zero-motion", dataset, out, **kw)
+    run_method("constant-velocity", same, out, **kw)
+    assert len(tables.load_results(out)) == 4  # one dataset at two paths: one table
+    run_method("constant-velocity", other, out, rerun=True, **kw)
+    for argv in (["table"], ["compare", "zero-motion", "constant-velocity"], ["compare", "--all"],
+                 ["plot", "--out", str(tmp_path / "p")]):
+        assert main([*argv, "--results", str(out)]) == 2, argv
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "different datasets" in err, (argv, err)
+        assert f"zero-motion on {dataset}" in err and f"constant-velocity on {other}" in err, err
+    # the robustness table: clean results of one dataset, faulted ones of another
+    out = tmp_path / "faulted"
+    run_method("zero-motion", dataset, out, **kw)
+    run_method("zero-motion", other, out, faults="blackout:cams=CAM_FRONT", fault_name="front-blackout", **kw)
+    assert main(["table", "--by", "fault", "--results", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "different datasets" in err and str(other) in err, err

@@ -64,7 +64,8 @@ def load_fault_results(results_dir, allow_incomplete: bool = False) -> pd.DataFr
     every fault folder (``fault`` = its name, ``spec`` = its canonical spec), whole-method rows only.
 
     Raises:
-        DataError: no fault folder, or a folder the tables refuse (see :func:`load_results`).
+        DataError: no fault folder, a folder the tables refuse (see :func:`load_results`), or
+            clean and faulted results of different datasets.
     """
     from vobench import tables
     from vobench.runner import FAULTS_DIR
@@ -78,6 +79,7 @@ def load_fault_results(results_dir, allow_incomplete: bool = False) -> pd.DataFr
     for name, spec in faults:
         frames.append(tables.load_results(root / FAULTS_DIR / name, allow_incomplete).assign(fault=name, spec=spec))
     df = pd.concat(frames, ignore_index=True)
+    tables.check_one_dataset(df, root)  # clean and faulted results of one dataset, or no ratio at all
     return df[df["camera"] == ""].reset_index(drop=True)
 
 

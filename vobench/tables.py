@@ -58,6 +58,7 @@ __all__ = [
     "KITTI_KEYS",
     "csv_columns",
     "load_results",
+    "check_one_dataset",
     "summarise",
     "format_table",
     "SCALE_NOTES",
@@ -100,7 +101,11 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
 
     Columns: method, sequence, condition, camera ('' = the method's own/fused estimate), status,
     alignment, and for each metric the statistics (``rpe_rmse``, ``rpe_max``, ...), the per-pair
-    errors (``rpe_errors``, ``ape_errors``) and KITTI ``kitti_t_rel`` / ``kitti_r_rel`` when available.
+    errors (``rpe_errors``, ``ape_errors``) and KITTI ``kitti_t_rel`` / ``kitti_r_rel`` when available,
+    and the dataset the row was made on (``data`` folder, ``data_sha256``; None without a key).
+
+    Results of more than one dataset are refused (DataError naming the methods and datasets;
+    :func:`check_one_dataset`), ``allow_incomplete`` or not.
 
     A method folder's ``run.json`` says which sequences it must hold and (``key``, written since
     results are keyed) what made them. A sequence it expects that is unfinished or missing, or a
@@ -118,12 +123,14 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
         seq_dir = status_path.parent
         status = read_status_file(status_path)
         seen.add((seq_dir.parent.name, seq_dir.name))
+        key = status.get("key") or {}
         base = {
             "method": str(status.get("method", seq_dir.parent.name)),
             "sequence": str(status.get("sequence", seq_dir.name)),
             "condition": status.get("condition") or "unknown",
             "status": status.get("status", Status.FAILED.value),
             "alignment": status.get("alignment", "none"),
+            "data": key.get("data"), "data_sha256": key.get("data_sha256"),
         }
         if base["status"] == Status.COMPLETE and (seq_dir / "metrics.json").is_file():
             record = read_metrics(seq_dir / "metrics.json")
@@ -142,7 +149,7 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
         for name in run.get("sequences") or []:
             if (method_dir.name, name) not in seen:
                 problems.append((method_dir, name, "unfinished or missing (no status.json)",
-                                 conditions.get(name, "unknown")))
+                                 conditions.get(name, "unknown"), key or {}))
                 continue
             if key is None:
                 continue  # results of an older vobench: no key to compare
@@ -151,19 +158,49 @@ def load_results(results_dir, allow_incomplete: bool = False) -> pd.DataFrame:
                 diff = [k for k in sorted(set(key) | set(st.get("key") or {}))
                         if (st.get("key") or {}).get(k) != key.get(k)]
                 problems.append((method_dir, name, f"made with another {'/'.join(diff) or 'key'} than run.json "
-                                 f"describes (see run.json 'kept')", st.get("condition") or "unknown"))
+                                 f"describes (see run.json 'kept')", st.get("condition") or "unknown", key))
+    check_one_dataset(rows + [{"method": m.name, "data": k.get("data"), "data_sha256": k.get("data_sha256")}
+                              for m, _, _, _, k in problems], root)
     if problems and not allow_incomplete:
-        method_dir, name, why, _ = problems[0]
-        more = f" (and {len(problems) - 1} more: " + ", ".join(f"{m.name}/{n}" for m, n, _, _ in problems[1:6]) + \
+        method_dir, name, why, _, _ = problems[0]
+        more = f" (and {len(problems) - 1} more: " + ", ".join(f"{m.name}/{n}" for m, n, _, _, _ in problems[1:6]) + \
             (", ..." if len(problems) > 6 else "") + ")" if len(problems) > 1 else ""
         raise DataError(f"{method_dir / name}: expected by {method_dir / 'run.json'} but {why}{more}; finish the run "
                         f"(rerun `vobench run` with the same arguments) or pass --allow-incomplete")
-    for method_dir, name, why, condition in problems:
+    for method_dir, name, why, condition, key in problems:
         rows = [r for r in rows if not (r["method"] == method_dir.name and r["sequence"] == name)]
         rows.append({"method": method_dir.name, "sequence": name, "condition": condition, "status": "incomplete",
-                     "alignment": "none", "camera": "", "incomplete_reason": why})
+                     "alignment": "none", "camera": "", "incomplete_reason": why, "data": key.get("data"),
+                     "data_sha256": key.get("data_sha256")})
     columns = ["method", "sequence", "condition", "camera", "status", "alignment"]
     return pd.DataFrame(rows, columns=None if rows else columns)
+
+
+def check_one_dataset(rows, where) -> None:
+    """Refuse results of more than one dataset (``rows``: :func:`load_results` rows or dicts with
+    ``method``, ``data``, ``data_sha256``, from the results' keys) in one table or comparison.
+
+    Datasets are told apart by ``data_sha256`` (the hash of their tables / manifests, see
+    :func:`vobench.runner.data_identity`): the same content at another path (a copy, another
+    checkout) is the same dataset; results without a key (an older vobench) cannot be told and
+    are not compared.
+
+    Raises:
+        DataError: one line naming each dataset (folder and hash) and the methods run on it.
+    """
+    records = rows.to_dict("records") if isinstance(rows, pd.DataFrame) else rows
+    found: dict = {}  # sha -> folder -> methods
+    for r in records:
+        sha = r.get("data_sha256")
+        if isinstance(sha, str) and sha:
+            found.setdefault(sha, {}).setdefault(str(r.get("data")), set()).add(str(r["method"]))
+    if len(found) < 2:
+        return
+    parts = [f"{', '.join(ordered(methods))} on {folder} (data {sha[:12]})"
+             for sha, folders in found.items() for folder, methods in folders.items()]
+    raise DataError(f"{where}: results of {len(found)} different datasets, which one table or comparison cannot "
+                    f"mix: {'; '.join(parts)}; rerun them on one dataset (vobench run --rerun --data ...) or keep "
+                    "each dataset's results under its own --out")
 
 
 def _flatten(record: SequenceMetrics | CameraMetrics) -> dict:
