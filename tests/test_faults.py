@@ -328,3 +328,32 @@ def test_run_under_faults_scores_on_the_unchanged_ground_truth_and_specs_stay_ap
     text = robustness.format_fault_table(summary, "md", "trans")
     assert "| front-missing | zero-motion | all | 0 | – | – | NR |" in text
     assert f"| {100 * kept:.0f} %" not in text and f"100 -> {100 * kept:.0f} % |" in text
+
+
+def test_one_fault_name_holds_one_fault_set_never_two(dataset, tmp_path, capsys):
+    from vobench.cli import main
+    from vobench.runner import run_method
+
+    out = tmp_path / "out"
+    base = ["run", "--data", str(dataset), "--split", "all", "--out", str(out), "--no-progress", "--fault-name", "X"]
+    assert main([*base, "--method", "zero-motion", "--fault", "blackout:cams=CAM_FRONT"]) == 0
+    capsys.readouterr()
+    for extra in ([], ["--rerun"]):  # --rerun redoes a method's own folder, never another method's
+        assert main([*base, "--method", "constant-velocity", "--fault", "noise:sigma=10", *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "fault name 'X'" in err, err
+        assert "zero-motion: blackout:cams=CAM_FRONT (seed 0)" in err and "noise:cams=all:sigma=10 (seed 0)" in err, err
+        assert not (out / "faults" / "X" / "constant-velocity").exists()
+    again = [*base, "--method", "constant-velocity", "--fault", "blackout:cams=CAM_FRONT"]
+    assert main([*again, "--fault-seed", "1"]) == 2
+    assert "seed 1" in capsys.readouterr().err
+    # the same fault set under the name: one more method of it
+    assert main(again) == 0
+    # a folder mixed anyway (a pipeline that owns its results, or by hand) is refused by the table
+    run_method("constant-velocity", dataset, out, split=None, progress=False, faults="noise:sigma=10", fault_name="X",
+               replace_other_keys=True)
+    run_method("constant-velocity", dataset, out, split=None, progress=False)
+    capsys.readouterr()
+    assert main(["table", "--by", "fault", "--results", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(out / "faults" / "X") in err and "2 different fault sets" in err, err

@@ -47,14 +47,27 @@ _UNIT = {"trans": "m per frame", "rot": "deg per frame"}
 
 def fault_names(results_dir) -> list:
     """``(name, spec)`` of every fault folder under ``results_dir/faults/`` that holds a run, in
-    the order of the standard suite first, then by name."""
+    the order of the standard suite first, then by name.
+
+    Raises:
+        DataError: a corrupt run record, or a fault folder whose methods ran under different fault
+            sets (spec or seed; naming each method's).
+    """
     from vobench.faults import STANDARD_SUITE
     from vobench.runner import FAULTS_DIR
 
-    out = {}
+    out, sets = {}, {}
     for run_path in sorted(Path(results_dir).glob(f"{FAULTS_DIR}/*/*/run.json")):
         fault = read_run_file(run_path).get("fault") or {}
-        out.setdefault(run_path.parent.parent.name, fault.get("spec", ""))
+        name = run_path.parent.parent.name
+        out.setdefault(name, fault.get("spec", ""))
+        sets.setdefault(name, {}).setdefault(fault.get("key"), []).append(
+            f"{run_path.parent.name}: {fault.get('spec', 'no fault recorded')} (seed {fault.get('seed')})")
+    for name, found in sets.items():
+        if len(found) > 1:  # one name, one fault set: never two specs read as one
+            raise DataError(f"{Path(results_dir) / FAULTS_DIR / name}: holds the results of {len(found)} different "
+                            f"fault sets under one name ({'; '.join(m for ms in found.values() for m in ms)}); rerun "
+                            "them so that each --fault-name holds one fault set")
     order = list(STANDARD_SUITE)
     return sorted(out.items(), key=lambda kv: (order.index(kv[0]) if kv[0] in order else len(order), kv[0]))
 

@@ -86,6 +86,7 @@ __all__ = [
     "score_estimate",
     "process_sequence",
     "run_method",
+    "check_fault_name",
     "read_status",
     "write_json",
 ]
@@ -681,7 +682,10 @@ def run_method(method: str | Method, data, out_dir, split: str | None = "test", 
         faults: camera faults injected into every sequence's input (:mod:`vobench.faults`): a
             :class:`~vobench.faults.FaultSet` or spec strings (with ``fault_seed`` and
             ``fault_name``); results go to ``out_dir/faults/<name>/<method>/`` and the fault set
-            is part of their key (in ``run.json`` and every ``status.json``).
+            is part of their key (in ``run.json`` and every ``status.json``). A fault name whose folder
+            holds another method's results of another fault set is refused
+            (:func:`check_fault_name`), ``rerun`` or not (``replace_other_keys``, a pipeline redoing
+            every method of the name, is let through; a folder left mixed is refused by the tables).
 
     Guarantees (see the module docstring): a finished result is skipped only when its key (data
     identity, method, camera, config, checkpoint) is this run's; a result of another key makes
@@ -725,6 +729,8 @@ def run_method(method: str | Method, data, out_dir, split: str | None = "test", 
     if not names:
         raise DataError(f"{data}: no sequences in split {split!r}"
                         + (f" ({len(static)} static, path < {min_path_length:g} m, dropped)" if static else ""))
+    if faults is not None and not replace_other_keys:
+        check_fault_name(out_dir, spec.name, faults)
     method_dir = results_folder(out_dir, spec.name, faults)
     lock = OutputLock(method_dir).acquire()
     try:
@@ -745,6 +751,36 @@ def results_folder(out_dir, method: str, faults=None) -> Path:
     ``out_dir/faults/<fault name>/<method>`` (a fault set: each fault folder is itself a
     results root the tables read like ``out_dir``)."""
     return Path(out_dir) / method if faults is None else Path(out_dir) / FAULTS_DIR / faults.name / method
+
+
+def check_fault_name(out_dir, method: str, faults) -> None:
+    """Refuse to store ``faults`` under a name whose folder already holds another method's results
+    of another fault set (spec or seed): one ``--fault-name``, one fault set, so the robustness
+    table never reads two specs as one. ``method``'s own folder is left to the key check (another
+    fault set there is refused unless ``--rerun``, which redoes it). Unreadable run records are
+    left to the tables, which name them.
+
+    Raises:
+        ConfigError: naming the fault name, the fault set already there (method: spec, seed) and
+            this run's.
+    """
+    folder = Path(out_dir) / FAULTS_DIR / faults.name
+    others = []
+    for run_path in sorted(folder.glob("*/run.json")):
+        if run_path.parent.name == method:
+            continue
+        try:
+            fault = read_run_file(run_path).get("fault") or {}
+        except DataError:
+            continue
+        if fault.get("key") != faults.key:
+            spec = fault.get("spec", "no fault recorded")
+            others.append(f"{run_path.parent.name}: {spec} (seed {fault.get('seed')})")
+    if others:
+        raise ConfigError(f"{folder}: fault name {faults.name!r} already holds the results of another fault set "
+                          f"({'; '.join(others[:3])}{'; ...' if len(others) > 3 else ''}), this run's is {faults.spec} "
+                          f"(seed {faults.seed}); one name holds one fault set: use another --fault-name (or the same "
+                          "--fault and --fault-seed)")
 
 
 def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, camera, workers, rerun,
