@@ -357,3 +357,25 @@ def test_one_fault_name_holds_one_fault_set_never_two(dataset, tmp_path, capsys)
     assert main(["table", "--by", "fault", "--results", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(out / "faults" / "X") in err and "2 different fault sets" in err, err
+
+
+def test_a_method_with_fault_results_but_no_clean_run_is_listed_not_dropped(dataset, tmp_path, capsys):
+    from vobench import robustness
+    from vobench.cli import main
+    from vobench.runner import run_method
+
+    out = tmp_path / "out"
+    kw = dict(split=None, progress=False, faults="blackout:cams=CAM_FRONT", fault_name="front-blackout")
+    run_method("zero-motion", dataset, out, split=None, progress=False)
+    run_method("zero-motion", dataset, out, **kw)
+    run_method("constant-velocity", dataset, out, **kw)  # never run clean
+    summary = robustness.summarise_faults(out, resamples=100)
+    alone = summary[summary["method"] == "constant-velocity"]
+    assert set(alone["condition"]) == {"day", "rain", "all"} and set(alone["part"]) == {"trans", "rot"}
+    assert (alone["n_sequences"] == 0).all() and alone[["clean", "faulted", "ratio"]].isna().all().all()
+    assert main(["table", "--by", "fault", "--results", str(out), "--resamples", "100"]) == 0
+    text = capsys.readouterr().out
+    assert "| front-blackout | constant-velocity | all | 0 | – | – | n/a (no clean result) | 0 |" in text
+    assert "No clean run (no ratio): constant-velocity (front-blackout)" in text
+    assert main(["table", "--by", "fault", "--results", str(out), "--format", "csv", "--resamples", "100"]) == 0
+    assert "front-blackout,blackout:cams=CAM_FRONT,constant-velocity,all,trans,0,0" in capsys.readouterr().out

@@ -20,6 +20,12 @@ frames before). ``coverage_clean`` / ``coverage_faulted`` say how much was score
 n sequences, the estimate poses matched to ground-truth frames / the ground-truth frames
 (``frames_matched`` / ``frames_expected`` of :func:`vobench.tables.load_results`), clean and
 under the fault.
+
+A method with results under a fault but no clean run (no ``OUT/<method>/``) is not dropped: its
+rows are there with ``n_sequences`` 0 and no clean value, faulted value or ratio (``n/a (no clean
+result)`` in the table), and the table's notes list it as having no clean run, so a missing
+baseline run is seen rather than read as "this method was not tested" (``attrs["no_clean"]``:
+method -> the faults it has results under).
 """
 
 from __future__ import annotations
@@ -99,17 +105,19 @@ def load_fault_results(results_dir, allow_incomplete: bool = False) -> pd.DataFr
 def summarise_faults(results, parts=("trans", "rot"), level: float = stats.DEFAULT_LEVEL,
                      resamples: int = stats.DEFAULT_RESAMPLES, seed: int = stats.DEFAULT_SEED) -> pd.DataFrame:
     """Rows with :data:`COLUMNS` (see the module docstring) from a results root or the frame of
-    :func:`load_fault_results`; conditions in the order day, rain, night, all (those present)."""
+    :func:`load_fault_results`; conditions in the order day, rain, night, all (those present).
+    Methods without a clean run have rows too (no clean value, no ratio), listed in
+    ``attrs["no_clean"]`` (method -> fault names)."""
     df = results if isinstance(results, pd.DataFrame) else load_fault_results(results)
     clean = df[df["fault"] == ""]
-    rows = []
+    rows, no_clean = [], {}
     for name in [f for f in df["fault"].drop_duplicates() if f]:
         fdf = df[df["fault"] == name]
         spec = str(fdf["spec"].iloc[0])
         for method in ordered(fdf["method"].unique()):
             c_m, f_m = clean[clean["method"] == method], fdf[fdf["method"] == method]
-            if c_m.empty:
-                continue
+            if c_m.empty:  # kept, with no clean value and no ratio: its rows say so (module docstring)
+                no_clean.setdefault(method, []).append(name)
             present = [c for c in CONDITIONS if (f_m["condition"] == c).any()]
             for cond in [*present, "all"]:
                 cc = c_m if cond == "all" else c_m[c_m["condition"] == cond]
@@ -119,6 +127,7 @@ def summarise_faults(results, parts=("trans", "rot"), level: float = stats.DEFAU
                                  **_cell(cc, ff, _PREFIX[part], level, resamples, seed)})
     frame = pd.DataFrame(rows, columns=COLUMNS)
     frame.attrs["ci"] = {"level": float(level), "resamples": int(resamples), "seed": int(seed)}
+    frame.attrs["no_clean"] = no_clean
     return frame
 
 
@@ -228,6 +237,10 @@ def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "tran
              "Faults (results under faults/<name>/): " + "; ".join(
                  f"{n} = `{sp}`"
                  for n, sp in summary[["fault", "spec"]].drop_duplicates().itertuples(index=False)) + "."]
+    no_clean = summary.attrs.get("no_clean") or {}
+    if no_clean:
+        notes.append("No clean run (no ratio): " + "; ".join(f"{m} ({', '.join(f)})" for m, f in no_clean.items())
+                     + ": results under faults/<name>/ only; run them clean into the same results root to compare.")
     best = least_degraded(summary, part)
     if best:
         notes.append("Least degraded over all conditions (fewest sequences lost, then the smallest ratio; reference "
