@@ -236,3 +236,26 @@ def test_route_as_redrawn_is_the_route_a_scene_drives():
     t = frame_grid_us(24) * 1e-6
     path = plan_route(np.random.default_rng([4, 1, 0x5CE7E]), t[-1] + 0.1)
     np.testing.assert_allclose(path.poses_at(t), scene.route.poses_at(t), atol=0)
+
+
+def test_a_reference_only_benchmark_completes_with_its_plots(tmp_path):
+    """`vobench benchmark --methods zero-motion constant-velocity`: only reference rows, which the
+    figures leave out by default; with nothing else to draw they are drawn, and the study completes."""
+    import sys
+    from pathlib import Path
+
+    from vobench.benchmark import BenchmarkConfig, run_benchmark
+
+    sys.path.insert(0, str(Path(__file__).parent / "data"))
+    from nuscenes_fixture import build_mini_nuscenes
+
+    build_mini_nuscenes(tmp_path / "data", splits={"train": ["scene-0553"], "val": [],
+                                                   "test": ["scene-0061", "scene-0103"]})
+    config = BenchmarkConfig(data=tmp_path / "data", results=tmp_path / "results", runs=tmp_path / "runs",
+                             methods=("zero-motion", "constant-velocity"), verify_synth=False, workers=1)
+    record = run_benchmark(config, progress=False, log=lambda *_: None)
+    assert record["stages"]["plots"]["files"] > 0
+    plots = config.results / "plots"
+    for name in ("rpe_by_condition", "rpe_over_time_by_condition", "trajectory_scene-0061"):
+        assert (plots / f"{name}.png").is_file(), name
+    assert (config.results / "tables" / "table2_rpe.md").is_file()

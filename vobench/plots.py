@@ -371,14 +371,19 @@ def sample_frame(dataset, name: str):
 def plot_all(results_dir, out_dir, data=None, sequences=None, references: bool = False) -> list:
     """Every figure: per sequence trajectories (+ a labelled sample frame when ``data`` is given)
     and error over time, the error over time per condition (summary), the per-condition box plots.
-    ``references``: include zero-motion and constant-velocity. Returns the written paths.
+    ``references``: include zero-motion and constant-velocity; results that hold nothing but those
+    reference rows (a reference-only benchmark) draw them whatever ``references`` says, since
+    there is nothing else to draw. Returns the written paths.
 
     Results the tables refuse (unfinished, of another key, of several datasets:
     :func:`vobench.tables.load_results`) are refused before any figure is drawn."""
     from vobench.tables import load_results
 
     results_dir, out_dir = Path(results_dir), Path(out_dir)
-    load_results(results_dir)  # the checks of the tables, before any figure (the box plots read it anyway)
+    rows = load_results(results_dir)  # the checks of the tables, before any figure (the box plots read it anyway)
+    methods = set(rows["method"]) if len(rows) else set()
+    if methods and methods <= set(REFERENCE_METHODS):
+        references = True  # only reference rows: left out, they would leave every figure empty
     names = sorted({p.parent.name for p in results_dir.glob("*/*/status.json")})
     if sequences:
         names = [n for n in names if n in set(sequences)]

@@ -12,7 +12,8 @@ def add_parser(p):
     p.add_argument("--data", default=None, help="dataset folder, to show a sample frame beside each trajectory")
     p.add_argument("--only", nargs="+", metavar="SEQUENCE", default=None, help="plot only these sequences")
     p.add_argument("--references", action="store_true",
-                   help="also draw the reference rows (zero-motion, constant-velocity oracle)")
+                   help="also draw the reference rows (zero-motion, constant-velocity oracle); results holding "
+                        "nothing else draw them anyway")
 
 
 def run(args) -> int:
