@@ -14,9 +14,10 @@ class OrbConfig:
     """Settings of the ORB/KLT monocular VO. Pixel thresholds are given for an image
     ``reference_width`` pixels wide and scaled by ``max(W / reference_width, min_pixel_scale)``.
 
-    The tracking defaults (``klt_window`` 15, ``max_features`` 1500, ``fb_threshold_px`` 1) were
-    chosen on the **val** split of the default synthetic data only (``benchmarks/orb_val_choice.md``;
-    how, and what they replaced: ``benchmarks/history.md``).
+    The tracking and initialisation defaults (``klt_window`` 27, ``fb_threshold_px`` 2,
+    ``min_init_matches`` 60, ``min_init_points`` 30) were chosen on the **val** split of the default
+    synthetic data (v2, 180x320) only (``benchmarks/orb_val_choice.md``; how, and what they
+    replaced: ``benchmarks/history.md``).
 
     Attributes:
         size: processing size ``(H, W)``; None = the camera's native resolution.
@@ -64,9 +65,9 @@ class OrbConfig:
     min_fast_threshold: int = 7
     min_feature_distance_px: float = 8.0
     redetect_fraction: float = 0.7
-    klt_window: int = 15
+    klt_window: int = 27
     klt_levels: int = 3
-    fb_threshold_px: float = 1.0
+    fb_threshold_px: float = 2.0
     reference_width: float = 1280.0
     min_pixel_scale: float = 0.5
     ransac_method: str = "USAC_MAGSAC"
@@ -77,8 +78,8 @@ class OrbConfig:
     static_parallax_px: float = 1.5
     keyframe_parallax_px: float = 1.5
     min_translation_parallax_px: float = 0.5
-    min_init_matches: int = 100
-    min_init_points: int = 50
+    min_init_matches: int = 60
+    min_init_points: int = 30
     min_init_parallax_deg: float = 1.0
     lost_min_inliers: int = 30
     min_scale_points: int = 10
