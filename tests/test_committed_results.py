@@ -52,3 +52,6 @@ def test_table_by_fault_reproduces_the_committed_robustness_tables():
         committed = (RESULTS / "tables" / f"robustness_{stem}.md").read_text()
         assert robustness.format_fault_table(summary, "md", part) == committed
     assert robustness.format_fault_table(summary, "csv") == (RESULTS / "tables" / "robustness.csv").read_text()
+    for part, stem in (("trans", "rpe"), ("rot", "rpe_rot")):
+        committed = (RESULTS / "tables" / f"robustness_overview_{stem}.md").read_text()
+        assert robustness.format_fault_overview(summary, part) == committed

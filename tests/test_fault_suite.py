@@ -70,7 +70,8 @@ def test_robustness_tables_and_figure(fault_run, capsys):
     from vobench.cli import main
 
     cfg, _, _ = fault_run
-    for name in ("robustness_rpe.md", "robustness_rpe_rot.md", "robustness.csv"):
+    for name in ("robustness_rpe.md", "robustness_rpe_rot.md", "robustness.csv", "robustness_overview_rpe.md",
+                 "robustness_overview_rpe_rot.md"):
         assert "front-missing" in (cfg.results / "tables" / name).read_text()
     assert (cfg.results / "plots" / "degradation.png").is_file()
     summary = robustness.summarise_faults(cfg.results, resamples=200)

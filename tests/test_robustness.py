@@ -75,3 +75,16 @@ def test_degradation_figure_says_how_many_sequences_a_ratio_left_out(summary, tm
     monkeypatch.setattr(plots, "_save", keep_texts)
     plots.plot_degradation(summary, tmp_path / "degradation")
     assert texts == ["3 lost", "3 lost"]  # orb's point in the translation and the rotation panel
+
+
+def test_overview_puts_each_fault_in_a_row_and_each_method_in_a_column(summary):
+    text = robustness.format_fault_overview(summary, "trans")
+    header, rule, row = text.splitlines()[:3]
+    assert header == "| fault | orb | mcfusion |" and rule == "|---|---|---|"
+    every = summary[(summary["condition"] == "all") & (summary["part"] == "trans")].set_index("method")
+    orb, mc = every.loc["orb"], every.loc["mcfusion"]
+    assert row == (f"| front-blackout-half | 0.50 [{orb.ratio_low:.2f}, {orb.ratio_high:.2f}], 3 lost, "
+                   f"frames 100 -> 50 % | 1.20 [{mc.ratio_low:.2f}, {mc.ratio_high:.2f}] |")
+    assert "up to n = 6" in text
+    with pytest.raises(robustness.DataError, match="condition 'fog'"):
+        robustness.format_fault_overview(summary, "trans", condition="fog")

@@ -218,7 +218,8 @@ def _fault_suite(config: BenchmarkConfig, ran: dict, stage, progress: bool, log)
 
 def write_fault_tables(results) -> list:
     """The robustness tables (``tables/robustness_rpe.md``, ``robustness_rpe_rot.md``,
-    ``robustness.csv``; :mod:`vobench.robustness`) and ``plots/degradation.png|pdf``."""
+    ``robustness.csv``, and one row per fault in ``robustness_overview_rpe.md`` /
+    ``robustness_overview_rpe_rot.md``; :mod:`vobench.robustness`) and ``plots/degradation.png|pdf``."""
     from vobench import robustness
     from vobench.plots import plot_degradation
 
@@ -229,6 +230,9 @@ def write_fault_tables(results) -> list:
                for part, stem in (("trans", "rpe"), ("rot", "rpe_rot"))]
     written.append(formats.atomic_write_text(results / "tables" / "robustness.csv",
                                              robustness.format_fault_table(summary, "csv")))
+    written += [formats.atomic_write_text(results / "tables" / f"robustness_overview_{stem}.md",
+                                          robustness.format_fault_overview(summary, part))
+                for part, stem in (("trans", "rpe"), ("rot", "rpe_rot"))]
     try:
         written += plot_degradation(summary, results / "plots" / "degradation")
     except DataError:

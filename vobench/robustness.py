@@ -43,7 +43,7 @@ from vobench.records import read_run_file
 from vobench.style import ordered
 
 __all__ = ["COLUMNS", "fault_names", "load_fault_results", "summarise_faults", "format_fault_table",
-           "least_degraded"]
+           "format_fault_overview", "least_degraded"]
 
 COLUMNS = ["fault", "spec", "method", "condition", "part", "n_sequences", "n_lost", "clean", "faulted", "ratio",
            "ratio_low", "ratio_high", "coverage_clean", "coverage_faulted"]
@@ -197,6 +197,39 @@ def _coverage_cell(row) -> str:
     if not (np.isfinite(c) and np.isfinite(f)):
         return "–"
     return f"{100 * c:.0f} -> {100 * f:.0f} %"
+
+
+def _overview_cell(row) -> str:
+    if not np.isfinite(row.ratio):
+        return f"NR ({row.n_lost} lost)" if row.n_lost else "n/a"
+    cell = f"{row.ratio:.2f} [{_fmt(row.ratio_low, 2)}, {_fmt(row.ratio_high, 2)}]"
+    if row.n_lost:
+        cell += f", {row.n_lost} lost"
+    c, f = row.coverage_clean, row.coverage_faulted
+    if np.isfinite(c) and np.isfinite(f) and round(100 * c) != round(100 * f):
+        cell += f", frames {_coverage_cell(row)}"
+    return cell
+
+
+def format_fault_overview(summary: pd.DataFrame, part: str = "trans", condition: str = "all") -> str:
+    """One Markdown row per fault, one column per method: the ratio under fault / clean with its
+    interval over ``condition``'s sequences, with the sequences lost and the frames scored where
+    the fault changed them (the cells of :func:`format_fault_table`, side by side)."""
+    s = summary[(summary["part"] == part) & (summary["condition"] == condition)]
+    if s.empty:
+        raise DataError(f"no fault results to tabulate for condition {condition!r}")
+    methods = ordered(s["method"].unique())
+    lines = ["| fault | " + " | ".join(methods) + " |", "|---" * (len(methods) + 1) + "|"]
+    for name in s["fault"].drop_duplicates():
+        g = s[s["fault"] == name].set_index("method")
+        cells = [_overview_cell(next(g.loc[[m]].itertuples())) if m in g.index else "–" for m in methods]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    n = int(s.groupby("method")["n_sequences"].max().max()) if len(s) else 0
+    what = "translation" if part == "trans" else "rotation"
+    note = (f"RPE {what}, {condition} conditions: mean under the fault / mean clean over the sequences with both "
+            f"(up to n = {n}), 95 % paired bootstrap interval; K lost: sequences finished clean but not under the "
+            "fault (in no mean); frames: ground-truth frames scored, clean -> under the fault, where they differ.")
+    return "\n".join(lines) + "\n\n- " + note + "\n"
 
 
 def format_fault_table(summary: pd.DataFrame, fmt: str = "md", part: str = "trans") -> str:
