@@ -40,9 +40,12 @@ class NoisyConfig:
     crash_on: str = ""
     raise_on: str = ""
 
-def run_sequence(sequence, config, camera=None):
+def run_sequence(sequence, config, camera=None, output_dir=None):
     time.sleep(config.delay)
     if sequence.name == config.crash_on:
+        if output_dir is not None:  # killed mid-write: a writer's temp file and a partial output left behind
+            open(os.path.join(output_dir, ".estimate.tum.half.tmp"), "w").write("0.0 1 2")
+            open(os.path.join(output_dir, "outputs.npz"), "w").write("partial")
         os.kill(os.getpid(), 9)
     if sequence.name == config.raise_on:
         raise RuntimeError("deliberate failure")
@@ -64,7 +67,7 @@ class Noisy(Method):
     config_class = NoisyConfig
 
     def run(self, sequence, config, context):
-        return run_sequence(sequence, config, camera=context.camera)
+        return run_sequence(sequence, config, camera=context.camera, output_dir=context.output_dir)
 '''
 
 
@@ -124,6 +127,8 @@ def test_failures_are_isolated(dataset, noisy_method, tmp_path):
     assert summary.counts == {"failed": 2, "NR": 1}
     crashed = read_status(out / "noisy" / "scene-0061")
     assert crashed["status"] == "failed" and "died" in crashed["reason"]
+    # what the killed worker left half-written is no result: the failed folder holds its status only
+    assert sorted(p.name for p in (out / "noisy" / "scene-0061").iterdir()) == ["status.json"]
     raised = read_status(out / "noisy" / "scene-0103")
     assert "deliberate failure" in raised["reason"]
     assert "Traceback" in (out / "noisy" / "scene-0103" / "error.log").read_text()

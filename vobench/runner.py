@@ -937,6 +937,8 @@ def _run_locked(spec, cfg, dataset, data, method_dir, names, split, checkpoint, 
                 del running[name]
                 st = read_status(staging / name)
                 if st is None:  # the worker died without writing its status (crash, OOM kill)
+                    # what it left half-written (a writer's temp file, a partial output) is no result
+                    _rmtree(staging / name)
                     st = _write_failed(staging / name, record, f"worker process died (exit code {proc.returncode})")
                 finished(name, st)
     finally:
