@@ -134,3 +134,51 @@ def test_plot_on_a_truncated_status_file_is_one_line_and_exit_2(tmp_path, trajge
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(status) in err and "corrupt status file" in err, err
     assert "Traceback" not in err
+
+
+def _scored(d, gt, estimate, alignment):
+    """A sequence folder as the runner writes it (every file) for ``estimate`` scored against ``gt``."""
+    from vobench.records import write_metrics
+    from vobench.runner import score_estimate
+
+    metrics, gt_matched, aligned = score_estimate(estimate, gt, alignment)
+    d.mkdir(parents=True)
+    (d / "status.json").write_text(json.dumps({"status": "complete", "condition": "night"}))
+    write_tum(d / "estimate.tum", estimate)
+    write_tum(d / "estimate_aligned.tum", aligned)
+    write_tum(d / "groundtruth.tum", gt_matched)
+    write_metrics(d / "metrics.json", metrics)
+
+
+@pytest.mark.parametrize("alignment", ["sim3", "none"])
+def test_a_compact_fault_run_plots_the_trajectories_its_full_outputs_held(tmp_path, trajgen, alignment):
+    """Committed fault runs keep estimate.tum, metrics.json and status.json only: the plotted,
+    aligned estimate is rebuilt from the clean run's ground truth and the stored alignment."""
+    gt = trajgen.random_walk(40, seed=3)
+    dropped = gt.subset(np.r_[0:12, 15:40])  # a fault left frames out
+    estimate = trajgen.perturbed(dropped, seed=4)
+    if alignment == "sim3":  # a monocular estimate: another frame and scale
+        from scipy.spatial.transform import Rotation
+
+        move = np.eye(4)
+        move[:3, :3], move[:3, 3] = Rotation.from_rotvec([0.1, -0.2, 0.7]).as_matrix(), [3.0, -1.0, 0.5]
+        estimate = estimate.scale(0.37).transform(move)
+    full, compact = tmp_path / "full", tmp_path / "results"
+    _scored(full / "faults" / "drop" / "orb" / "scene-0001", gt, estimate, alignment)
+    _scored(compact / "deepvo" / "scene-0001", gt, gt, "none")  # the clean run: its ground truth, every frame
+    fault = compact / "faults" / "drop" / "orb" / "scene-0001"
+    fault.mkdir(parents=True)
+    for name in ("estimate.tum", "metrics.json", "status.json"):
+        (fault / name).write_bytes((full / "faults" / "drop" / "orb" / "scene-0001" / name).read_bytes())
+    want = plots.sequence_results(full / "faults" / "drop", "scene-0001")["orb"]
+    got = plots.sequence_results(compact / "faults" / "drop", "scene-0001")["orb"]
+    assert len(got["estimate"]) == len(dropped) == len(want["estimate"])
+    np.testing.assert_array_equal(got["groundtruth"].timestamps, want["groundtruth"].timestamps)
+    np.testing.assert_allclose(got["groundtruth"].poses, want["groundtruth"].poses, atol=1e-12)
+    np.testing.assert_allclose(got["estimate"].poses, want["estimate"].poses, atol=1e-9)
+    np.testing.assert_array_equal(got["rpe_errors"], want["rpe_errors"])
+    assert got["frames_matched"] == len(dropped)
+    # without the clean run there is nothing to match it to: the method is listed by its status only
+    (compact / "deepvo" / "scene-0001" / "groundtruth.tum").unlink()
+    assert plots.sequence_results(compact / "faults" / "drop", "scene-0001")["orb"].keys() == {
+        "status", "condition", "reason"}

@@ -47,8 +47,15 @@ def _keep(method: str, references: bool) -> bool:
 def sequence_results(results_dir, sequence: str) -> dict:
     """method -> {"status", "estimate" (aligned, as scored), "groundtruth", "rpe_errors",
     "rpe_rot_errors" (deg, when stored), "condition"} for one sequence, in the fixed method order
-    (:func:`vobench.style.ordered`); methods without a complete result carry only their status."""
-    out = {}
+    (:func:`vobench.style.ordered`); methods without a complete result carry only their status.
+
+    A committed fault run (``results_dir`` = ``ROOT/faults/<name>``) keeps no aligned estimate or
+    ground truth (README 'Camera faults'): there the estimate is ``estimate.tum`` matched to the
+    clean run's ground truth of the sequence (``ROOT/<method>/<sequence>/groundtruth.tum`` of every
+    method, the same vehicle poses) and aligned by the transform its ``metrics.json`` stored, which
+    is what the scoring did; a method whose frames the clean ground truth lacks carries only its
+    status."""
+    out, clean_truth = {}, None
     for seq_dir in sorted(Path(results_dir).glob(f"*/{sequence}")):
         status_path = seq_dir / "status.json"
         if not status_path.is_file():
@@ -56,23 +63,78 @@ def sequence_results(results_dir, sequence: str) -> dict:
         status = read_status_file(status_path)
         entry = {"status": status.get("status"), "condition": status.get("condition"),
                  "reason": status.get("reason", "")}
-        if status.get("status") == Status.COMPLETE and (seq_dir / "estimate_aligned.tum").is_file():
+        complete = status.get("status") == Status.COMPLETE
+        if complete and not (seq_dir / "estimate_aligned.tum").is_file() and (seq_dir / "estimate.tum").is_file():
+            if clean_truth is None:
+                clean_truth = _clean_groundtruth(Path(results_dir), sequence)
+            rebuilt = _realigned(seq_dir, clean_truth)
+            if rebuilt is not None:
+                entry["estimate"], entry["groundtruth"] = rebuilt
+                metrics = read_metrics(seq_dir / "metrics.json")
+                entry.update(_metric_errors(metrics))
+        elif complete and (seq_dir / "estimate_aligned.tum").is_file():
             entry["estimate"] = formats.read_tum(seq_dir / "estimate_aligned.tum")
             entry["groundtruth"] = formats.read_tum(seq_dir / "groundtruth.tum")
             metrics = read_metrics(seq_dir / "metrics.json")
-            if metrics.rpe is not None:
-                entry["rpe_errors"] = metrics.rpe.errors
-            if metrics.rpe_rot is not None:
-                entry["rpe_rot_errors"] = metrics.rpe_rot.errors
-            entry["frames_matched"], entry["frames_expected"] = metrics.match.matched, metrics.match.expected
+            entry.update(_metric_errors(metrics))
         out[seq_dir.parent.name] = entry
     return {m: out[m] for m in ordered(out)}
+
+
+def _metric_errors(metrics) -> dict:
+    entry = {"frames_matched": metrics.match.matched, "frames_expected": metrics.match.expected}
+    if metrics.rpe is not None:
+        entry["rpe_errors"] = metrics.rpe.errors
+    if metrics.rpe_rot is not None:
+        entry["rpe_rot_errors"] = metrics.rpe_rot.errors
+    return entry
+
+
+def _clean_groundtruth(fault_root: Path, sequence: str):
+    """The clean run's ground truth of ``sequence`` (every method's frames, one pose per stamp), or
+    None when ``fault_root`` is no ``ROOT/faults/<name>`` folder or the clean run has none."""
+    from vobench.runner import FAULTS_DIR
+    from vobench.trajectory import Trajectory
+
+    if fault_root.parent.name != FAULTS_DIR:
+        return None
+    truths = [formats.read_tum(p) for p in sorted(fault_root.parent.parent.glob(f"*/{sequence}/groundtruth.tum"))]
+    if not truths:
+        return None
+    stamps = np.concatenate([t.timestamps for t in truths])
+    poses = np.concatenate([t.poses for t in truths])
+    stamps, first = np.unique(stamps, return_index=True)
+    return Trajectory(poses[first], stamps)
+
+
+def _realigned(seq_dir: Path, truth):
+    """``(aligned estimate, matched ground truth)`` of a sequence folder that keeps only
+    ``estimate.tum``: matched to ``truth`` as the scoring matched it, then moved by the stored
+    alignment ``sim3`` (scale on the positions, then ``[R | t]``, as :func:`vobench.trajectory.align`)."""
+    from vobench import geometry
+    from vobench.errors import VobenchError
+    from vobench.trajectory import associate
+
+    if truth is None:
+        return None
+    metrics = read_metrics(seq_dir / "metrics.json")
+    if metrics.sim3 is None:
+        return None
+    try:
+        gt, est = associate(truth, formats.read_tum(seq_dir / "estimate.tum"))
+    except VobenchError:  # frames the clean runs never scored (e.g. another camera's clock)
+        return None
+    scale = float(metrics.scale)
+    poses = np.array(est.poses)
+    poses[:, :3, 3] *= scale
+    poses = np.matmul(geometry.make_poses(metrics.sim3[:3, :3] / scale, metrics.sim3[:3, 3]), poses)
+    return est.replace(poses), gt
 
 
 def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None, sample_label: str | None = None,
                       references: bool = False):
     """Top view (x-y of the world frame, m) of every method's aligned estimate against ground truth
-    (dashed black, drawn on top).
+    (dashed black, drawn on top: the longest of the methods' matched ground truths).
 
     ``sample_image``: an optional (H, W[, 3]) frame shown beside the plot, only together with
     ``sample_label`` (e.g. ``"CAM_FRONT, t = 5.0 s"``): an unlabelled frame is not drawn.
@@ -96,7 +158,9 @@ def plot_trajectories(results_dir, sequence: str, out_path, sample_image=None, s
         if "estimate" not in entry:
             ax.plot([], [], " ", label=f"{style['label']}: {entry['status']}")
             continue
-        gt = entry["groundtruth"].positions if gt is None else gt
+        # the longest ground truth: a method that tracked part of the sequence was scored on part of it
+        if gt is None or len(entry["groundtruth"]) > len(gt):
+            gt = entry["groundtruth"].positions
         p = entry["estimate"].positions
         ax.plot(p[:, 0], p[:, 1], lw=1.4, **style)
     if gt is not None:
