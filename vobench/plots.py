@@ -110,7 +110,8 @@ def _clean_groundtruth(fault_root: Path, sequence: str):
 def _realigned(seq_dir: Path, truth):
     """``(aligned estimate, matched ground truth)`` of a sequence folder that keeps only
     ``estimate.tum``: matched to ``truth`` as the scoring matched it, then moved by the stored
-    alignment ``sim3`` (scale on the positions, then ``[R | t]``, as :func:`vobench.trajectory.align`)."""
+    alignment ``sim3`` (scale on the positions, then ``[R | t]``, as :func:`vobench.trajectory.align`);
+    None when ``truth`` does not hold every scored frame at its own stamp."""
     from vobench import geometry
     from vobench.errors import VobenchError
     from vobench.trajectory import associate
@@ -122,7 +123,11 @@ def _realigned(seq_dir: Path, truth):
         return None
     try:
         gt, est = associate(truth, formats.read_tum(seq_dir / "estimate.tum"))
-    except VobenchError:  # frames the clean runs never scored (e.g. another camera's clock)
+    except VobenchError:
+        return None
+    # only the scoring's own match: every scored frame found at its own stamp (an estimate on
+    # another camera's clock, MC-Fusion's fallback, would match the nearest clean frames instead)
+    if len(est) != metrics.match.matched or not np.array_equal(gt.timestamps, est.timestamps):
         return None
     scale = float(metrics.scale)
     poses = np.array(est.poses)

@@ -66,3 +66,23 @@ def test_report_skips_missing_cameras():
     assert calibration_report(mean, cov, np.zeros((2, t, 6)), ["A", "B"])["B"]["n"] == 0
     with pytest.raises(MetricError, match="cameras"):
         calibration_report(mean, cov, np.zeros((t, 6)), ["A", "B"])
+
+
+def test_calibration_frame_leaves_out_a_camera_without_pairs(tmp_path):
+    """A camera missing under a fault has an n = 0 report with no figures: no row, and the
+    others are read as stored (``vobench plot`` on a fault folder)."""
+    import json
+
+    from vobench.mcfusion.calibration import calibration_frame
+
+    rng = np.random.default_rng(4)
+    mean, target = rng.normal(size=(2, 40, 6)), rng.normal(size=(2, 40, 6))
+    mean[1] = np.nan
+    rep = calibration_report(mean, np.broadcast_to(np.eye(6), (2, 40, 6, 6)).copy(), target, ["A", "B"])
+    seq = tmp_path / "mcfusion" / "scene-0001"
+    seq.mkdir(parents=True)
+    (seq / "status.json").write_text(json.dumps({"status": "complete", "sequence": "scene-0001", "condition": "day",
+                                                 "info": {"calibration": rep}}))
+    frame = calibration_frame(tmp_path)
+    assert list(frame["camera"]) == ["A"] and frame["n"].iloc[0] == 40
+    assert frame["coverage_1sigma"].iloc[0] == pytest.approx(np.mean(rep["A"]["coverage_1sigma"]))

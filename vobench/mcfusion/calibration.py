@@ -115,7 +115,8 @@ def calibration_frame(results_dir, method: str = "mcfusion"):
 
     Returns a pandas DataFrame with columns sequence, condition, camera, n, nll_gaussian,
     nll_mixture, coverage_1sigma / coverage_2sigma (mean over the 6 dimensions),
-    mahalanobis_1sigma / mahalanobis_2sigma (6-D). Empty when no sequence has them.
+    mahalanobis_1sigma / mahalanobis_2sigma (6-D). Empty when no sequence has them; a camera with
+    no own pairs in a sequence (``n`` 0, e.g. missing under a fault) has no row for it.
     """
     from pathlib import Path
 
@@ -127,6 +128,8 @@ def calibration_frame(results_dir, method: str = "mcfusion"):
     for status_path in sorted(Path(results_dir).glob(f"{method}/*/status.json")):
         status = read_status_file(status_path)
         for camera, cal in ((status.get("info") or {}).get("calibration") or {}).items():
+            if not cal.get("n"):  # no own pairs (the camera missing under a fault): nothing to calibrate
+                continue
             rows.append({"sequence": status.get("sequence"), "condition": status.get("condition"), "camera": camera,
                          "n": cal["n"], "nll_gaussian": cal["nll_gaussian"], "nll_mixture": cal["nll_mixture"],
                          "coverage_1sigma": float(np.mean(cal["coverage_1sigma"])),
