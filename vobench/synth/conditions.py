@@ -24,6 +24,7 @@ from numba import njit
 
 from vobench.data.base import CONDITIONS  # the one definition; re-exported here
 from vobench.errors import ConfigError
+from vobench.synth.randn import standard_normal_f32
 
 __all__ = [
     "CONDITIONS",
@@ -456,20 +457,53 @@ HIGHLIGHT_QUANTILE = 0.005
 def motion_blur(img: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Average of the image sampled along each pixel's image motion during the exposure.
 
-    ``flow`` ``(H, W, 2)``: displacement (px) of every pixel's scene point from the start to
-    the end of the exposure (from depth and the camera's motion, exact for a static scene).
+    ``flow`` ``(H, W, 2)`` float32: displacement (px) of every pixel's scene point from the start to
+    the end of the exposure (from depth and the camera's motion, exact for a static scene). The
+    number of samples follows the 99th percentile of the displacement's length.
     """
-    mag = float(np.percentile(np.linalg.norm(flow, axis=2), 99))
+    flow = np.ascontiguousarray(flow, dtype=np.float32)
+    h, w = img.shape[:2]
+    length = np.empty((h, w), np.float32)  # = np.linalg.norm(flow, axis=2)
+    peak = float(_flow_length_kernel(flow, length))
+    if peak * 1.5 <= 1.0:
+        # the percentile below lies between two of the lengths, so it is at most the largest one
+        # and gives one sample: skip it (this is most frames)
+        return img
+    mag = float(np.percentile(length, 99))
     steps = int(np.clip(np.ceil(mag * 1.5), 1, 12))
     if steps <= 1:
         return img
-    h, w = img.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     acc = np.zeros_like(img)
+    mx, my = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     for f in np.linspace(-0.5, 0.5, steps, dtype=np.float32):
-        acc += cv2.remap(img, xx + f * flow[..., 0], yy + f * flow[..., 1], cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
+        _blur_maps_kernel(flow, f, mx, my)
+        acc += cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return acc / steps
+
+
+@njit(cache=True, error_model="numpy")
+def _flow_length_kernel(flow, length):
+    """``length = sqrt(fx * fx + fy * fy)`` per pixel of ``flow`` ``(H, W, 2)`` (float32, as
+    ``np.linalg.norm(flow, axis=2)``); returns the largest (NaN if any is NaN)."""
+    peak = np.float32(-np.inf)
+    for r in range(flow.shape[0]):
+        for c in range(flow.shape[1]):
+            fx, fy = flow[r, c, 0], flow[r, c, 1]
+            v = np.sqrt(fx * fx + fy * fy)
+            length[r, c] = v
+            if peak == peak and not v <= peak:  # a longer one, or the first NaN (which then stays)
+                peak = v
+    return peak
+
+
+@njit(cache=True, error_model="numpy")
+def _blur_maps_kernel(flow, f, mx, my):
+    """The sampling maps of one motion-blur sample at fraction ``f`` (float32) of the displacement:
+    ``mx = x + f * flow_x``, ``my = y + f * flow_y`` at pixel ``(x, y)`` (float32)."""
+    for r in range(flow.shape[0]):
+        for c in range(flow.shape[1]):
+            mx[r, c] = np.float32(c) + f * flow[r, c, 0]
+            my[r, c] = np.float32(r) + f * flow[r, c, 1]
 
 
 def _srgb(x: np.ndarray) -> np.ndarray:
@@ -552,13 +586,13 @@ def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorMod
     flat = radiance.reshape(-1)
     electrons = np.empty_like(flat)
     noisy = np.empty_like(flat)
-    shot = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
+    shot = standard_normal_f32(rng, flat.shape[0])  # = rng.standard_normal(radiance.shape, dtype=np.float32)
     n_low = _photon_kernel(flat, np.float32(sensor.electrons_per_unit_ms * b * 1000.0 * exposure),
                            np.float32(4 * full_well), shot, electrons, noisy)
     if n_low:
         low = np.flatnonzero(electrons < 50.0)
         noisy[low] = rng.poisson(electrons[low].astype(np.float64)).astype(np.float32)
-    read = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
+    read = standard_normal_f32(rng, flat.shape[0])
     levels = 2**sensor.adc_bits - 1
     black = 0.002 * min(gain, 4.0)
     code = np.empty_like(flat)  # ADC output in levels (integers as float32)

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from vobench import geometry
 from vobench.errors import ConfigError
 from vobench.synth import conditions as cond
+from vobench.synth.flow import image_flow
 from vobench.synth.lighting import SurfaceShading
 from vobench.synth.render import CHANNELS, FIRE_OFFSETS_US, CameraModel, camera_rig, radiance, trace
 from vobench.synth.route import Route, plan_route
@@ -171,13 +171,6 @@ def make_scene(seed: int, route: int, condition: str, n_frames: int, size, index
                  lit_fraction=lit_fraction)
 
 
-def _project(points, T_world_cam, K):
-    T_cw = geometry.inverse(T_world_cam)
-    pc = points @ T_cw[:3, :3].T + T_cw[:3, 3]
-    z = np.maximum(pc[:, 2], 1e-3)
-    return np.column_stack([K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]])
-
-
 #: Half-interval (s) over which the image motion per second is measured for motion blur.
 _FLOW_HALF_S = 0.005
 
@@ -207,14 +200,7 @@ def _frame_geometry(scene: Scene, cam: CameraModel, t_us: int, wet: bool) -> _Fr
     # image motion over the exposure, exact from depth; traffic points move with their car
     half_us = _FLOW_HALF_S * 1e6
     poses = scene.ego_poses_us([t_us - half_us, t_us + half_us]) @ cam.T_ego_cam
-    pts = hits.points
-    shift = np.zeros_like(pts)
-    if world.velocity is not None:
-        k = np.maximum(hits.surface - 1, 0) // 3
-        on_box = hits.surface > 0
-        shift[on_box, :2] = world.velocity[k[on_box]] * _FLOW_HALF_S
-    flow = (_project(pts + shift, poses[1], cam.K) - _project(pts - shift, poses[0], cam.K)).reshape(h, w, 2)
-    flow_per_s = (flow / (2 * _FLOW_HALF_S)).astype(np.float32)
+    flow_per_s = image_flow(hits.points, hits.surface, world.velocity, _FLOW_HALF_S, poses, cam.K).reshape(h, w, 2)
     mirror = _mirror_geometry(world, T_wc, cam, scene.lit_fraction) if wet else None
     return _FrameGeometry(world, T_we, T_wc, hits, shading, flow_per_s, mirror)
 
