@@ -5,7 +5,7 @@ lights come from :mod:`vobench.synth.shading`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -19,11 +19,12 @@ __all__ = ["SurfaceShading", "radiance", "low_beam_intensity"]
 
 
 def _sky(lighting, dirs) -> np.ndarray:
-    """Sky radiance (n, 3) in unit world directions ``dirs`` (n, 3)."""
-    up = np.clip(dirs[:, 2], -1.0, 1.0).astype(np.float32)
-    t = np.clip(up, 0.0, 1.0) ** 0.5
-    sky = lighting.sky_horizon[None] * (1 - t[:, None]) + lighting.sky_zenith[None] * t[:, None]
+    """Sky radiance (n, 3) in unit world directions ``dirs`` (n, 3) float32."""
+    sky = np.empty((dirs.shape[0], 3), np.float32)
+    _sky_gradient_kernel(np.ascontiguousarray(dirs, dtype=np.float32), lighting.sky_horizon, lighting.sky_zenith,
+                         sky)
     if lighting.cloud_cover > 0:
+        up = np.clip(dirs[:, 2], -1.0, 1.0).astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
             q = dirs[:, :2] / np.maximum(up[:, None], 0.03) * 1000.0
         cl = fbm(q[:, 0], q[:, 1], np.full(len(q), 20.0), lighting.seed + 41, 900.0, 3)
@@ -33,7 +34,17 @@ def _sky(lighting, dirs) -> np.ndarray:
         cosang = dirs @ lighting.sun_dir
         halo = np.exp((cosang - 1.0) * 300.0).astype(np.float32) * 3.0 + (cosang > 0.99996) * 400.0
         sky = sky + halo[:, None] * lighting.sun_colour[None] * np.float32(lighting.sun)
-    return sky.astype(np.float32)
+    return sky.astype(np.float32, copy=False)
+
+
+@njit(cache=True, error_model="numpy")
+def _sky_gradient_kernel(dirs, horizon, zenith, sky):
+    """``sky = horizon * (1 - t) + zenith * t`` with ``t = sqrt(clip(up, 0, 1))``, ``up`` the
+    direction's z (float32, numpy's operation order)."""
+    for i in range(dirs.shape[0]):
+        t = np.sqrt(_clip01(dirs[i, 2]))
+        for c in range(3):
+            sky[i, c] = horizon[c] * (np.float32(1.0) - t) + zenith[c] * t
 
 
 @dataclass(frozen=True, eq=False)
@@ -48,12 +59,21 @@ class SurfaceShading:
     cos_inc: np.ndarray
     fp: np.ndarray
     mat: Materials
+    _memo: dict = field(default_factory=dict, repr=False)
 
     @classmethod
     def of(cls, world: World, hits: SurfaceHits, pixel_angle: float, lit_fraction: float) -> SurfaceShading:
         probe = _Probe(pixel_angle=pixel_angle, wet=0.0, window_lit_fraction=lit_fraction)
         dist, unit, cos_inc, fp = view_geometry(hits, probe)
         return cls(dist, unit, cos_inc, fp, materials(world, hits, probe, fp))
+
+    def shared(self, key, make):
+        """``make()`` the first time ``key`` is asked for, then the same object: a term of the light
+        transport that does not depend on the light (Fresnel factors, the puddles, the headlight
+        beams' geometry), computed once for every condition a frame is rendered under."""
+        if key not in self._memo:
+            self._memo[key] = make()
+        return self._memo[key]
 
 
 @dataclass(frozen=True)
@@ -94,34 +114,38 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     if shading is None:
         shading = SurfaceShading.of(world, hits, lighting.pixel_angle, lighting.window_lit_fraction)
     dist, unit, cos_inc, fp, mat = shading.dist, shading.unit, shading.cos_inc, shading.fp, shading.mat
-    albedo = mat.albedo
-    if lighting.wet > 0 and mat.ground.size:
-        albedo = albedo.copy()
-        albedo[mat.ground] *= np.float32(1.0 - _WET_DARKENING * lighting.wet)
+    wet_ground = lighting.wet > 0 and mat.ground.size > 0
     irr = _sun_sky_irradiance(hits, lighting, smap, mat.ground)
-    solid_idx = np.flatnonzero(surf >= 0)
     lamps_on = lighting.lamp_intensity > 0 and len(world.lamps)
     headlights_on = lighting.headlights and ego_pose is not None
     if lamps_on or headlights_on:
-        pts = _SolidPoints.of(hits, solid_idx)
+        solid_idx, pts = shading.shared("solid", lambda: _SolidPoints.of(hits))
         # irr[solid] += lamps, then += headlights (two float32 additions per pixel, in that order)
         e_lamp = _lamp_irradiance(world, hits, lighting, pts) if lamps_on else None
-        e_head = _headlight_irradiance(hits, lighting, ego_pose, pts) if headlights_on else None
+        e_head = None
+        if headlights_on:
+            pose = np.asarray(ego_pose, dtype=np.float64)
+            beams = shading.shared(("beams", pose.tobytes()), lambda: _beam_geometry(hits, pose, pts))
+            e_head = _headlight_irradiance(lighting, beams, pts.px.shape[0])
         _add_point_lights(irr, solid_idx, e_lamp, np.float32(lighting.lamp_intensity), lighting.lamp_colour,
                           e_head, _HEADLIGHT_COLOUR)
     out = np.empty_like(irr)
-    _reflect_kernel(albedo, irr, mat.emission, np.float32(lighting.emission_scale), out)
+    # wet porous ground is darker: its albedo times one float32 factor, then lit
+    _reflect_kernel(mat.albedo, irr, mat.emission, np.float32(lighting.emission_scale), surf, wet_ground,
+                    np.float32(1.0 - _WET_DARKENING * lighting.wet), out)
     if lighting.car_lights and world.velocity is not None:
         _car_lamps(out, world, hits, lighting, fp)
     if lighting.lamp_intensity > 0:
         _glowing_lamp_heads(out, mat.kind, hits.normals, lighting)
     # specular reflection: glass always (sky mirror), wet ground in rain (Fresnel, Schlick)
-    cos_v = np.clip(cos_inc, 0, 1)
-    fresnel = (0.02 + 0.98 * (1 - cos_v) ** 5).astype(np.float32)
+    fresnel = shading.shared("fresnel", lambda: (0.02 + 0.98 * (1 - np.clip(cos_inc, 0, 1)) ** 5).astype(np.float32))
     if mat.boxes.size:
         _glass_reflection(out, mat, unit, hits.normals, fresnel, lighting)
-    if lighting.wet > 0 and mat.ground.size:
-        _wet_ground_reflection(out, world, hits, lighting, mat, unit, fp, fresnel, reflection, n)
+    if wet_ground:
+        # puddles: where the ground holds water (a texture of the ground, the same in every wet condition)
+        puddle = shading.shared("puddle", lambda: fbm(hits.points[mat.ground, 0], hits.points[mat.ground, 1],
+                                                      fp[mat.ground], world.seed + 43, 4.0, 2))
+        _wet_ground_reflection(out, world, hits, lighting, mat, unit, puddle, fresnel, reflection, n)
     s = np.flatnonzero(surf < 0)
     if s.size:
         out[s] = _sky(lighting, unit[s])
@@ -131,11 +155,14 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
 
 
 @njit(cache=True, error_model="numpy")
-def _reflect_kernel(albedo, irr, emission, emission_scale, out):
-    """``out = albedo * irr + emission * emission_scale`` (float32, ``(n, 3)``)."""
+def _reflect_kernel(albedo, irr, emission, emission_scale, surface, darken, wet_factor, out):
+    """``out = a * irr + emission * emission_scale`` (float32, ``(n, 3)``), ``a`` the albedo, times
+    ``wet_factor`` on the ground (``surface == 0``) when ``darken``."""
     for i in range(out.shape[0]):
+        wet = darken and surface[i] == 0
         for c in range(3):
-            out[i, c] = albedo[i, c] * irr[i, c] + emission[i, c] * emission_scale
+            a = albedo[i, c] * wet_factor if wet else albedo[i, c]
+            out[i, c] = a * irr[i, c] + emission[i, c] * emission_scale
 
 
 def _band(x, width, lo: float, hi: float) -> np.ndarray:
@@ -235,11 +262,12 @@ class _SolidPoints:
     nz: np.ndarray
 
     @classmethod
-    def of(cls, hits: SurfaceHits, solid_idx) -> _SolidPoints:
-        n = solid_idx.shape[0]
-        comp = np.empty((6, n), np.float32)
+    def of(cls, hits: SurfaceHits) -> tuple:
+        """``(indices of the solid pixels (surface >= 0), their _SolidPoints)``."""
+        solid_idx = np.flatnonzero(hits.surface >= 0)
+        comp = np.empty((6, solid_idx.shape[0]), np.float32)
         _solid_points_kernel(hits.points, hits.centre, hits.normals, solid_idx, comp)
-        return cls(*comp)
+        return solid_idx, cls(*comp)
 
 
 @njit(cache=True, error_model="numpy")
@@ -321,25 +349,36 @@ def low_beam_intensity(down_deg, side_deg, peak: float, glare: float):
     return ((glare + (below - glare) * cut) * width).astype(np.float32)
 
 
-def _headlight_irradiance(hits: SurfaceHits, lighting, ego_pose, pts: _SolidPoints) -> np.ndarray:
-    """``(n_solid,)`` float32 irradiance of the ego's two low beams (:func:`low_beam_intensity`),
-    mounted 0.7 m high, 3.7 m ahead of the rear axle, 0.75 m either side (the caller gives it
-    the lamps' colour, :data:`_HEADLIGHT_COLOUR`). The beam's angles and intensity are computed only
-    where a lamp adds light (ahead of it, on a surface facing it): elsewhere its term is zero."""
+def _beam_geometry(hits: SurfaceHits, ego_pose, pts: _SolidPoints) -> list:
+    """Per low beam of the ego (left, then right: mounted 0.7 m high, 3.7 m ahead of the rear axle,
+    0.75 m either side), the solid points it reaches (ahead of the lamp, on a surface facing it;
+    elsewhere its term is zero): ``(indices into pts (m,), degrees below the lamp's horizontal,
+    degrees to its side, cosine on the surface, 1 / distance (m))``, float32. The same under every
+    condition: only the beam's intensity differs (:func:`_headlight_irradiance`)."""
     px, py, pz, nx, ny, nz = pts.px, pts.py, pts.pz, pts.nx, pts.ny, pts.nz
     T = np.asarray(ego_pose)
     r = T[:3, :3].astype(np.float32)
-    e = np.zeros(px.shape[0], np.float32)
-    geo = np.empty((5, px.shape[0]), np.float32)
-    idx = np.empty(px.shape[0], np.int64)
+    beams = []
     for side in (-0.75, 0.75):
+        geo = np.empty((5, px.shape[0]), np.float32)
+        idx = np.empty(px.shape[0], np.int64)
         src = (T[:3, :3] @ np.array([3.7, side, 0.7]) + T[:3, 3] - hits.centre).astype(np.float32)
         m = _beam_geometry_kernel(src, r, px, py, pz, nx, ny, nz, geo, idx)
         fx, fy, fz = geo[0, :m], geo[1, :m], geo[2, :m]
         down = np.degrees(np.arctan2(-fz, np.hypot(fx, fy)))
         aside = np.degrees(np.arctan2(fy, fx))
+        beams.append((idx[:m], down, aside, geo[3, :m], geo[4, :m]))
+    return beams
+
+
+def _headlight_irradiance(lighting, beams, n_solid: int) -> np.ndarray:
+    """``(n_solid,)`` float32 irradiance of the ego's two low beams (:func:`low_beam_intensity`) of
+    ``lighting``'s peak and glare over their :func:`_beam_geometry` (the caller gives it the lamps'
+    colour, :data:`_HEADLIGHT_COLOUR`)."""
+    e = np.zeros(n_solid, np.float32)
+    for idx, down, aside, cos_n, inv_r in beams:
         intensity = low_beam_intensity(down, aside, lighting.headlight_peak, lighting.headlight_glare)
-        _beam_add_kernel(e, idx[:m], intensity, geo[3, :m], geo[4, :m])
+        _beam_add_kernel(e, idx, intensity, cos_n, inv_r)
     return e
 
 
@@ -427,17 +466,17 @@ def _clip01(x):
     return x
 
 
-def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: Materials, unit, fp, fresnel,
+def _wet_ground_reflection(out, world: World, hits: SurfaceHits, lighting, mat: Materials, unit, puddle, fresnel,
                            reflection, n: int) -> None:
-    """Wet ground in rain: the mirrored scene (or sky) weighted by Fresnel and puddles, and each
-    near lamp's glossy highlight (Blinn-Phong lobe); in place."""
+    """Wet ground in rain: the mirrored scene (or sky) weighted by Fresnel and the ``puddle`` texture
+    of the ground pixels (fBm in [0, 1]), and each near lamp's glossy highlight (Blinn-Phong lobe);
+    in place."""
     g = mat.ground
     if reflection is not None:
         refl, by_pixel = np.ascontiguousarray(reflection, dtype=np.float32).reshape(n, 3), True
     else:
         mirror = unit[g] * np.array([1, 1, -1], np.float32)
         refl, by_pixel = _sky(lighting, mirror), False
-    puddle = fbm(hits.points[g, 0], hits.points[g, 1], fp[g], world.seed + 43, 4.0, 2)
     wetness = lighting.wet * np.clip(0.35 + 1.6 * (puddle - 0.45), 0.25, 1.0)
     _wet_mirror_kernel(out, g, fresnel, wetness.astype(np.float32), refl, by_pixel)
     if lighting.lamp_intensity > 0 and len(world.lamps):
@@ -497,16 +536,26 @@ def _wet_highlight_kernel(out, g, points, centre, unit, lamps, scale, colour):
 def _aerial_perspective(out, dist, surf, lighting) -> np.ndarray:
     """Fog extinction and in-scatter over the pixels' ranges (the sky keeps a floor of
     transmittance); in place on ``out`` (n, 3), which it returns."""
-    trans = np.exp(-np.where(np.isfinite(dist), dist, 1e5) / lighting.fog_distance).astype(np.float32)
-    _fog_kernel(out, trans, surf, np.float32(lighting.sky_fog_floor), lighting.fog_colour)
+    exponent = np.empty_like(dist)  # = -np.where(np.isfinite(dist), dist, 1e5) / fog_distance
+    _fog_exponent_kernel(dist, float(lighting.fog_distance), exponent)
+    _fog_kernel(out, np.exp(exponent), surf, np.float32(lighting.sky_fog_floor), lighting.fog_colour)
     return out
 
 
 @njit(cache=True, error_model="numpy")
+def _fog_exponent_kernel(dist, fog_distance, out):
+    """``out = -d / fog_distance`` per pixel, ``d`` the range (m; 1e5 where it is not finite), float64."""
+    for i in range(dist.shape[0]):
+        d = dist[i] if np.isfinite(dist[i]) else 1e5
+        out[i] = -d / fog_distance
+
+
+@njit(cache=True, error_model="numpy")
 def _fog_kernel(out, trans, surf, floor, fog):
-    """``out * t + fog * (1 - t)`` per pixel, ``t`` the transmittance (at least ``floor`` on the sky)."""
+    """``out * t + fog * (1 - t)`` per pixel, ``t`` the transmittance (float64 ``trans`` rounded to
+    float32; at least ``floor`` on the sky)."""
     for i in range(out.shape[0]):
-        t = trans[i]
+        t = np.float32(trans[i])
         if surf[i] < 0 and not (t >= floor or t != t):
             t = floor
         for c in range(3):
