@@ -73,7 +73,7 @@ _ZEBRA_LO, _ZEBRA_HI = PAVEMENT_EDGE + 1.0, PAVEMENT_EDGE + 4.0
 _STOP_LO, _STOP_HI = PAVEMENT_EDGE + 4.8, PAVEMENT_EDGE + 5.2
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _ground_pixel(xi, yi, f, streets, cross, n_cross, seed, wet_scale, albedo, i):
     """Albedo of the ground point ``xi, yi`` (float32, m) with footprint ``f`` (float32, m) into
     ``albedo[i]``; returns whether it is on a carriageway. ``cross[s, :n_cross[s]]``: crossings along
@@ -162,7 +162,7 @@ def _crossings_of(world: World, s: int):
     return cr[sel, 1]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, albedo, emission, glass, lit_rank,
                   window_emission, i):
     """Albedo, emission and glass of a point of building ``k``'s wall into row ``i`` of the outputs:

@@ -25,19 +25,19 @@ _INV24 = _F(1.0 / (1 << 24))
 _EPS = _F(1e-6)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _u32(v):
     """Integer-valued float -> its lattice index's low 32 bits (two's-complement wrap), as uint64."""
     return np.uint64(np.int64(v) & 0xFFFFFFFF)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _seed_s(seed):
     """A texture seed (any int) as the hash takes it: its low 32 bits, as uint64."""
     return np.uint64(seed & 0xFFFFFFFF)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _finalise_s(h):
     """Murmur-style finaliser of a 32-bit value (held in a uint64) -> float32 in [0, 1)."""
     h ^= h >> _S16
@@ -48,13 +48,13 @@ def _finalise_s(h):
     return _F(h >> _S8) * _INV24
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _hash_s(ix, iy, seed):
     """Integer lattice hash of integer-valued floats ``ix, iy`` -> float32 in [0, 1); ``seed`` uint64 < 2**32."""
     return _finalise_s((((_u32(ix) * _HASH_X) & _M32) ^ ((_u32(iy) * _HASH_Y) & _M32)) ^ seed)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _value_noise_s(x, y, seed):
     """Smooth value noise in [0, 1) on the unit lattice (bilinear with smoothstep weights)."""
     fx, fy = np.floor(x), np.floor(y)
@@ -69,7 +69,7 @@ def _value_noise_s(x, y, seed):
     return a + (b - a) * tx + (c - a) * ty + (a - b - c + d) * tx * ty
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _fbm_s(x, y, fp, seed, base, octaves):
     """One fBm sample of float32 ``x, y, fp`` (see :func:`fbm`); ``seed`` a Python-range int, ``base`` float."""
     out = _F(0)
@@ -155,14 +155,14 @@ def _value_noise(x, y, seed) -> np.ndarray:
     return out.reshape(x.shape)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _pulse_integral(u, period, start, length):
     """Integral from ``start`` of the periodic indicator of ``[start, start + length)`` (continuous in ``u``)."""
     q = np.floor((u - start) / period)
     return q * length + min(max(u - start - q * period, _F(0)), length)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _periodic_s(x, fp, period, duty, start):
     """Box-filtered (width ``fp``) coverage of a pulse of ``duty`` (fraction of ``period``) starting at
     ``start`` in every period, at ``x`` (see :func:`box_pulse`); float32 out."""
@@ -174,7 +174,7 @@ def _periodic_s(x, fp, period, duty, start):
     return _F((hi - lo) / w)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _box_pulse_s(x, fp, period, start, length):
     """:func:`box_pulse` of one sample."""
     w = max(fp, _EPS)
@@ -182,7 +182,7 @@ def _box_pulse_s(x, fp, period, start, length):
                - _pulse_integral(x - w / _F(2), period, start, length)) / w)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _band_s(x, fp, lo, hi):
     """Box-filtered (width ``fp``) coverage of the interval ``[lo, hi]`` (non-periodic); float32 out."""
     w = max(fp, _EPS)
