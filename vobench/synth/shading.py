@@ -14,7 +14,7 @@ import numpy as np
 from numba import njit
 
 from vobench.synth.raycast import SurfaceHits
-from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s, _seed_s
+from vobench.synth.textures import _band_s, _box_pulse_s, _fbm_s, _hash_s, _periodic_s, _seed_s, fbm
 from vobench.synth.world import BUILDING, CAR, PARKING_EDGE, PAVEMENT_EDGE, World
 
 __all__ = ["shadow_map", "sample_shadow_map", "Materials", "materials", "materials_under", "view_geometry"]
@@ -77,7 +77,9 @@ _STOP_LO, _STOP_HI = PAVEMENT_EDGE + 4.8, PAVEMENT_EDGE + 5.2
 def _ground_pixel(xi, yi, f, streets, cross, n_cross, seed, wet_scale, albedo, i):
     """Albedo of the ground point ``xi, yi`` (float32, m) with footprint ``f`` (float32, m) into
     ``albedo[i]``; returns whether it is on a carriageway. ``cross[s, :n_cross[s]]``: crossings along
-    street ``s``; ``wet_scale`` (float32) darkens everything (1: dry)."""
+    street ``s``; ``wet_scale`` (float32) darkens everything (1: dry). Its fBm textures are computed
+    here, one pixel at a time: most of their octaves are finer than a ground pixel's footprint and
+    skipped, which a whole-array pass (as for the walls) could not do."""
     n_st = streets.shape[0]
     # which streets' carriageway (road) and band (road + parking + pavement) the point is on
     road_any, band_any, n_band, ref, own = False, False, 0, -1, -1
@@ -163,18 +165,17 @@ def _crossings_of(world: World, s: int):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, albedo, emission, glass, lit_rank,
-                  window_emission, i):
+def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, tex, j, albedo, emission, glass,
+                  lit_rank, window_emission, i):
     """Albedo, emission and glass of a point of building ``k``'s wall into row ``i`` of the outputs:
-    horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m); also
-    its window's rank (lit when below the lit fraction) and the emission it has when lit."""
-    s_noise, s_stain = wseed + 23, wseed + 29
+    horizontal ``hb`` and height ``zb`` on the wall (float32, m), footprint ``fi`` (float32, m), its
+    fBm textures ``tex[:, j]`` (:func:`_facade_textures`); also its window's rank (lit when below the
+    lit fraction) and the emission it has when lit."""
     s_tone, s_cell, s_blind = _seed_s(wseed + 39), _seed_s(wseed + 31), _seed_s(wseed + 33)
     s_letters, s_lit = _seed_s(wseed + 35), _seed_s(wseed + 37)
     seed = np.int64(box_seed[k])
     floor_h, pitch, ww, wh = facade[k, 0], facade[k, 1], facade[k, 2], facade[k, 3]
-    noise = _fbm_s(hb, zb, fi, s_noise, 1.5, 3)
-    stain = _fbm_s(hb * _F(0.3), zb, fi, s_stain, 6.0, 2)
+    noise, stain = tex[0, j], tex[1, j]
     wall = _F(0.6) + _F(0.7) * noise - _F(0.25) * stain
     # stone / cladding blocks: staggered courses, a tone per block and dark mortar joints
     # (course height 0.45, 0.7 or 0.95 m per building; blocks twice as long as high)
@@ -241,8 +242,10 @@ def _facade_pixel(hb, zb, fi, k, base, facade, box_seed, wseed, lit_fraction, al
 
 @njit(cache=True, error_model="numpy")
 def _materials_kernel(surface, points, fp, boxes, kind, base, facade, box_seed, streets, cross, n_cross, wseed,
-                      wet_scale, lit_fraction, albedo, emission, glass, road, kind_out, lit_rank, window_emission):
-    """Materials of every pixel (see :func:`materials`); textures of float32 points and footprints."""
+                      wet_scale, lit_fraction, pos, facade_tex, albedo, emission, glass, road, kind_out, lit_rank,
+                      window_emission):
+    """Materials of every pixel (see :func:`materials`); textures of float32 points and footprints, the
+    walls' fBm precomputed (``facade_tex``, column ``pos[i]`` for pixel ``i``)."""
     for i in range(surface.shape[0]):
         s = surface[i]
         for ch in range(3):
@@ -262,7 +265,7 @@ def _materials_kernel(surface, points, fp, boxes, kind, base, facade, box_seed, 
         if kd == BUILDING and face < 2:
             hb = np.float32(points[i, 1]) if face == 0 else np.float32(points[i, 0])  # horizontal on the wall
             _facade_pixel(hb, np.float32(points[i, 2]), np.float32(fp[i]), k, base, facade, box_seed, wseed,
-                          lit_fraction, albedo, emission, glass, lit_rank, window_emission, i)
+                          lit_fraction, facade_tex, pos[i], albedo, emission, glass, lit_rank, window_emission, i)
         elif kd == BUILDING:  # roof
             for ch in range(3):
                 albedo[i, ch] = 0.18
@@ -331,6 +334,31 @@ def _wet_scale(wet: float) -> np.float32:
     return np.float32(1.0 - 0.45 * wet) if wet > 0 else np.float32(1.0)
 
 
+@njit(cache=True, error_model="numpy")
+def _wall_points_kernel(surface, points, fp, kind, pos, coords):
+    """The building walls' points in pixel order, as the material kernel reads them (float32): the
+    horizontal coordinate along the wall, height and footprint (``coords[0:3]``); ``pos[i]`` is pixel
+    ``i``'s column (-1: not a wall). Returns their count."""
+    m = 0
+    for i in range(surface.shape[0]):
+        s = surface[i]
+        pos[i] = -1
+        if s > 0:
+            k, face = (s - 1) // 3, (s - 1) % 3
+            if kind[k] == BUILDING and face < 2:
+                coords[0, m] = np.float32(points[i, 1]) if face == 0 else np.float32(points[i, 0])
+                coords[1, m], coords[2, m] = np.float32(points[i, 2]), np.float32(fp[i])
+                pos[i] = m
+                m += 1
+    return m
+
+
+def _facade_textures(h, z, f, wseed: int) -> np.ndarray:
+    """``(2, n)`` float32 fBm of the wall points (horizontal ``h``, height ``z``): plaster noise and
+    stains stretched along the wall."""
+    return np.stack([fbm(h, z, f, wseed + 23, 1.5, 3), fbm(h * np.float32(0.3), z, f, wseed + 29, 6.0, 2)])
+
+
 def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
     """Materials of a traced frame under ``lighting`` (its wetness and lit-window fraction only),
     with pixel footprints ``fp`` (n,) m from :func:`view_geometry`."""
@@ -344,15 +372,20 @@ def materials(world: World, hits: SurfaceHits, lighting, fp) -> Materials:
     wet_scale = _wet_scale(lighting.wet)
     k = max(len(world.boxes), 1)  # an empty world still gives the kernel typed (1, .) tables
     pad = lambda a, shape, dtype: np.ascontiguousarray(a, dtype=dtype) if len(a) else np.zeros(shape, dtype)  # noqa: E731
+    surface = np.ascontiguousarray(hits.surface, dtype=np.int32)
+    points, fp = np.ascontiguousarray(hits.points, dtype=np.float64), np.ascontiguousarray(fp, dtype=np.float64)
+    box_kind = pad(world.kind, (k,), np.int64)
+    # the walls' fBm textures first, each over all the wall points at once (that loop vectorises)
+    pos, coords = np.empty(n, np.int64), np.empty((3, n), np.float32)
+    n_facade = _wall_points_kernel(surface, points, fp, box_kind, pos, coords)
+    facade_tex = _facade_textures(*coords[:, :n_facade], int(world.seed))
     albedo, emission = np.empty((n, 3), np.float32), np.empty((n, 3), np.float32)
     glass, road, kind = np.empty(n, np.float32), np.empty(n, bool), np.empty(n, np.int64)
     lit_rank, window_emission = np.empty(n, np.float32), np.empty((n, 3), np.float32)
-    _materials_kernel(np.ascontiguousarray(hits.surface, dtype=np.int32),
-                      np.ascontiguousarray(hits.points, dtype=np.float64),
-                      np.ascontiguousarray(fp, dtype=np.float64), pad(world.boxes, (k, 6), np.float64),
-                      pad(world.kind, (k,), np.int64), pad(world.albedo, (k, 3), np.float32),
-                      pad(world.facade, (k, 4), np.float32), pad(world.box_seed, (k,), np.int64), st, cr, n_cross,
-                      int(world.seed), wet_scale, np.float32(lighting.window_lit_fraction), albedo, emission, glass,
+    _materials_kernel(surface, points, fp, pad(world.boxes, (k, 6), np.float64), box_kind,
+                      pad(world.albedo, (k, 3), np.float32), pad(world.facade, (k, 4), np.float32),
+                      pad(world.box_seed, (k,), np.int64), st, cr, n_cross, int(world.seed), wet_scale,
+                      np.float32(lighting.window_lit_fraction), pos, facade_tex, albedo, emission, glass,
                       road, kind, lit_rank, window_emission)
     return Materials(albedo, emission, glass, road, kind, np.flatnonzero(hits.surface == 0),
                      np.flatnonzero(hits.surface > 0), lit_rank, window_emission, float(lighting.wet))

@@ -92,17 +92,19 @@ def _fbm_s(x, y, fp, seed, base, octaves):
 @njit(cache=True, error_model="numpy")
 def _fbm_kernel(x, y, fp, seeds, wl_x, wl_y, wl_f, amps, eps, total, out):
     """``out[i]`` = fBm of ``x[i], y[i], fp[i]`` (1-D); the per-octave constants come in the dtypes of
-    the arrays they meet (wavelength per axis and per footprint, float32 amplitudes)."""
+    the arrays they meet (wavelength per axis and per footprint, float32 amplitudes). Octave by
+    octave over all the samples, each sample's octaves added in order: the sample loop vectorises
+    (the noise is evaluated everywhere and kept where the octave is not faded out)."""
     for i in range(x.shape[0]):
-        acc = _F(0)
-        for k in range(seeds.shape[0]):
-            fade = _F(min(max((wl_f[k] / max(fp[i], eps[0]) - _F(2)) * _F(0.5), _F(0)), _F(1)))
-            if fade > 0:
-                n = _value_noise_s(x[i] / wl_x[k], y[i] / wl_y[k], seeds[k])
-                acc += amps[k] * (_F(0.5) + fade * (n - _F(0.5)))
-            else:
-                acc += amps[k] * _F(0.5)
-        out[i] = acc / total
+        out[i] = _F(0)
+    for k in range(seeds.shape[0]):
+        wx, wy, wf, amp, seed = wl_x[k], wl_y[k], wl_f[k], amps[k], seeds[k]
+        for i in range(x.shape[0]):
+            fade = _F(min(max((wf / max(fp[i], eps[0]) - _F(2)) * _F(0.5), _F(0)), _F(1)))
+            n = _value_noise_s(x[i] / wx, y[i] / wy, seed)
+            out[i] += amp * (_F(0.5) + fade * (n - _F(0.5))) if fade > 0 else amp * _F(0.5)
+    for i in range(x.shape[0]):
+        out[i] = out[i] / total
 
 
 def fbm(x, y, footprint, seed: int, base: float, octaves: int) -> np.ndarray:
