@@ -33,7 +33,7 @@ def main() -> None:
     frames = []
     for cam in scenes[0].rig:
         t, f = int(scenes[0].camera_us[cam.channel][6]), int(scenes[0].camera_frame[cam.channel][6])
-        frames.append((cam, t, f, _frame_geometry(scenes[0], cam, t, wet=True)))
+        frames.append((cam, t, f, _frame_geometry(scenes[0], cam, t, wet=True, raining=True)))
 
     def shade_all() -> dict:
         per = dict.fromkeys(CONDITIONS, 0.0)

@@ -37,43 +37,54 @@ def _next_float(raw, j):
 
 
 @njit(cache=True, error_model="numpy")
+def _ziggurat_slow(raw, j, idx, rabs, x):
+    """A value whose first word ``raw[j - 1]`` (layer ``idx``, candidate ``x``) fell outside its layer's
+    rectangle, from word ``j`` on: the tail beyond r (layer 0: Marsaglia's exponential rejection) or
+    the wedge's density test (in double, as numpy's C does). Returns ``(accepted, value, next word)``,
+    the next word -1 when ``raw`` ran out."""
+    m = raw.shape[0]
+    if idx == 0:
+        while True:
+            if j + 1 >= m:
+                return False, x, -1
+            xx = -_INV_R * np.log1p(-_next_float(raw, j))
+            yy = -np.log1p(-_next_float(raw, j + 1))
+            j += 2
+            if yy + yy > xx * xx:
+                return True, (-(_R + xx) if (rabs >> np.uint32(8)) & np.uint32(1) else _R + xx), j
+    if j >= m:
+        return False, x, -1
+    u = _next_float(raw, j)
+    accept = np.float64((_FI[idx - 1] - _FI[idx]) * u + _FI[idx]) < math.exp(-0.5 * np.float64(x) * np.float64(x))
+    return accept, x, j + 1
+
+
+@njit(cache=True, error_model="numpy")
 def _ziggurat_kernel(raw, out):
     """``out[i]``: numpy's ``random_standard_normal_f`` over the words ``raw`` (uint32, in the order
     the generator yields them). Returns the number of words used, or -1 when ``raw`` ran out."""
-    m = raw.shape[0]
-    j = 0
-    for i in range(out.shape[0]):
-        while True:
-            if j >= m:
-                return -1
-            r = raw[j]
-            j += 1
-            idx = np.int64(r & np.uint32(0xFF))
-            rabs = (r >> np.uint32(9)) & np.uint32(0x7FFFFF)
-            x = np.float32(rabs) * _WI[idx]
-            if (r >> np.uint32(8)) & np.uint32(1):
-                x = -x
-            if rabs < _KI[idx]:
-                break  # ~99 % of the values
-            if idx == 0:  # the tail beyond r: Marsaglia's exponential rejection
-                while True:
-                    if j + 1 >= m:
-                        return -1
-                    xx = -_INV_R * np.log1p(-_next_float(raw, j))
-                    yy = -np.log1p(-_next_float(raw, j + 1))
-                    j += 2
-                    if yy + yy > xx * xx:
-                        break
-                x = -(_R + xx) if (rabs >> np.uint32(8)) & np.uint32(1) else _R + xx
-                break
-            # a wedge: accept against the density, in double as numpy's C does
-            if j >= m:
-                return -1
-            u = _next_float(raw, j)
-            j += 1
-            if np.float64((_FI[idx - 1] - _FI[idx]) * u + _FI[idx]) < math.exp(-0.5 * np.float64(x) * np.float64(x)):
-                break
-        out[i] = x
+    m, n = raw.shape[0], out.shape[0]
+    i, j = 0, 0
+    while i < n:
+        if j >= m:
+            return -1
+        r = raw[j]
+        j += 1
+        idx = np.int64(r & np.uint32(0xFF))
+        rabs = (r >> np.uint32(9)) & np.uint32(0x7FFFFF)
+        x = np.float32(rabs) * _WI[idx]
+        if (r >> np.uint32(8)) & np.uint32(1):
+            x = -x
+        if rabs < _KI[idx]:  # inside the layer's rectangle: ~99 % of the values
+            out[i] = x
+            i += 1
+            continue
+        accept, x, j = _ziggurat_slow(raw, j, idx, rabs, x)
+        if j < 0:
+            return -1
+        if accept:
+            out[i] = x
+            i += 1
     return j
 
 

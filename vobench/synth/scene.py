@@ -114,10 +114,12 @@ class Scene:
         t = (np.asarray(t_us, dtype=np.int64) - self.t0_us).astype(np.float64) * 1e-6
         return self.route.poses_at(t)
 
-    def world_at(self, t_us: int) -> World:
-        """The world at absolute time ``t_us``: the city and the traffic where it is then."""
-        xy = self.ego_poses_us([t_us])[0][:2, 3]
-        return self.world.at((int(t_us) - self.t0_us) * 1e-6, ego_xy=xy)
+    def world_at(self, t_us: int, T_world_ego=None) -> World:
+        """The world at absolute time ``t_us``: the city and the traffic where it is then.
+        ``T_world_ego``: the ego pose at ``t_us`` (``ego_poses_us([t_us])[0]``) when the caller has it."""
+        if T_world_ego is None:
+            T_world_ego = self.ego_poses_us([t_us])[0]
+        return self.world.at((int(t_us) - self.t0_us) * 1e-6, ego_xy=T_world_ego[:2, 3])
 
     def description(self) -> str:
         """nuScenes-style free text, starting with the condition words (whole words, capitalised)."""
@@ -188,12 +190,13 @@ class _FrameGeometry:
     shading: SurfaceShading
     flow_per_s: np.ndarray
     mirror: tuple | None
+    v_ego: np.ndarray | None  # ego velocity (m/s, world) over the next 5 ms, for rain; None when dry
 
 
-def _frame_geometry(scene: Scene, cam: CameraModel, t_us: int, wet: bool) -> _FrameGeometry:
+def _frame_geometry(scene: Scene, cam: CameraModel, t_us: int, wet: bool, raining: bool = False) -> _FrameGeometry:
     h, w = cam.size
-    world = scene.world_at(t_us)
     T_we = scene.ego_poses_us([t_us])[0]
+    world = scene.world_at(t_us, T_we)
     T_wc = T_we @ cam.T_ego_cam
     hits = trace(world, T_wc, cam.K, cam.size)
     shading = SurfaceShading.of(world, hits, 1.0 / float(cam.K[0, 0]), scene.lit_fraction)
@@ -202,7 +205,8 @@ def _frame_geometry(scene: Scene, cam: CameraModel, t_us: int, wet: bool) -> _Fr
     poses = scene.ego_poses_us([t_us - half_us, t_us + half_us]) @ cam.T_ego_cam
     flow_per_s = image_flow(hits.points, hits.surface, world.velocity, _FLOW_HALF_S, poses, cam.K).reshape(h, w, 2)
     mirror = _mirror_geometry(world, T_wc, cam, scene.lit_fraction) if wet else None
-    return _FrameGeometry(world, T_we, T_wc, hits, shading, flow_per_s, mirror)
+    v_ego = (scene.ego_poses_us([t_us + 5000])[0][:3, 3] - T_we[:3, 3]) / 0.005 if raining else None
+    return _FrameGeometry(world, T_we, T_wc, hits, shading, flow_per_s, mirror, v_ego)
 
 
 def _mirror_geometry(world: World, T_wc, cam: CameraModel, lit_fraction: float) -> tuple:
@@ -248,8 +252,7 @@ def _shade_and_expose(scene: Scene, cam: CameraModel, t_us: int, frame_key: int,
     exposure, gain = cond.auto_exposure(rad, scene.sensor)
     rad = cond.motion_blur(rad, geo.flow_per_s * np.float32(exposure))
     if lighting.raining:
-        v_ego = (scene.ego_poses_us([t_us + 5000])[0][:3, 3] - geo.T_we[:3, 3]) / 0.005
-        v_cam = geo.T_wc[:3, :3].T @ v_ego
+        v_cam = geo.T_wc[:3, :3].T @ geo.v_ego
         drop_radiance = float(np.mean(rad[: h // 2]))
         rad = cond.rain_streaks(rad, rng, cam.K, lighting.rain_rate, exposure, v_cam, drop_radiance)
         rad = cond.apply_lens_weather(rad, scene.weather[cam.channel], (t_us - scene.t0_us) * 1e-6)
@@ -277,5 +280,6 @@ def render_route_frame(scenes, cam: CameraModel, t_us: int, frame_key: int, smap
     for sc in scenes[1:]:
         if sc.route_index != first.route_index or sc.seed != first.seed or sc.t0_us != first.t0_us:
             raise ValueError("render_route_frame: the scenes must be renders of one route")
-    geo = _frame_geometry(first, cam, t_us, wet=any(sc.lighting.wet > 0 for sc in scenes))
+    geo = _frame_geometry(first, cam, t_us, wet=any(sc.lighting.wet > 0 for sc in scenes),
+                          raining=any(sc.lighting.raining for sc in scenes))
     return [_shade_and_expose(sc, cam, t_us, frame_key, geo, sm) for sc, sm in zip(scenes, smaps)]

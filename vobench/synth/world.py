@@ -15,6 +15,7 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from vobench.synth.route import Route
 
@@ -100,14 +101,11 @@ class World:
         if self.traffic is None or len(self.traffic.lane_c) == 0:
             return self
         fps, vel = self.traffic.footprints(t)
-        keep = np.ones(len(fps), bool)
-        static = self.boxes[:, [0, 1, 3, 4]]
-        for i, fp in enumerate(fps):
-            if _overlaps(fp, static, margin=0.3) or (ego_xy is not None and _overlaps(
-                    fp, [[ego_xy[0] - 5.0, ego_xy[1] - 5.0, ego_xy[0] + 5.0, ego_xy[1] + 5.0]])):
-                keep[i] = False
-            elif _overlaps(fp, fps[:i][keep[:i]], margin=0.3):
-                keep[i] = False
+        static = np.ascontiguousarray(self.boxes[:, [0, 1, 3, 4]], dtype=np.float64)
+        ego = np.zeros((0, 4)) if ego_xy is None else \
+            np.array([[ego_xy[0] - 5.0, ego_xy[1] - 5.0, ego_xy[0] + 5.0, ego_xy[1] + 5.0]], dtype=np.float64)
+        keep = np.empty(len(fps), bool)
+        _kept_cars_kernel(np.ascontiguousarray(fps, dtype=np.float64), static, ego, 0.3, keep)
         tr = self.traffic
         idx = np.flatnonzero(keep)
         new = np.column_stack([fps[idx, 0], fps[idx, 1], np.zeros(len(idx)), fps[idx, 2], fps[idx, 3], tr.height[idx]])
@@ -200,6 +198,33 @@ def plan_traffic(route: Route, rng: np.random.Generator) -> Traffic:
     return Traffic(axis=np.asarray(cols["axis"], dtype=np.int64),
                    paint=np.asarray(cols["paint"], np.float32).reshape(-1, 3),
                    seed=np.asarray(cols["seed"], dtype=np.uint32), **f64)
+
+
+@njit(cache=True, error_model="numpy")
+def _overlaps_row(box, o, j, margin) -> bool:
+    """Whether footprint ``box`` overlaps row ``j`` of ``o`` grown by ``margin`` (as :func:`_overlaps`)."""
+    return (box[0] < o[j, 2] + margin and box[2] > o[j, 0] - margin and box[1] < o[j, 3] + margin
+            and box[3] > o[j, 1] - margin)
+
+
+@njit(cache=True, error_model="numpy")
+def _kept_cars_kernel(fps, static, ego, margin, keep):
+    """``keep[i]``: car footprint ``fps[i]`` clear (by ``margin``) of every ``static`` footprint and of
+    the cars kept before it, and of the ``ego`` footprint (by 0; no rows: no ego)."""
+    for i in range(fps.shape[0]):
+        box = fps[i]
+        clear = True
+        for j in range(static.shape[0]):
+            if _overlaps_row(box, static, j, margin):
+                clear = False
+                break
+        for j in range(ego.shape[0]):
+            if clear and _overlaps_row(box, ego, j, 0.0):
+                clear = False
+        for j in range(i):
+            if clear and keep[j] and _overlaps_row(box, fps, j, margin):
+                clear = False
+        keep[i] = clear
 
 
 def _overlaps(box, others, margin=0.0) -> bool:
