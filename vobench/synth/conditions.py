@@ -553,18 +553,19 @@ def glare(radiance: np.ndarray, fraction: float) -> np.ndarray:
 
 
 _GLARE_WEIGHTS_F32 = _glare_weights().astype(np.float32)
+assert len(_GLARE_SIGMAS) == 5, "_glare_mix_kernel adds five layers"
 
 
 @njit(cache=True, error_model="numpy")
 def _glare_mix_kernel(rad, blurred, weights, keep, fraction, out):
-    """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the ``blurred`` layers
-    accumulated in their order (float32, as numpy's ``halo += w * blurred``)."""
-    halo = np.zeros(rad.shape[0], np.float32)
-    for j in range(blurred.shape[0]):  # layer by layer: the pixel loop vectorises
-        for i in range(rad.shape[0]):
-            halo[i] = halo[i] + weights[j] * blurred[j, i]
+    """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the five ``blurred``
+    layers accumulated from zero in their order (float32, as numpy's ``halo += w * blurred``),
+    written out term by term so that the pixel loop vectorises."""
+    w0, w1, w2, w3, w4 = weights[0], weights[1], weights[2], weights[3], weights[4]
     for i in range(rad.shape[0]):
-        out[i] = rad[i] * keep + halo[i] * fraction
+        halo = np.float32(0.0) + w0 * blurred[0, i]
+        halo = (((halo + w1 * blurred[1, i]) + w2 * blurred[2, i]) + w3 * blurred[3, i]) + w4 * blurred[4, i]
+        out[i] = rad[i] * keep + halo * fraction
 
 
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,
@@ -612,10 +613,37 @@ def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorMod
 
 def _tone_curve(img: np.ndarray, black: float) -> np.ndarray:
     """Linear float32 values -> 8-bit: black level with a little crush (sensor offset calibration),
-    then the sRGB tone curve."""
-    img = np.clip((img - black) / (1 - black), 0, 1)
-    out = _srgb(img)
-    return np.clip(np.round(out * 255.0), 0, 255).astype(np.uint8)
+    then the sRGB tone curve. Equal to ``np.clip(np.round(_srgb(np.clip((img - black) / (1 - black),
+    0, 1)) * 255.0), 0, 255).astype(np.uint8)``: the arithmetic around the power in two compiled
+    passes, the power itself numpy's."""
+    img = np.ascontiguousarray(img, dtype=np.float32)
+    x, low = np.empty(img.shape, np.float32), np.empty(img.shape, np.float32)
+    _tone_curve_pre_kernel(img.reshape(-1), np.float32(black), np.float32(1 - black), x.reshape(-1), low.reshape(-1))
+    power = np.power(low, 1 / 2.4)
+    out = np.empty(img.shape, np.uint8)
+    _tone_curve_post_kernel(x.reshape(-1), power.reshape(-1), out.reshape(-1))
+    return out
+
+
+_SRGB_KNEE = np.float32(0.0031308)  # where sRGB's linear segment meets its power law
+
+
+@njit(cache=True, error_model="numpy")
+def _tone_curve_pre_kernel(img, black, scale, x, low):
+    """``x = clip((img - black) / scale, 0, 1)`` and ``low = maximum(x, knee)`` (float32)."""
+    for i in range(img.shape[0]):
+        v = _clip((img[i] - black) / scale, np.float32(0.0), np.float32(1.0))
+        x[i] = v
+        low[i] = v if (v >= _SRGB_KNEE or v != v) else _SRGB_KNEE
+
+
+@njit(cache=True, error_model="numpy")
+def _tone_curve_post_kernel(x, power, out):
+    """``out = uint8(clip(rint(srgb * 255), 0, 255))``, ``srgb = 12.92 x`` up to the knee and
+    ``1.055 power - 0.055`` above it (float32)."""
+    for i in range(x.shape[0]):
+        v = np.float32(12.92) * x[i] if x[i] <= _SRGB_KNEE else np.float32(1.055) * power[i] - np.float32(0.055)
+        out[i] = np.uint8(_clip(np.rint(v * np.float32(255.0)), np.float32(0.0), np.float32(255.0)))
 
 
 @njit(cache=True, error_model="numpy")

@@ -22,7 +22,7 @@ def _sky(lighting, dirs) -> np.ndarray:
     """Sky radiance (n, 3) in unit world directions ``dirs`` (n, 3) float32."""
     sky = np.empty((dirs.shape[0], 3), np.float32)
     _sky_gradient_kernel(np.ascontiguousarray(dirs, dtype=np.float32), lighting.sky_horizon, lighting.sky_zenith,
-                         sky)
+                         sky, None)
     if lighting.cloud_cover > 0:
         up = np.clip(dirs[:, 2], -1.0, 1.0).astype(np.float32)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -38,10 +38,13 @@ def _sky(lighting, dirs) -> np.ndarray:
 
 
 @njit(cache=True, error_model="numpy")
-def _sky_gradient_kernel(dirs, horizon, zenith, sky):
+def _sky_gradient_kernel(dirs, horizon, zenith, sky, surface):
     """``sky = horizon * (1 - t) + zenith * t`` with ``t = sqrt(clip(up, 0, 1))``, ``up`` the
-    direction's z (float32, numpy's operation order)."""
+    direction's z (float32, numpy's operation order); only where ``surface < 0`` (the sky) unless
+    ``surface`` is None."""
     for i in range(dirs.shape[0]):
+        if surface is not None and surface[i] >= 0:
+            continue
         t = np.sqrt(_clip01(dirs[i, 2]))
         for c in range(3):
             sky[i, c] = horizon[c] * (np.float32(1.0) - t) + zenith[c] * t
@@ -70,7 +73,8 @@ class SurfaceShading:
     def shared(self, key, make):
         """``make()`` the first time ``key`` is asked for, then the same object: a term of the light
         transport that does not depend on the light (Fresnel factors, the puddles, the headlight
-        beams' geometry), computed once for every condition a frame is rendered under."""
+        beams' geometry, the other cars' lamps), computed once for every condition a frame is rendered
+        under."""
         if key not in self._memo:
             self._memo[key] = make()
         return self._memo[key]
@@ -134,7 +138,7 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
     _reflect_kernel(mat.albedo, irr, mat.emission, np.float32(lighting.emission_scale), surf, wet_ground,
                     np.float32(1.0 - _WET_DARKENING * lighting.wet), out)
     if lighting.car_lights and world.velocity is not None:
-        _car_lamps(out, world, hits, lighting, fp)
+        _car_lamps(out, shading.shared("car_lamps", lambda: _car_lamp_geometry(world, hits, fp)), lighting)
     if lighting.lamp_intensity > 0:
         _glowing_lamp_heads(out, mat.kind, hits.normals, lighting)
     # specular reflection: glass always (sky mirror), wet ground in rain (Fresnel, Schlick)
@@ -146,9 +150,12 @@ def radiance(world: World, hits: SurfaceHits, lighting, ego_pose=None, smap=None
         puddle = shading.shared("puddle", lambda: fbm(hits.points[mat.ground, 0], hits.points[mat.ground, 1],
                                                       fp[mat.ground], world.seed + 43, 4.0, 2))
         _wet_ground_reflection(out, world, hits, lighting, mat, unit, puddle, fresnel, reflection, n)
-    s = np.flatnonzero(surf < 0)
-    if s.size:
-        out[s] = _sky(lighting, unit[s])
+    if lighting.cloud_cover > 0 or lighting.sun > 0:
+        s = np.flatnonzero(surf < 0)
+        if s.size:
+            out[s] = _sky(lighting, unit[s])
+    else:  # the sky is its gradient alone: written in place
+        _sky_gradient_kernel(unit, lighting.sky_horizon, lighting.sky_zenith, out, surf)
     if np.isfinite(lighting.fog_distance):
         out = _aerial_perspective(out, dist, surf, lighting)
     return out.reshape(h, w, 3)
@@ -171,11 +178,24 @@ def _band(x, width, lo: float, hi: float) -> np.ndarray:
     return (np.clip(np.minimum(x + w / 2, hi) - np.maximum(x - w / 2, lo), 0.0, None) / w).astype(np.float32)
 
 
-def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
-    """Head lamps (front face) and tail lamps (rear face) of the moving cars, in place: two lamps
-    0.08-0.38 m in from each side, 0.55-0.75 m high in front (warm white, :attr:`car_lamp`) and
-    0.05-0.35 m in, 0.75-0.95 m high at the rear (red, :attr:`tail_lamp`), box-filtered over each
-    pixel's footprint so a distant lamp covers a fraction of its pixel."""
+def _car_lamps(out, lamps, lighting) -> None:
+    """Head lamps (front face, warm white, :attr:`car_lamp`) and tail lamps (rear face, red,
+    :attr:`tail_lamp`) of the moving cars, in place, over their :func:`_car_lamp_geometry`."""
+    if lamps is None:
+        return
+    sel, front, head, tail = lamps
+    white, red = np.array([1.0, 0.95, 0.85], np.float32), np.array([1.0, 0.04, 0.02], np.float32)
+    lamp = np.where(front[:, None], (np.float32(lighting.car_lamp) * head)[:, None] * white,
+                    (np.float32(lighting.tail_lamp) * tail)[:, None] * red)
+    out[sel] += lamp.astype(np.float32)
+
+
+def _car_lamp_geometry(world: World, hits: SurfaceHits, fp):
+    """Where the moving cars' lamps are in a frame: ``(pixels on a front or rear face (m,), whether it
+    is the front (m,), head-lamp and tail-lamp coverage (m,) float32)``, None without such pixels.
+    Two lamps a side: 0.08-0.38 m in from each side, 0.55-0.75 m high in front, 0.05-0.35 m in and
+    0.75-0.95 m high at the rear, box-filtered over each pixel's footprint so a distant lamp covers a
+    fraction of its pixel. The same under every condition (only the lamps' luminance differs)."""
     moving = np.zeros(len(world.boxes), bool)
     moving[: len(world.velocity)] = np.any(world.velocity != 0.0, axis=1)
     box_axis = np.zeros(len(world.boxes), np.int64)
@@ -183,7 +203,7 @@ def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
     sel = np.empty(hits.surface.shape[0], np.int64)
     sel = sel[: _car_face_pixels(hits.surface, moving, box_axis, sel)]  # pixels on front or rear faces
     if sel.size == 0:
-        return
+        return None
     kb = (hits.surface[sel] - 1) // 3
     vel, axis = world.velocity[kb], box_axis[kb]
     nrm = hits.normals[sel]
@@ -199,10 +219,7 @@ def _car_lamps(out, world: World, hits: SurfaceHits, lighting, fp) -> None:
     f = fp[sel].astype(np.float32)
     head = _band(edge, f, 0.08, 0.38) * _band(z, f, 0.55, 0.75)
     tail = _band(edge, f, 0.05, 0.35) * _band(z, f, 0.75, 0.95)
-    white, red = np.array([1.0, 0.95, 0.85], np.float32), np.array([1.0, 0.04, 0.02], np.float32)
-    lamp = np.where(front[:, None], (np.float32(lighting.car_lamp) * head)[:, None] * white,
-                    (np.float32(lighting.tail_lamp) * tail)[:, None] * red)
-    out[sel] += lamp.astype(np.float32)
+    return sel, front, head, tail
 
 
 @njit(cache=True, error_model="numpy")
