@@ -24,6 +24,7 @@ from numba import njit
 
 from vobench.data.base import CONDITIONS  # the one definition; re-exported here
 from vobench.errors import ConfigError
+from vobench.synth.randn import standard_normal_f32
 
 __all__ = [
     "CONDITIONS",
@@ -456,20 +457,53 @@ HIGHLIGHT_QUANTILE = 0.005
 def motion_blur(img: np.ndarray, flow: np.ndarray) -> np.ndarray:
     """Average of the image sampled along each pixel's image motion during the exposure.
 
-    ``flow`` ``(H, W, 2)``: displacement (px) of every pixel's scene point from the start to
-    the end of the exposure (from depth and the camera's motion, exact for a static scene).
+    ``flow`` ``(H, W, 2)`` float32: displacement (px) of every pixel's scene point from the start to
+    the end of the exposure (from depth and the camera's motion, exact for a static scene). The
+    number of samples follows the 99th percentile of the displacement's length.
     """
-    mag = float(np.percentile(np.linalg.norm(flow, axis=2), 99))
+    flow = np.ascontiguousarray(flow, dtype=np.float32)
+    h, w = img.shape[:2]
+    length = np.empty((h, w), np.float32)  # = np.linalg.norm(flow, axis=2)
+    peak = float(_flow_length_kernel(flow, length))
+    if peak * 1.5 <= 1.0:
+        # the percentile below lies between two of the lengths, so it is at most the largest one
+        # and gives one sample: skip it (this is most frames)
+        return img
+    mag = float(np.percentile(length, 99))
     steps = int(np.clip(np.ceil(mag * 1.5), 1, 12))
     if steps <= 1:
         return img
-    h, w = img.shape[:2]
-    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     acc = np.zeros_like(img)
+    mx, my = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     for f in np.linspace(-0.5, 0.5, steps, dtype=np.float32):
-        acc += cv2.remap(img, xx + f * flow[..., 0], yy + f * flow[..., 1], cv2.INTER_LINEAR,
-                         borderMode=cv2.BORDER_REPLICATE)
+        _blur_maps_kernel(flow, f, mx, my)
+        acc += cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return acc / steps
+
+
+@njit(cache=True, error_model="numpy")
+def _flow_length_kernel(flow, length):
+    """``length = sqrt(fx * fx + fy * fy)`` per pixel of ``flow`` ``(H, W, 2)`` (float32, as
+    ``np.linalg.norm(flow, axis=2)``); returns the largest (NaN if any is NaN)."""
+    peak = np.float32(-np.inf)
+    for r in range(flow.shape[0]):
+        for c in range(flow.shape[1]):
+            fx, fy = flow[r, c, 0], flow[r, c, 1]
+            v = np.sqrt(fx * fx + fy * fy)
+            length[r, c] = v
+            if peak == peak and not v <= peak:  # a longer one, or the first NaN (which then stays)
+                peak = v
+    return peak
+
+
+@njit(cache=True, error_model="numpy")
+def _blur_maps_kernel(flow, f, mx, my):
+    """The sampling maps of one motion-blur sample at fraction ``f`` (float32) of the displacement:
+    ``mx = x + f * flow_x``, ``my = y + f * flow_y`` at pixel ``(x, y)`` (float32)."""
+    for r in range(flow.shape[0]):
+        for c in range(flow.shape[1]):
+            mx[r, c] = np.float32(c) + f * flow[r, c, 0]
+            my[r, c] = np.float32(r) + f * flow[r, c, 1]
 
 
 def _srgb(x: np.ndarray) -> np.ndarray:
@@ -519,18 +553,19 @@ def glare(radiance: np.ndarray, fraction: float) -> np.ndarray:
 
 
 _GLARE_WEIGHTS_F32 = _glare_weights().astype(np.float32)
+assert len(_GLARE_SIGMAS) == 5, "_glare_mix_kernel adds five layers"
 
 
 @njit(cache=True, error_model="numpy")
 def _glare_mix_kernel(rad, blurred, weights, keep, fraction, out):
-    """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the ``blurred`` layers
-    accumulated in their order (float32, as numpy's ``halo += w * blurred``)."""
-    halo = np.zeros(rad.shape[0], np.float32)
-    for j in range(blurred.shape[0]):  # layer by layer: the pixel loop vectorises
-        for i in range(rad.shape[0]):
-            halo[i] = halo[i] + weights[j] * blurred[j, i]
+    """``out = rad * keep + halo * fraction``, ``halo`` the weighted sum of the five ``blurred``
+    layers accumulated from zero in their order (float32, as numpy's ``halo += w * blurred``),
+    written out term by term so that the pixel loop vectorises."""
+    w0, w1, w2, w3, w4 = weights[0], weights[1], weights[2], weights[3], weights[4]
     for i in range(rad.shape[0]):
-        out[i] = rad[i] * keep + halo[i] * fraction
+        halo = np.float32(0.0) + w0 * blurred[0, i]
+        halo = (((halo + w1 * blurred[1, i]) + w2 * blurred[2, i]) + w3 * blurred[3, i]) + w4 * blurred[4, i]
+        out[i] = rad[i] * keep + halo * fraction
 
 
 def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorModel, rng: np.random.Generator,
@@ -552,13 +587,13 @@ def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorMod
     flat = radiance.reshape(-1)
     electrons = np.empty_like(flat)
     noisy = np.empty_like(flat)
-    shot = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
+    shot = standard_normal_f32(rng, flat.shape[0])  # = rng.standard_normal(radiance.shape, dtype=np.float32)
     n_low = _photon_kernel(flat, np.float32(sensor.electrons_per_unit_ms * b * 1000.0 * exposure),
                            np.float32(4 * full_well), shot, electrons, noisy)
     if n_low:
         low = np.flatnonzero(electrons < 50.0)
         noisy[low] = rng.poisson(electrons[low].astype(np.float64)).astype(np.float32)
-    read = rng.standard_normal(radiance.shape, dtype=np.float32).reshape(-1)
+    read = standard_normal_f32(rng, flat.shape[0])
     levels = 2**sensor.adc_bits - 1
     black = 0.002 * min(gain, 4.0)
     code = np.empty_like(flat)  # ADC output in levels (integers as float32)
@@ -578,10 +613,37 @@ def expose(radiance: np.ndarray, exposure: float, gain: float, sensor: SensorMod
 
 def _tone_curve(img: np.ndarray, black: float) -> np.ndarray:
     """Linear float32 values -> 8-bit: black level with a little crush (sensor offset calibration),
-    then the sRGB tone curve."""
-    img = np.clip((img - black) / (1 - black), 0, 1)
-    out = _srgb(img)
-    return np.clip(np.round(out * 255.0), 0, 255).astype(np.uint8)
+    then the sRGB tone curve. Equal to ``np.clip(np.round(_srgb(np.clip((img - black) / (1 - black),
+    0, 1)) * 255.0), 0, 255).astype(np.uint8)``: the arithmetic around the power in two compiled
+    passes, the power itself numpy's."""
+    img = np.ascontiguousarray(img, dtype=np.float32)
+    x, low = np.empty(img.shape, np.float32), np.empty(img.shape, np.float32)
+    _tone_curve_pre_kernel(img.reshape(-1), np.float32(black), np.float32(1 - black), x.reshape(-1), low.reshape(-1))
+    power = np.power(low, 1 / 2.4)
+    out = np.empty(img.shape, np.uint8)
+    _tone_curve_post_kernel(x.reshape(-1), power.reshape(-1), out.reshape(-1))
+    return out
+
+
+_SRGB_KNEE = np.float32(0.0031308)  # where sRGB's linear segment meets its power law
+
+
+@njit(cache=True, error_model="numpy")
+def _tone_curve_pre_kernel(img, black, scale, x, low):
+    """``x = clip((img - black) / scale, 0, 1)`` and ``low = maximum(x, knee)`` (float32)."""
+    for i in range(img.shape[0]):
+        v = _clip((img[i] - black) / scale, np.float32(0.0), np.float32(1.0))
+        x[i] = v
+        low[i] = v if (v >= _SRGB_KNEE or v != v) else _SRGB_KNEE
+
+
+@njit(cache=True, error_model="numpy")
+def _tone_curve_post_kernel(x, power, out):
+    """``out = uint8(clip(rint(srgb * 255), 0, 255))``, ``srgb = 12.92 x`` up to the knee and
+    ``1.055 power - 0.055`` above it (float32)."""
+    for i in range(x.shape[0]):
+        v = np.float32(12.92) * x[i] if x[i] <= _SRGB_KNEE else np.float32(1.055) * power[i] - np.float32(0.055)
+        out[i] = np.uint8(_clip(np.rint(v * np.float32(255.0)), np.float32(0.0), np.float32(255.0)))
 
 
 @njit(cache=True, error_model="numpy")
