@@ -178,6 +178,13 @@ def test_a_compact_fault_run_plots_the_trajectories_its_full_outputs_held(tmp_pa
     np.testing.assert_allclose(got["estimate"].poses, want["estimate"].poses, atol=1e-9)
     np.testing.assert_array_equal(got["rpe_errors"], want["rpe_errors"])
     assert got["frames_matched"] == len(dropped)
+    # an estimate on another clock (MC-Fusion's fallback camera, 3 ms off) is not matched to the nearest clean frames
+    fallback = compact / "faults" / "drop" / "mcfusion" / "scene-0001"
+    fallback.mkdir(parents=True)
+    for name in ("metrics.json", "status.json"):
+        (fallback / name).write_bytes((fault / name).read_bytes())
+    write_tum(fallback / "estimate.tum", estimate.replace(timestamps=estimate.timestamps + 0.003))
+    assert "estimate" not in plots.sequence_results(compact / "faults" / "drop", "scene-0001")["mcfusion"]
     # without the clean run there is nothing to match it to: the method is listed by its status only
     (compact / "deepvo" / "scene-0001" / "groundtruth.tum").unlink()
     assert plots.sequence_results(compact / "faults" / "drop", "scene-0001")["orb"].keys() == {
