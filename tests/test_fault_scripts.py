@@ -1,4 +1,5 @@
-"""The measurement scripts behind the README's fault-study explanations (``benchmarks/fault_*.py``):
+"""The measurement scripts behind the README's fault-study explanations (``benchmarks/fault_*.py``,
+``mcfusion_arm_rotation.py``):
 their numbers against an independent route (the committed robustness table, a trajectory with a
 known rotation error) and their one-line refusals."""
 
@@ -84,8 +85,22 @@ def test_orb_tracking_ratios_cover_the_sequences_orb_kept():
                                                                      / "orb"))["ratios"], 1.0)
 
 
+def test_arm_yaw_keeps_usable_pairs_and_reads_entry_5():
+    script = _script("mcfusion_arm_rotation")
+    labels = np.zeros((5, 6))
+    labels[:, 5] = [0.01, 0.02, np.nan, 0.04, 0.05]
+    mean = np.zeros((6, 6))  # one pair more than the labels: the last has no label
+    mean[:, 5] = [0.005, 0.01, 0.0, 0.02, 9.0, 1.0]
+    cov = np.tile(np.diag([1, 1, 1, 1, 1, 4e-4]), (6, 1, 1))
+    available = np.array([True, True, True, True, False, True])
+    true, est, std = script.camera_yaw(labels, mean, cov, available)
+    np.testing.assert_array_equal(true, [0.01, 0.02, 0.04])  # NaN label and unavailable pair left out
+    np.testing.assert_array_equal(est / true, 0.5)
+    np.testing.assert_allclose(std, 0.02)
+
+
 @pytest.mark.parametrize("name", ["fault_rotation_steps", "fault_degradation_difference", "fault_orb_tracking",
-                                  "fault_step_lengths", "fault_uncertainty"])
+                                  "fault_step_lengths", "fault_uncertainty", "mcfusion_arm_rotation"])
 def test_a_missing_results_folder_is_one_line_and_exit_2(name, tmp_path, capsys):
     assert _script(name).main(["--results", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip()
