@@ -11,7 +11,8 @@ Three measurements, each printed with its ratio evo / vobench next to the issue-
   process, so interpreter start, imports, parsing and scoring all count. Goal: >= 10x.
 * **file loading** of one 100k-pose TUM file (vobench ``read_tum`` vs evo ``read_tum_trajectory_file``).
 * **breakdown** of ``vobench eval``'s CPU time by phase (interpreter, imports, reading -- with its
-  ``%.18e`` number conversion and the ``np.fromstring`` one it replaced --, scoring).
+  ``%.18e`` number conversion and the ``np.fromstring`` one it replaced; the RPE's read, which
+  builds the rotations, and the APE's, which defers the quaternions --, scoring).
 
 Each timing is reported as wall seconds *and* CPU seconds (user + sys of the process or child):
 on a shared machine wall time includes waiting for a core, CPU time does not, so the CPU ratio is
@@ -208,11 +209,16 @@ def breakdown(n, repeat):
         seps = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) <= 32)
         rows.append(("  of each read: %.18e conversion (now)", timed(lambda: parse_e18_tokens(raw, seps), repeat)[1]))
         rows.append(("read_tum, each file", timed(lambda: read_tum(rp), repeat)[1]))
+        rows.append(("  and its rotations (RPE's read)", timed(lambda: read_tum(rp).rotations, repeat)[1]))
+        rows.append(("  quaternions deferred (APE's read)", timed(lambda: read_tum(rp, defer_rotations=True),
+                                                               repeat)[1]))
         r, e = read_tum(rp), read_tum(ep)
+        _ = r.rotations, e.rotations
         rows.append(("evaluate RPE", timed(lambda: ev.evaluate(r, e), repeat)[1]))
+        r, e = read_tum(rp, defer_rotations=True), read_tum(ep, defer_rotations=True)
         rows.append(("evaluate APE Sim(3)", timed(lambda: ev.evaluate(r, e, "ape", align="sim3"), repeat)[1]))
         for label, sec in rows:
-            print(f"  {label:<40} {sec:6.3f}")
+            print(f"  {label:<42} {sec:6.3f}")
 
 
 def main() -> None:

@@ -445,3 +445,29 @@ def test_median_is_numpys_bit_for_bit():
     for x in cases:
         got, want = _median(x), float(np.median(x))
         assert np.array(got).view(np.uint64) == np.array(want).view(np.uint64), x
+
+
+def test_evaluate_reads_no_rotation_where_uses_rotations_says_so(trajgen):
+    """Where uses_rotations() is False (an APE of the positions after no, an SE(3) or a Sim(3)
+    alignment) evaluate() scores trajectories whose rotations cannot be built, to the same bits as
+    the eager ones; every other combination is declared as using them."""
+    import itertools
+
+    ref = trajgen.random_walk(60, seed=21)
+    est = trajgen.perturbed(ref, seed=22, drift=0.01).scale(0.8)
+
+    def unbuildable(traj):
+        def fail():
+            raise AssertionError("rotations read")
+        return Trajectory._deferred(np.array(traj.positions), traj.timestamps, rotations=fail)
+
+    free = []
+    for metric, relation, align in itertools.product(ev.METRICS, RELATIONS, ("none", "se3", "sim3", "scale", "origin")):
+        if ev.uses_rotations(metric, relation, align):
+            continue
+        free.append((metric, relation, align))
+        got = ev.evaluate(unbuildable(ref), unbuildable(est), metric, relation, align=align)
+        want = ev.evaluate(ref, est, metric, relation, align=align)
+        assert got.errors.tobytes() == want.errors.tobytes() and got.stats == want.stats
+    assert sorted(free) == sorted(itertools.product(["ape"], ["trans_part", "point_distance"],
+                                                    ["none", "se3", "sim3"]))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from vobench import exactfloat
-from vobench.exactfloat import eisel_lemire, parse_e18_tokens, pow5_128
+from vobench.exactfloat import check_e18_tokens, eisel_lemire, parse_e18_tokens, pow5_128
 
 
 def _parse(tokens: list[str]):
@@ -123,3 +123,38 @@ def test_reader_uses_it_for_numpy_layout_and_fromstring_otherwise(tmp_path, monk
     monkeypatch.setattr(np, "fromstring", lambda *a, **k: calls.append(1) or real(*a, **k))
     assert formats._parse_fast(e18, 8).tobytes() == rows.tobytes() and not calls
     assert formats._parse_fast(short, 8).tobytes() == want_short.tobytes() and calls
+
+
+@pytest.mark.parametrize("token", [
+    "1.00000000000000000:e+00", "1.000000000000000000e*00", "+1.000000000000000000e+00", "1.0e+00",
+    "--1.00000000000000000e+00", "1.0000000000000000\u00e9e+00",
+])
+def test_check_refuses_what_parse_refuses(token):
+    raw = ("1.000000000000000000e+00 " + token + "\n").encode()
+    ends = np.flatnonzero(np.frombuffer(raw, dtype=np.uint8) <= 32)
+    assert check_e18_tokens(raw, ends) is None and parse_e18_tokens(raw, ends) is None
+
+
+def test_columns_checked_now_and_converted_later_equal_the_whole_conversion():
+    """A table's columns, as 2-D (row, column) token ends and lengths: the layout check's leading
+    digits and exponents are the tokens' own, and converting the checked columns later (or some
+    tokens of them) gives the whole conversion's bits."""
+    rng = np.random.default_rng(4)
+    values = rng.standard_normal((3000, 8)) * 10.0 ** rng.integers(-30, 30, (3000, 8))
+    values[::7, 5] = 0.0
+    text = "".join(" ".join(f"{v:.18e}" for v in row) + "\n" for row in values)
+    raw = np.frombuffer(text.encode(), dtype=np.uint8)  # the reader's array form of the text
+    ends = np.flatnonzero(raw <= 32)
+    lengths = np.diff(ends, prepend=-1) - 1
+    whole = parse_e18_tokens(raw, ends).reshape(3000, 8)
+    assert whole.tobytes() == values.tobytes()
+    e2, l2 = ends.reshape(3000, 8), lengths.reshape(3000, 8)
+    lead, exponent = check_e18_tokens(raw, e2[:, 4:], l2[:, 4:])
+    tokens = np.array(text.split()).reshape(3000, 8)[:, 4:]
+    assert (lead == np.vectorize(lambda t: int(t.lstrip("-")[0]))(tokens)).all()
+    assert (exponent == np.vectorize(lambda t: int(t.split("e")[1]))(tokens)).all()
+    assert parse_e18_tokens(raw, e2[:, :4], l2[:, :4]).tobytes() == whole[:, :4].tobytes()
+    assert parse_e18_tokens(raw, e2[:, 4:], l2[:, 4:], checked=True).tobytes() == whole[:, 4:].copy().tobytes()
+    some = rng.random((3000, 4)) < 0.01
+    later = parse_e18_tokens(raw, e2[:, 4:][some], l2[:, 4:][some], checked=True)
+    assert later.tobytes() == whole[:, 4:][some].tobytes()

@@ -204,7 +204,7 @@ def test_fast_parse_is_bit_identical_on_many_number_spellings(tmp_path):
     (tmp_path / "fast.txt").write_text(text)
     from vobench.formats import _read_table
 
-    slow, numbers = _read_table(tmp_path / "slow.txt", " ", 12, True, "x")
+    slow, numbers, _ = _read_table(tmp_path / "slow.txt", " ", 12, True, "x")
     assert list(numbers)[:2] == [2, 3]
     assert fast.tobytes() == slow.tobytes()
     assert _read_table(tmp_path / "fast.txt", " ", 12, True, "x")[0].tobytes() == slow.tobytes()
@@ -272,3 +272,73 @@ def test_malformed_token_in_an_evo_written_file_is_named(tmp_path, traj, bad, wh
     with pytest.raises(FileFormatError, match=what) as info:
         read_tum(path)
     assert info.value.line == 3 and str(info.value).startswith(f"{path}:3: ")
+
+
+def test_deferred_quaternions_read_the_same_trajectory(tmp_path, traj, monkeypatch):
+    """read_tum(defer_rotations=True) of an evo-written (%.18e) file holds the same stamps,
+    positions, rotations and poses, bit for bit, and converts the quaternion text only when the
+    rotations are first used; a file of another layout is read the same either way."""
+    from vobench import formats
+
+    path = write_tum(tmp_path / "e18.tum", traj)
+    eager = read_tum(path)
+    converted = []
+    real = formats.parse_e18_tokens
+    monkeypatch.setattr(formats, "parse_e18_tokens", lambda *a, **k: converted.append(a[1].shape) or real(*a, **k))
+    lazy = read_tum(path, defer_rotations=True)
+    assert converted == [(len(traj), 4)]  # stamps and positions only
+    for name in ("timestamps", "positions"):
+        assert getattr(lazy, name).tobytes() == getattr(eager, name).tobytes()
+    assert lazy.rotations.tobytes() == eager.rotations.tobytes() and converted[1:] == [(len(traj), 4)]
+    assert lazy.poses.tobytes() == eager.poses.tobytes() and len(converted) == 2
+    short = tmp_path / "short.tum"
+    short.write_text("".join(" ".join(f"{v:.9g}" for v in row) + "\n" for row in np.column_stack(
+        [traj.timestamps, traj.positions, np.tile([0.1, 0.2, 0.3, 0.9], (len(traj), 1))])))
+    assert read_tum(short, defer_rotations=True).poses.tobytes() == read_tum(short).poses.tobytes()
+
+
+#: quaternion components at the edges of the reader's checks (|q| <= 1e12, norm >= 1e-12) as %.18e
+#: tokens: tiny ones (a quaternion of four of them may be refused as zero, or may not: 1e-12 itself is
+#: written 9.99...e-13) and large ones; the zero-led ones are a layout numpy never writes but the
+#: reader accepts
+_TINY_TOKENS = [f"{v:.18e}" for v in (0.0, -0.0, 1e-13, -3e-13, 5e-14, 1e-300, 1e-12, np.nextafter(1e-12, 0),
+                                      -7e-13)] + [
+    "9.999999999999999999e-13", "0.000000000000000001e+00", "0.000000000000000000e+05", "0.500000000000000000e-11"]
+_LARGE_TOKENS = [f"{v:.18e}" for v in (9.99e11, 1e12, np.nextafter(1e12, 2e12), -1e13, 3e-12, 0.5, -1.0)] + [
+    "1.000000000000000001e+12", "0.900000000000000000e+13"]
+
+
+def test_deferred_quaternions_are_checked_exactly_as_converted_ones(tmp_path):
+    """Where the deferred reader checks the quaternion text without converting all of it (only
+    the tokens whose written exponent or leading zero could fail a check), it refuses every file
+    the full conversion refuses, naming the same line and value, and reads every other file the
+    same: 400 small %.18e files of tiny, large and ordinary quaternion components (and an
+    out-of-range position on some, which must be reported first when its line or field comes first)."""
+    rng = np.random.default_rng(11)
+    seen = []
+    for k in range(400):
+        rows = []
+        for i in range(4):
+            kind = rng.random()
+            q = (rng.choice(_TINY_TOKENS, 4) if kind < 0.35 else rng.choice(_TINY_TOKENS + _LARGE_TOKENS, 4)
+                 if kind < 0.6 else [f"{v:.18e}" for v in rng.standard_normal(4)])
+            position = [f"{v:.18e}" for v in rng.standard_normal(3)]
+            if rng.random() < 0.1:
+                position[rng.integers(3)] = f"{2e12:.18e}"
+            rows.append(" ".join([f"{0.1 * i:.18e}", *position, *q]))
+        path = tmp_path / f"q{k}.tum"
+        path.write_text("\n".join(rows) + "\n")
+        outcomes = []
+        for defer in (False, True):
+            try:
+                t = read_tum(path, defer_rotations=defer)
+                outcomes.append(("read", t.poses.tobytes(), t.timestamps.tobytes()))
+            except FileFormatError as exc:
+                outcomes.append(("refused", str(exc)))
+        assert outcomes[0] == outcomes[1], (path.read_text(), outcomes)
+        message = outcomes[0][1] if outcomes[0][0] == "refused" else ""
+        seen.append("zero" if "zero quaternion" in message else "quaternion range" if "in field 5" in message
+                    or "in field 6" in message or "in field 7" in message or "in field 8" in message
+                    else "position range" if "out of range" in message else "read")
+    counts = {kind: seen.count(kind) for kind in ("read", "zero", "quaternion range", "position range")}
+    assert min(counts.values()) >= 20, counts  # every outcome well represented

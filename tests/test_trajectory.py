@@ -224,3 +224,87 @@ def test_take_of_every_pose_is_the_trajectory_itself_and_other_takes_copy():
     np.testing.assert_array_equal(sub.timestamps, traj.timestamps[[0, 1, 1, 3, 4]])
     np.testing.assert_array_equal(sub.positions[:, 0], [0, 1, 1, 3, 4])
     assert len(_take(traj, np.array([0, 2, 4]))) == 3
+
+
+# ---------------------------------------------------------------------- deferred rotations
+def _counting(values, calls: list):
+    def build():
+        calls.append(1)
+        return np.array(values)
+    return build
+
+
+def test_deferred_trajectory_holds_the_eager_arrays(trajgen):
+    """A trajectory whose rotations are built on first use (the readers', the alignment's) holds
+    the eager one's arrays exactly: positions at once, rotations and poses on demand and once,
+    read-only; its length is known without them; it pickles, copies and subsets as the eager one."""
+    import pickle
+
+    ref = trajgen.random_walk(50, seed=3)
+    calls = []
+    lazy = Trajectory._deferred(np.array(ref.positions), ref.timestamps, rotations=_counting(ref.rotations, calls),
+                                name="lazy", check_stamps=True)
+    assert len(lazy) == 50 and "poses" not in vars(lazy)
+    np.testing.assert_array_equal(lazy.positions, ref.positions)
+    assert not calls  # the positions alone build nothing
+    np.testing.assert_array_equal(lazy.rotations, ref.rotations)
+    np.testing.assert_array_equal(lazy.poses, ref.poses)
+    _ = lazy.rotations, lazy.poses  # a second use builds nothing
+    assert calls == [1]
+    for arr in (lazy.positions, lazy.rotations, lazy.poses, lazy.timestamps):
+        assert not arr.flags.writeable
+    np.testing.assert_array_equal(lazy.positions, lazy.poses[:, :3, 3])
+    for back in (pickle.loads(pickle.dumps(lazy)), copy.deepcopy(lazy)):
+        np.testing.assert_array_equal(back.poses, ref.poses)
+        np.testing.assert_array_equal(back.timestamps, ref.timestamps)
+        assert back.name == "lazy"
+    with pytest.raises(AttributeError, match="no attribute 'pose'"):
+        _ = lazy.pose
+    with pytest.raises(TrajectoryError, match="duplicate timestamps at indices 1 and 2"):
+        Trajectory._deferred(np.zeros((3, 3)), [0.0, 1.0, 1.0], rotations=lambda: np.tile(np.eye(3), (3, 1, 1)),
+                             check_stamps=True)
+
+
+def test_subset_of_a_deferred_trajectory_stays_deferred_and_equals_the_eager_subset(trajgen):
+    from vobench.trajectory import _take
+
+    ref = trajgen.random_walk(30, seed=4)
+    calls = []
+    lazy = Trajectory._deferred(np.array(ref.positions), ref.timestamps, rotations=_counting(ref.rotations, calls))
+    idx = np.array([0, 2, 2, 5, 29])
+    sub, eager = _take(lazy, idx), _take(ref, idx)
+    assert _take(lazy, np.arange(30)) is lazy
+    np.testing.assert_array_equal(sub.positions, eager.positions)
+    np.testing.assert_array_equal(sub.timestamps, eager.timestamps)
+    assert not calls and "poses" not in vars(sub)
+    np.testing.assert_array_equal(sub.poses, eager.poses)
+
+
+@pytest.mark.parametrize("mode, rows", [("se3", None), ("sim3", None), ("sim3", 7)])
+def test_aligned_positions_are_evos_4x4_products_and_the_poses_agree(trajgen, monkeypatch, mode, rows):
+    """align() computes the aligned positions from the positions alone (c R p + t, BLAS products
+    of up to _SIMILARITY_ROWS rows; 7 here makes many): evo's scaled poses left-multiplied by
+    [R | t] give the same positions (to the last bit with OpenBLAS; within an ulp or two with a
+    BLAS that orders the sum differently); the poses, built on demand by those 4x4 products, hold
+    the same rotations and exactly the positions. The estimate's rotations are never built for
+    the positions."""
+    from vobench import geometry, trajectory
+
+    if rows is not None:
+        monkeypatch.setattr(trajectory, "_SIMILARITY_ROWS", rows)
+    ref = trajgen.random_walk(300, seed=1)
+    est = trajgen.perturbed(ref, seed=2, drift=0.01).scale(0.7)
+    calls = []
+    lazy_est = Trajectory._deferred(np.array(est.positions), est.timestamps, rotations=_counting(est.rotations, calls))
+    aligned = align(lazy_est, ref, mode)
+    positions = aligned.estimate.positions
+    assert not calls
+    poses = np.array(est.poses)
+    poses[:, :3, 3] *= aligned.scale
+    want = np.matmul(geometry.make_poses(aligned.rotation, aligned.translation), poses)
+    scale = np.abs(want[:, :3, 3]).max()
+    np.testing.assert_allclose(positions, want[:, :3, 3], rtol=0, atol=4 * np.finfo(float).eps * scale)
+    np.testing.assert_array_equal(aligned.estimate.poses[:, :3, :3], want[:, :3, :3])
+    np.testing.assert_array_equal(aligned.estimate.poses[:, :3, 3], positions)
+    np.testing.assert_array_equal(aligned.estimate.poses[:, 3], want[:, 3])
+    assert calls == [1]

@@ -79,6 +79,7 @@ __all__ = [
     "ape",
     "kitti_odometry",
     "evaluate",
+    "uses_rotations",
 ]
 
 METRICS = ("rpe", "ape", "kitti")
@@ -403,6 +404,16 @@ def kitti_odometry(ref: Trajectory, est: Trajectory, lengths=KITTI_LENGTHS, step
 
 
 # ---------------------------------------------------------------------- pipeline
+def uses_rotations(metric: str = "rpe", relation="trans_part", align: str = "none") -> bool:
+    """Whether :func:`evaluate` may read the trajectories' rotations: False only for an APE of the
+    translation part or point distance after no, an SE(3) or a Sim(3) alignment (the errors
+    ``||p_k - q_k||`` and the Umeyama fit use the positions alone; ``origin`` uses the first
+    orientations, ``scale`` builds the scaled poses). A reader may then defer the rotations
+    (:func:`vobench.formats.read_tum`)."""
+    return not (metric == "ape" and align in ("none", "se3", "sim3")
+                and PoseRelation.parse(relation) in (PoseRelation.trans_part, PoseRelation.point_distance))
+
+
 def _match(ref: Trajectory, est: Trajectory, t_max_diff: float, t_offset: float, allow_ambiguous: bool = False):
     if ref.has_timestamps and est.has_timestamps:
         return associate_indices(ref, est, t_max_diff, t_offset, allow_ambiguous=allow_ambiguous)

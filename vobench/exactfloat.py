@@ -14,6 +14,11 @@ reports that it cannot decide. Python's ``float()`` is correctly rounded too, so
 bit-identical to ``float(token)``; the undecided tokens (rare: none in a typical file) are
 converted by ``float()`` itself. Tokens of any other layout are not handled here (the caller
 falls back to ``np.fromstring``).
+
+The layout check and the conversion can also run apart (:func:`check_e18_tokens`, then
+``parse_e18_tokens(..., checked=True)``), on any subset of a text's tokens (a table's columns as
+2-D arrays of token ends): a reader can verify every byte of a column at once and convert it only
+if it is needed.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ import functools
 
 import numpy as np
 
-__all__ = ["parse_e18_tokens", "pow5_128"]
+__all__ = ["parse_e18_tokens", "check_e18_tokens", "pow5_128"]
 
 _U = np.uint64
 _M32 = _U(0xFFFFFFFF)
@@ -54,9 +59,8 @@ def _mul128(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     a0, a1, b0, b1 = a & _M32, a >> _U(32), b & _M32, b >> _U(32)
     p00, p01, p10, p11 = a0 * b0, a0 * b1, a1 * b0, a1 * b1
     mid = (p00 >> _U(32)) + (p01 & _M32) + (p10 & _M32)  # < 3 * 2**32: no overflow
-    lo = (mid << _U(32)) | (p00 & _M32)
     hi = p11 + (p01 >> _U(32)) + (p10 >> _U(32)) + (mid >> _U(32))
-    return lo, hi
+    return a * b, hi  # the low half is the product modulo 2**64: numpy's uint64 multiply wraps
 
 
 def _bit_length(w: np.ndarray) -> np.ndarray:
@@ -124,38 +128,113 @@ def _eight_digits(word: np.ndarray) -> np.ndarray:
 _BLOCK = 16_384
 
 
-def parse_e18_tokens(raw: bytes, ends: np.ndarray) -> np.ndarray | None:
+def _token_tails(raw) -> np.ndarray:
+    """The 24 bytes from any offset of ``raw`` as one item (a stride-1 ``V24`` view, no copy): one
+    gather of these per token brings its three 8-byte words at once, several times faster than
+    three gathers of a stride-1 uint64 view (unaligned items, copied one by one)."""
+    return np.ndarray(shape=(len(raw) - 23,), dtype="V24", buffer=raw, strides=(1,))
+
+
+def _words(tails: np.ndarray, ends: np.ndarray):
+    """``(a, b, c)``: the little-endian words of the last 24 bytes before each of ``ends``, each
+    contiguous (the ~40 operations on them run faster than on the gather's strided columns)."""
+    a, b, c = tails[ends - 24].view("<u8").reshape(-1, 3).T.copy()
+    return a, b, c
+
+
+def _prepared(raw, ends: np.ndarray, lengths):
+    """``(ends, lengths)`` as 2-D int64 ``(n, k)`` views (a 1-D input is ``(n, 1)``), or None when
+    no token can have the layout (nothing given, a token running past either end of ``raw``)."""
+    ends = np.asarray(ends)
+    if lengths is None:
+        if ends.ndim != 1:
+            raise ValueError("lengths are needed for a 2-D array of token ends")
+        lengths = np.diff(ends, prepend=-1) - 1
+    lengths = np.asarray(lengths)
+    if ends.size == 0 or lengths.shape != ends.shape or ends.ndim > 2:
+        return None
+    ends, lengths = ends.reshape(ends.shape[0], -1), lengths.reshape(ends.shape[0], -1)
+    if ends[0, 0] < max(24, lengths[0, 0]) or ends[-1, -1] >= len(raw):
+        return None
+    return ends, lengths
+
+
+def _blocks(ends: np.ndarray, lengths: np.ndarray):
+    """``(row slice, ends (m,), lengths (m,))`` of blocks of about :data:`_BLOCK` tokens: some rows
+    of every column, column after column (so the block's tokens lie in one stretch of the text,
+    which stays in the CPU cache, and are copied out of a column subset of a table in long runs)."""
+    rows = max(1, _BLOCK // ends.shape[1])
+    for lo in range(0, ends.shape[0], rows):
+        block = slice(lo, lo + rows)
+        yield block, ends[block].T.copy().reshape(-1), lengths[block].T.copy().reshape(-1)
+
+
+def parse_e18_tokens(raw, ends: np.ndarray, lengths: np.ndarray | None = None, *,
+                     checked: bool = False) -> np.ndarray | None:
     """float64 values of the tokens of ``raw`` that end (exclusive) at ``ends``, or None unless
     every token has the ``%.18e`` layout.
 
     Args:
-        raw: the text; each token runs from just after the previous end (or the start of ``raw``)
-            to its end.
-        ends: ``(n,)`` int64 increasing positions of the separator byte after each token.
+        raw: the text, bytes or a ``(size,)`` uint8 array.
+        ends: ``(n,)`` or ``(n, k)`` int64 positions of the separator byte after each token (a 2-D
+            array: e.g. some columns of a table), increasing in row-major order.
+        lengths: byte length of each token, the shape of ``ends``; for a 1-D ``ends`` by default
+            each token runs from just after the previous end (or the start of ``raw``).
+        checked: the layout was verified already by :func:`check_e18_tokens` on these tokens (it
+            is not checked again; the result is meaningless for tokens that do not have it).
 
     Returns:
-        ``(n,)`` float64, bit-identical to ``float()`` of each token, or None when a token is not
-        exactly ``[-]D.DDDDDDDDDDDDDDDDDDe[+-]XX`` (every byte is checked; nothing is converted then).
+        float64 of the shape of ``ends`` (a 2-D one in column-major order), bit-identical to
+        ``float()`` of each token, or None when a token is not exactly ``[-]D.DDDDDDDDDDDDDDDDDDe[+-]XX``
+        (every byte is checked; nothing is converted then).
     """
-    if ends.size == 0 or ends[0] < 24 or ends[-1] >= len(raw):
+    prepared = _prepared(raw, ends, lengths)
+    if prepared is None:
         return None
-    # the 8 bytes from any offset of raw as one little-endian word (a stride-1 uint64 view, no copy)
-    words = np.ndarray(shape=(len(raw) - 7,), dtype="<u8", buffer=raw, strides=(1,))
-    u8 = np.frombuffer(raw, dtype=np.uint8)
-    lengths = np.diff(ends, prepend=-1) - 1
-    bits = np.empty(len(ends), dtype=_U)
-    undecided = []
-    for lo in range(0, len(ends), _BLOCK):
-        block = _block_bits(words, u8, ends[lo:lo + _BLOCK], lengths[lo:lo + _BLOCK])
-        if block is None:
+    ends2, lengths2 = prepared
+    tails, u8 = _token_tails(raw), np.frombuffer(raw, dtype=np.uint8)
+    k = ends2.shape[1]
+    out = np.empty((k, ends2.shape[0]))  # column after column, as the blocks come
+    for rows, e, n in _blocks(ends2, lengths2):
+        a, b, c = _words(tails, e)
+        if not checked and not _layout_ok(u8, e, n, a, b, c):
             return None
-        bits[lo:lo + _BLOCK], open_ = block
-        undecided.extend(lo + open_)
-    out = bits.view(np.float64)
-    for k in undecided:  # the algorithm's rare "cannot decide": Python's own correctly rounded float()
-        start = ends[k - 1] + 1 if k else 0
-        out[k] = float(raw[start:ends[k]])
-    return out
+        bits, undecided = _block_bits(a, b, c, n == 25)
+        values = bits.view(np.float64)
+        for j in undecided:  # the algorithm's rare "cannot decide": Python's own correctly rounded float()
+            values[j] = float(bytes(raw[e[j] - n[j]:e[j]]))
+        out[:, rows] = values.reshape(k, -1)
+    return out.T if np.ndim(ends) == 2 else out[0]
+
+
+def check_e18_tokens(raw, ends: np.ndarray, lengths: np.ndarray | None = None):
+    """Verify, byte for byte, that every token has the ``%.18e`` layout, without converting it.
+
+    For a caller that converts the tokens later (``parse_e18_tokens(..., checked=True)``) and
+    needs only bounds of their magnitudes now: a token of leading digit ``D`` and written exponent
+    ``X`` lies in ``[D, D + 1) * 10**X`` in absolute value.
+
+    Args:
+        raw, ends, lengths: as :func:`parse_e18_tokens`.
+
+    Returns:
+        ``(leading digit (int8), written exponent (int16))``, arrays of the shape of ``ends``, or None
+        when a token does not have the layout.
+    """
+    prepared = _prepared(raw, ends, lengths)
+    if prepared is None:
+        return None
+    ends2, lengths2 = prepared
+    tails, u8 = _token_tails(raw), np.frombuffer(raw, dtype=np.uint8)
+    k = ends2.shape[1]
+    lead, exponent = np.empty((k, ends2.shape[0]), dtype=np.int8), np.empty((k, ends2.shape[0]), dtype=np.int16)
+    for rows, e, n in _blocks(ends2, lengths2):
+        a, b, c = _words(tails, e)
+        if not _layout_ok(u8, e, n, a, b, c):
+            return None
+        lead[:, rows] = (a & _U(0x0F)).reshape(k, -1)
+        exponent[:, rows] = _exponent(c).reshape(k, -1)
+    return (lead.T, exponent.T) if np.ndim(ends) == 2 else (lead[0], exponent[0])
 
 
 #: (mask, pattern, digit lanes) of the three words of a token: a = "D.dddddd", b = "dddddddd",
@@ -166,33 +245,40 @@ _B = (_U(0xF0F0F0F0F0F0F0F0), _U(0x3030303030303030), _U(0x0606060606060606))
 _C = (_U(0xF0F000FFF0F0F0F0), _U(0x3030006530303030), _U(0x0606000006060606))
 
 
-def _layout_ok(word: np.ndarray, spec) -> bool:
+def _word_ok(word: np.ndarray, spec) -> bool:
     mask, pattern, six = spec
     return bool(np.all((word & mask) == pattern) and np.all(((word + six) & mask) == pattern))
 
 
-def _block_bits(words: np.ndarray, u8: np.ndarray, ends: np.ndarray, length: np.ndarray):
-    """``(float64 bits, indices left undecided)`` of one block of tokens (their ends and byte
-    lengths), None if one is not ``%.18e``."""
+def _layout_ok(u8: np.ndarray, ends: np.ndarray, length: np.ndarray, a, b, c) -> bool:
+    """Whether every token of a block (its end, byte length and three words) is ``%.18e``."""
     negative = length == 25
     if not (np.all(negative | (length == 24)) and np.all(u8[ends[negative] - 25] == 0x2D)):  # '-'
-        return None
-    a, b, c = words[ends - 24], words[ends - 16], words[ends - 8]
+        return False
     sign = (c >> _U(40)) & _U(0xFF)  # the exponent's
-    if not (_layout_ok(a, _A) and _layout_ok(b, _B) and _layout_ok(c, _C)
-            and np.all((sign == _U(0x2B)) | (sign == _U(0x2D)))):  # '+' or '-'
-        return None
+    return (_word_ok(a, _A) and _word_ok(b, _B) and _word_ok(c, _C)
+            and bool(np.all((sign == _U(0x2B)) | (sign == _U(0x2D)))))  # '+' or '-'
+
+
+def _exponent(c: np.ndarray) -> np.ndarray:
+    """The written decimal exponent (int64) of tokens whose last word is ``c`` ("dddde" + sign + "XX")."""
+    digits = (((c >> _U(48)) & _U(0x0F)) * _U(10) + ((c >> _U(56)) & _U(0x0F))).view(np.int64)
+    # the sign byte is '+' (0x2B) or '-' (0x2D): 0x2C minus it is +1 or -1 (no masked assignment)
+    return digits * (0x2C - ((c >> _U(40)) & _U(0xFF)).view(np.int64))
+
+
+def _block_bits(a: np.ndarray, b: np.ndarray, c: np.ndarray, negative: np.ndarray):
+    """``(float64 bits, indices left undecided)`` of one block of ``%.18e`` tokens (their three
+    words and signs)."""
     w = ((a & _U(0x0F)) * _U(10**18)
          + _eight_digits((a & _U(0xFFFFFFFFFFFF0000)) | _U(0x3030)) * _U(10**12)  # "00dddddd"
          + _eight_digits(b) * _U(10**4)
          + _eight_digits((c << _U(32)) | _U(0x30303030)))  # "0000dddd"
-    q = (((c >> _U(48)) & _U(0x0F)) * _U(10) + ((c >> _U(56)) & _U(0x0F))).astype(np.int64)
-    q[sign == _U(0x2D)] *= -1
-    q -= 18
-    nonzero = np.flatnonzero(w)
-    if nonzero.size == len(w):
+    q = _exponent(c) - 18
+    if w.all():  # a reduction, cheaper than listing the nonzero ones
         bits, undecided = eisel_lemire(w, q)
     else:
+        nonzero = np.flatnonzero(w)
         bits = np.zeros(len(w), dtype=_U)  # w == 0: +0.0, the sign set below
         bits[nonzero], undecided = eisel_lemire(w[nonzero], q[nonzero])
         undecided = nonzero[undecided]

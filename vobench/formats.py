@@ -23,7 +23,7 @@ import numpy as np
 
 from vobench import geometry
 from vobench.errors import FileFormatError, TrajectoryError
-from vobench.exactfloat import parse_e18_tokens
+from vobench.exactfloat import check_e18_tokens, parse_e18_tokens
 from vobench.trajectory import Trajectory
 
 __all__ = [
@@ -92,6 +92,24 @@ def _read_bytes(path) -> bytes:
         raise FileFormatError(path, None, f"cannot read file ({exc.strerror})") from None
 
 
+def _read_array(path) -> np.ndarray:
+    """The file's bytes as a ``(size,)`` uint8 array (errors as :func:`_read_bytes`). Read into
+    numpy's memory rather than a bytes object: numpy asks for huge pages above 4 MB, so a large
+    file costs the kernel a tenth of the page faults (benchmarks/history.md)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            out = np.empty(os.fstat(fh.fileno()).st_size, dtype=np.uint8)
+            got = fh.readinto(out)
+            rest = fh.read()  # a pipe (size 0) or a file that grew since: what is left, as read_bytes reads it
+    except FileNotFoundError:
+        raise FileFormatError(path, None, "file not found") from None
+    except OSError as exc:
+        raise FileFormatError(path, None, f"cannot read file ({exc.strerror})") from None
+    out = out[:got]
+    return np.concatenate([out, np.frombuffer(rest, dtype=np.uint8)]) if rest else out
+
+
 def _read_lines(path, raw: bytes | None = None):
     """Data lines as ``(line_number, text)``, skipping ``#`` comments and a UTF-8 BOM (as evo)."""
     path = Path(path)
@@ -111,7 +129,8 @@ _PLAIN_NUMERIC_BYTES = b"0123456789+-.eE \n"
 
 
 def _parse_fast(raw: bytes, n_fields: int):
-    """A plain file's numbers in bulk; ``None`` (use the line-by-line checks) on any doubt.
+    """A plain file's numbers in bulk, ``(n, n_fields)`` float64; ``None`` (use the line-by-line
+    checks) on any doubt.
 
     Taken only when the file is nothing but lines of ``n_fields`` numbers separated by exactly one
     space, checked in bulk on the separator positions: only :data:`_PLAIN_NUMERIC_BYTES`, exactly
@@ -127,11 +146,20 @@ def _parse_fast(raw: bytes, n_fields: int):
     converted by :func:`vobench.exactfloat.parse_e18_tokens` instead of ``fromstring``: also exact
     (correctly rounded, so bit-identical to ``float()``), ~3x faster.
     """
-    if not raw:
-        return None
-    if raw[-1:] != b"\n":
-        raw = raw + b"\n"  # an unterminated last line (a copy, only then)
+    table = _fast_table(raw, n_fields)
+    return None if table is None else table[0]
+
+
+def _plain_separators(raw, n_fields: int):
+    """``(text, separator positions (n * n_fields,), token byte lengths (n * n_fields,), n)`` of a
+    file of ``n`` lines of ``n_fields`` single-space separated fields (see :func:`_parse_fast`), or
+    None. ``raw``: bytes or a uint8 array; ``text`` is it as a uint8 array, with a final newline
+    added if it had none."""
     u8 = np.frombuffer(raw, dtype=np.uint8)
+    if not u8.size:
+        return None
+    if u8[-1] != 10:
+        u8 = np.append(u8, np.uint8(10))  # an unterminated last line (a copy, only then)
     # the separators: space (32) and newline (10); any other byte <= 32 (tab, CR, NUL) fails below
     seps = np.flatnonzero(u8 <= 32)
     if seps.size % n_fields:
@@ -142,37 +170,116 @@ def _parse_fast(raw: bytes, n_fields: int):
     if not (np.all(kinds[:, -1] == 10) and np.all(kinds[:, :-1] == 32)):
         return None
     # every field non-empty: no doubled, leading or trailing space, no empty line (the slow path
-    # skips empty lines, which would shift the line numbers)
-    if seps[0] < 1 or np.any(np.diff(seps) < 2):
+    # skips empty lines, which would shift the line numbers). The fields' byte lengths, written in
+    # place (np.diff with prepend= copies the whole array first)
+    lengths = np.empty_like(seps)
+    lengths[0] = seps[0]
+    np.subtract(seps[1:], seps[:-1], out=lengths[1:])
+    lengths[1:] -= 1
+    if np.any(lengths < 1):
         return None
+    return u8, seps, lengths, n
+
+
+def _fast_table(raw, n_fields: int, deferred: int = 0):
+    """:func:`_parse_fast`, optionally deferring the conversion of the last ``deferred`` columns.
+
+    Returns:
+        None (as :func:`_parse_fast`), or ``(values, late)``: ``values`` ``(n, n_fields)`` and
+        ``late`` None; or, when ``deferred`` and the file is ``%.18e`` throughout, ``values`` of the
+        first ``n_fields - deferred`` columns and ``late`` a :class:`_DeferredColumns` of the others.
+    """
+    plain = _plain_separators(raw, n_fields)
+    if plain is None:
+        return None
+    raw, seps, lengths, n = plain
+    if deferred:
+        split = _deferring_e18(raw, seps.reshape(n, n_fields), lengths.reshape(n, n_fields), n_fields - deferred)
+        if split is not None:
+            return split
     # np.savetxt's "%.18e" layout (evo's and vobench's writers), every byte of every token checked:
     # converted exactly without one strtod call per token (vobench.exactfloat), ~3x faster
-    data = parse_e18_tokens(raw, seps)
+    data = parse_e18_tokens(raw, seps, lengths)
     if data is None:  # any other layout: numpy's fromstring (strtod), on plain numeric bytes only
-        if raw.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
+        text = raw.tobytes()
+        if text.translate(None, _PLAIN_NUMERIC_BYTES):  # any byte left after deleting the plain ones
             return None
         import warnings
 
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("error")  # "could not be read to its end": a token is not a number
-                data = np.fromstring(raw, dtype=np.float64, sep=" ")
+                data = np.fromstring(text, dtype=np.float64, sep=" ")
         except (ValueError, DeprecationWarning):
             return None
     if data.size != n_fields * n or not np.all(np.isfinite(data)):
         return None
-    return data.reshape(n, n_fields)
+    return data.reshape(n, n_fields), None
 
 
-def _read_table(path, sep: str, n_fields: int, exact: bool, what: str):
-    """``(data (n, n_fields) float64, line numbers)`` of a trajectory file's data lines."""
-    raw = _read_bytes(path)
+def _deferring_e18(raw: np.ndarray, ends: np.ndarray, lengths: np.ndarray, k: int):
+    """``(first k columns (n, k) float64, _DeferredColumns of the others)`` of a table whose every
+    token is ``%.18e`` (``ends``, ``lengths``: ``(n, n_fields)`` separator positions and token
+    lengths), or None. The deferred tokens are checked byte for byte now (refusing the file as the
+    full conversion would), converted later."""
+    late_ends, late_lengths = ends[:, k:], lengths[:, k:]  # views; row-major, still increasing
+    bounds = check_e18_tokens(raw, late_ends, late_lengths)
+    if bounds is None:
+        return None
+    early = parse_e18_tokens(raw, ends[:, :k], lengths[:, :k])
+    if early is None:
+        return None
+    # %.18e values are finite (two exponent digits: |v| < 1e100), as the full path's check requires
+    return early, _DeferredColumns(raw, late_ends, late_lengths, *bounds)
+
+
+class _DeferredColumns:
+    """Columns of a ``%.18e`` table whose every byte was checked at read time and which are
+    converted only when first needed (a TUM file's quaternions, which an APE of the translation
+    part never needs: their conversion is about half of reading the file).
+
+    Attributes:
+        lead, exponent: ``(n, m)`` leading digit (int8) and written decimal exponent (int16) of each token:
+            its absolute value lies in ``[lead, lead + 1) * 10**exponent``.
+    """
+
+    def __init__(self, raw: np.ndarray, ends: np.ndarray, lengths: np.ndarray, lead: np.ndarray,
+                 exponent: np.ndarray):
+        self._raw, self._ends, self._lengths = raw, ends, lengths
+        self.lead, self.exponent = lead, exponent
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.lead.shape
+
+    def values(self) -> np.ndarray:
+        """All values ``(n, m)`` float64, exactly as the full conversion gives them."""
+        return parse_e18_tokens(self._raw, self._ends, self._lengths, checked=True)
+
+    def values_where(self, rows: np.ndarray, mask: np.ndarray, fill: float) -> np.ndarray:
+        """``(len(rows), m)`` float64 of some rows: the exact value where ``mask`` (of that shape)
+        is set, ``fill`` elsewhere."""
+        out = np.full((len(rows), self.shape[1]), fill)
+        if mask.any():
+            ends, lengths = self._ends[rows][mask], self._lengths[rows][mask]
+            out[mask] = parse_e18_tokens(self._raw, ends, lengths, checked=True)
+        return out
+
+
+def _read_table(path, sep: str, n_fields: int, exact: bool, what: str, deferred: int = 0):
+    """``(data, line numbers, late)`` of a trajectory file's data lines: ``data`` ``(n, n_fields)``
+    float64 and ``late`` None; or, with ``deferred`` and a ``%.18e`` file, ``data`` of the first
+    ``n_fields - deferred`` columns and ``late`` the others (:class:`_DeferredColumns`)."""
     if exact and sep == " ":
-        fast = _parse_fast(raw, n_fields)
+        raw = _read_array(path)
+        fast = _fast_table(raw, n_fields, deferred)
         if fast is not None:
-            return fast, range(1, len(fast) + 1)
+            return fast[0], range(1, len(fast[0]) + 1), fast[1]
+        raw = raw.tobytes()
+    else:
+        raw = _read_bytes(path)
     lines, numbers = _read_lines(path, raw)
-    return _parse_table(path, lines, numbers, sep, n_fields, exact, what), numbers
+    return _parse_table(path, lines, numbers, sep, n_fields, exact, what), numbers, None
 
 
 def _parse_table(path, lines, numbers, sep: str, n_fields: int, exact: bool, what: str) -> np.ndarray:
@@ -235,10 +342,14 @@ def _check_range(path, numbers, data, columns: slice, what: str) -> None:
                                                   f"float64 arithmetic)")
 
 
-def _trajectory(path, numbers, poses, stamps, name, from_quaternions: bool = False) -> Trajectory:
+def _trajectory(path, numbers, poses, stamps, name, positions=None, rotations=None) -> Trajectory:
+    """The file's trajectory from ``poses``, or (quaternion formats) from ``positions`` ``(N, 3)``
+    and ``rotations``, a callable building the ``(N, 3, 3)`` matrices from the file's normalised
+    quaternions when first needed (orthonormal to rounding: not re-tested, which would cost more
+    than building them); TrajectoryError (the timestamps) as a FileFormatError naming the line."""
     try:
-        if from_quaternions:  # rotations built here from normalised quaternions: not re-tested
-            return Trajectory._from_unit_quaternion_poses(poses, stamps, name=name)
+        if rotations is not None:
+            return Trajectory._deferred(positions, stamps, rotations=rotations, name=name, check_stamps=True)
         return Trajectory(poses, stamps, name=name)
     except TrajectoryError as exc:
         msg = str(exc)
@@ -254,22 +365,59 @@ def _trajectory(path, numbers, poses, stamps, name, from_quaternions: bool = Fal
         raise FileFormatError(path, line, msg) from None
 
 
-def read_tum(path, name: str | None = None) -> Trajectory:
-    """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**)."""
-    data, numbers = _read_table(path, " ", 8, True, "timestamp tx ty tz qx qy qz qw")
-    _check_range(path, numbers, data, slice(1, 8), "position or quaternion component")
-    zero = np.linalg.norm(data[:, 4:8], axis=1) < 1e-12
+def _quat_rotations(quats, order: str) -> np.ndarray:
+    """Rotation matrices ``(N, 3, 3)`` of a file's quaternions ``(N, 4)`` (``xyzw`` or ``wxyz``)."""
+    if not len(quats):
+        return np.zeros((0, 3, 3))
+    return (geometry.quat_xyzw_to_matrix if order == "xyzw" else geometry.quat_wxyz_to_matrix)(quats)
+
+
+def read_tum(path, name: str | None = None, *, defer_rotations: bool = False) -> Trajectory:
+    """Read a TUM file (``timestamp tx ty tz qx qy qz qw``, quaternion **x,y,z,w**).
+
+    The rotation matrices are built when first used. ``defer_rotations`` (for a caller that
+    expects to need the positions only: ``vobench eval`` for an APE of the translation part, see
+    :func:`vobench.evaluate.uses_rotations`) also defers the conversion of a ``%.18e`` file's
+    quaternion text: every byte of it is checked now, as are the range and zero-quaternion checks,
+    so the same files are refused with the same messages, and the rotations, when used after all,
+    are the same bits. It makes reading a file whose rotations are never used much cheaper, one
+    whose rotations are somewhat dearer (the text is visited twice).
+    """
+    data, numbers, late = _read_table(path, " ", 8, True, "timestamp tx ty tz qx qy qz qw",
+                                      deferred=4 if defer_rotations else 0)
+    if late is None:
+        checked, lines = data, numbers
+        quats = data[:, 4:8]
+
+        def rotations():
+            return _quat_rotations(quats, "xyzw")
+    else:
+        # The quaternions of a %.18e file, converted when the rotations are first needed. The checks
+        # below run on the lines where one could fail, in file order, so they stop at the same line
+        # as on every line; there they see the quaternions' exact values wherever one could fail:
+        # |q| > 1e12 needs a written exponent >= 12 (|q| lies in [D, D+1) * 10**X), a quaternion of
+        # norm < 1e-12 has every component below 1e-12, so zero-led or of exponent <= -13. Every
+        # other component is 1.0 for them, which fails neither check, as its true value does not (a
+        # row holding one has a norm of at least that component's, >= 1e-12).
+        extreme = (late.exponent >= 12) | (late.exponent <= -13) | (late.lead == 0)
+        rows = np.flatnonzero(extreme.any(axis=1) | (np.abs(data[:, 1:4]) > MAX_ABS_VALUE).any(axis=1))
+        checked = np.concatenate([data[rows], late.values_where(rows, extreme[rows], 1.0)], axis=1)
+        lines = [numbers[k] for k in rows]
+
+        def rotations():
+            return _quat_rotations(late.values(), "xyzw")
+    _check_range(path, lines, checked, slice(1, 8), "position or quaternion component")
+    zero = np.linalg.norm(checked[:, 4:8], axis=1) < 1e-12
     if np.any(zero):
-        raise FileFormatError(path, numbers[int(np.flatnonzero(zero)[0])],
+        raise FileFormatError(path, lines[int(np.flatnonzero(zero)[0])],
                               "zero quaternion; expected a rotation qx qy qz qw")
-    poses = (geometry.make_poses(geometry.quat_xyzw_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data)
-             else np.zeros((0, 4, 4)))
-    return _trajectory(path, numbers, poses, data[:, 0], name if name is not None else Path(path).stem, True)
+    return _trajectory(path, numbers, None, data[:, 0], name if name is not None else Path(path).stem,
+                       positions=data[:, 1:4].copy(), rotations=rotations)
 
 
 def read_kitti(path, name: str | None = None) -> Trajectory:
     """Read a KITTI pose file (12 values per line: row-major 3x4 ``[R | t]``); no timestamps."""
-    data, numbers = _read_table(path, " ", 12, True, "12 values of a row-major 3x4 pose")
+    data, numbers, _ = _read_table(path, " ", 12, True, "12 values of a row-major 3x4 pose")
     _check_range(path, numbers, data, slice(0, 12), "pose entry")
     poses = np.zeros((len(data), 4, 4))
     poses[:, :3, :] = data.reshape(-1, 3, 4)
@@ -279,14 +427,14 @@ def read_kitti(path, name: str | None = None) -> Trajectory:
 
 def read_euroc(path, name: str | None = None) -> Trajectory:
     """Read a EuRoC ground-truth csv (``t[ns], px, py, pz, qw, qx, qy, qz, ...``)."""
-    data, numbers = _read_table(path, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
+    data, numbers, _ = _read_table(path, ",", 8, False, "t[ns],px,py,pz,qw,qx,qy,qz")
     _check_range(path, numbers, data, slice(1, 8), "position or quaternion component")
     if np.any(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12):
         row = int(np.flatnonzero(np.linalg.norm(data[:, 4:8], axis=1) < 1e-12)[0])
         raise FileFormatError(path, numbers[row], "zero quaternion; expected qw qx qy qz")
-    poses = (geometry.make_poses(geometry.quat_wxyz_to_matrix(data[:, 4:8]), data[:, 1:4]) if len(data)
-             else np.zeros((0, 4, 4)))
-    return _trajectory(path, numbers, poses, data[:, 0] / 1e9, name if name is not None else Path(path).stem, True)
+    quats = data[:, 4:8]
+    return _trajectory(path, numbers, None, data[:, 0] / 1e9, name if name is not None else Path(path).stem,
+                       positions=data[:, 1:4].copy(), rotations=lambda: _quat_rotations(quats, "wxyz"))
 
 
 def _format_rows(data: np.ndarray) -> str:
@@ -309,11 +457,14 @@ def write_kitti(path, traj: Trajectory) -> Path:
     return atomic_write_text(path, _format_rows(traj.poses[:, :3, :].reshape(-1, 12)))
 
 
-def read_trajectory(path, fmt: str, name: str | None = None) -> Trajectory:
-    """Read ``path`` in format ``fmt`` (``tum``, ``kitti`` or ``euroc``)."""
+def read_trajectory(path, fmt: str, name: str | None = None, *, defer_rotations: bool = False) -> Trajectory:
+    """Read ``path`` in format ``fmt`` (``tum``, ``kitti`` or ``euroc``); ``defer_rotations``: see
+    :func:`read_tum` (the other formats ignore it)."""
     readers = {"tum": read_tum, "kitti": read_kitti, "euroc": read_euroc}
     if fmt not in readers:
         raise FileFormatError(path, None, f"unknown trajectory format {fmt!r}; expected one of {', '.join(FORMATS)}")
+    if fmt == "tum":
+        return read_tum(path, name, defer_rotations=defer_rotations)
     return readers[fmt](path, name)
 
 

@@ -254,8 +254,7 @@ def pair_indices(traj: Trajectory, delta: float = 1, unit="frames", all_pairs: b
         raise MetricError(f"delta must be a finite number >= 0, got {delta}")
     if not np.isfinite(rel_tol) or rel_tol < 0:
         raise MetricError(f"relative delta tolerance must be >= 0, got {rel_tol}")
-    poses = traj.poses
-    n = poses.shape[0]
+    n = len(traj)
     if unit is DeltaUnit.frames:
         if not delta.is_integer() or delta < 1:
             raise MetricError(f"delta must be an integer >= 1 for unit frames, got {delta:g}")
@@ -273,7 +272,8 @@ def pair_indices(traj: Trajectory, delta: float = 1, unit="frames", all_pairs: b
             pairs = _path_all_pairs(traj.positions, delta, delta * rel_tol)
         else:
             # evo: float(np.linalg.norm(p_k - p_(k-1))) per step
-            ids = _accumulate_and_reset(_norms(poses[1:, :3, 3] - poses[:-1, :3, 3]), delta)
+            positions = traj.positions
+            ids = _accumulate_and_reset(_norms(positions[1:] - positions[:-1]), delta)
             pairs = np.column_stack([ids[:-1], ids[1:]])
     elif unit in (DeltaUnit.degrees, DeltaUnit.radians):
         degrees = unit is DeltaUnit.degrees
@@ -284,9 +284,9 @@ def pair_indices(traj: Trajectory, delta: float = 1, unit="frames", all_pairs: b
         tol = delta * rel_tol
         tol_rad = float(np.deg2rad(tol)) if degrees else tol
         if all_pairs:
-            pairs = _angle_all_pairs(poses, delta_rad, tol_rad)
+            pairs = _angle_all_pairs(traj.poses, delta_rad, tol_rad)
         else:
-            ids = _accumulate_and_reset(_step_angles(poses), delta_rad)
+            ids = _accumulate_and_reset(_step_angles(traj.poses), delta_rad)
             pairs = np.column_stack([ids[:-1], ids[1:]])
     else:  # seconds
         if traj.timestamps is None:

@@ -61,6 +61,12 @@ class Trajectory:
 
     Construction validates: float64 ``(N, 4, 4)`` poses with finite values, orthonormal rotations
     (``geometry.is_so3``), last row ``[0, 0, 0, 1]``; timestamps finite and strictly increasing.
+
+    The file readers and :func:`align` build trajectories whose positions are known at once and whose
+    rotations (and so ``poses``) are computed on first use (:meth:`_deferred`): a metric of the
+    positions only (APE of the translation part, after no, an SE(3) or a Sim(3) alignment) then
+    never builds a rotation matrix. Such a trajectory is equal, array for array, to the one built
+    eagerly.
     """
 
     poses: np.ndarray
@@ -105,20 +111,61 @@ class Trajectory:
         return obj
 
     @classmethod
-    def _from_unit_quaternion_poses(cls, poses, timestamps=None, name: str = "") -> Trajectory:
-        """Wrap poses a file reader built itself (``geometry.make_poses`` of finite positions and
-        rotations from normalised quaternions, which are orthonormal to rounding and have an exact
-        last row): the timestamps are checked as the constructor checks them, the rotations are not
-        re-tested (100k poses: ~40 ms saved). ``poses`` is taken over, not copied."""
+    def _deferred(cls, positions, timestamps=None, *, rotations=None, poses=None, frame: str = "world<-body",
+                  name: str = "", check_stamps: bool = False) -> Trajectory:
+        """A trajectory of known positions whose rotations and poses are computed on first use.
+
+        For vobench internals that already know the result is valid (no re-validation): the file
+        readers (rotations from normalised quaternions: orthonormal to rounding, finite) and
+        :func:`align`. Exactly one of the zero-argument callables is given: ``rotations`` returns
+        ``(N, 3, 3)`` (``poses`` is then ``make_poses(rotations, positions)``), or ``poses`` returns
+        ``(N, 4, 4)`` whose translation column equals ``positions`` (``rotations`` is then its 3x3
+        block). Either is called at most once. ``check_stamps``: validate the timestamps as the
+        constructor does (a file's); otherwise they are only non-decreasing (an association's).
+
+        Args:
+            positions: ``(N, 3)`` float64 positions (m), taken over (made read-only, not copied).
+            timestamps: ``(N,)`` seconds or None.
+        """
+        if (rotations is None) == (poses is None):
+            raise TypeError("_deferred takes exactly one of rotations= and poses=")
         obj = object.__new__(cls)
-        poses = np.asarray(poses, dtype=np.float64)
-        poses.flags.writeable = False
-        object.__setattr__(obj, "poses", poses)
-        object.__setattr__(obj, "timestamps", None if timestamps is None else
-                           _checked_stamps(timestamps, poses.shape[0], name))
-        object.__setattr__(obj, "frame", "world<-body")
-        object.__setattr__(obj, "name", name)
+        positions = np.asarray(positions, dtype=np.float64)
+        positions.flags.writeable = False
+        n = positions.shape[0]
+        if timestamps is not None:
+            if check_stamps:
+                timestamps = _checked_stamps(timestamps, n, name)
+            else:
+                timestamps = np.array(timestamps, dtype=np.float64)
+                timestamps.flags.writeable = False
+        # no "poses" entry in the instance: __getattr__ builds it on first access
+        for key, value in (("timestamps", timestamps), ("frame", frame), ("name", name), ("_positions", positions),
+                           ("_rotations", None), ("_rotations_fn", rotations), ("_poses_fn", poses)):
+            object.__setattr__(obj, key, value)
         return obj
+
+    def __getattr__(self, name: str):
+        # Reached only for an attribute the instance does not hold: the poses of a deferred
+        # trajectory (see _deferred), built here once. self.__dict__, not attribute access, so that
+        # a half-built instance (unpickling) cannot recurse.
+        state = self.__dict__
+        if name == "poses" and "_positions" in state:
+            if state["_poses_fn"] is not None:
+                poses = np.asarray(state["_poses_fn"](), dtype=np.float64)
+            else:
+                poses = geometry.make_poses(self.rotations, state["_positions"])
+            poses.flags.writeable = False
+            object.__setattr__(self, "poses", poses)
+            # drop what the builders hold (file text, inputs); the poses now answer for the rotations
+            object.__setattr__(self, "_poses_fn", None)
+            object.__setattr__(self, "_rotations", None)
+            return poses
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    def __getstate__(self):
+        # pickled (runner workers) and copied as its poses: a deferred one's builders may be closures
+        return {"poses": self.poses, "timestamps": self.timestamps, "frame": self.frame, "name": self.name}
 
     @classmethod
     def from_translation_quat_wxyz(cls, translations, quats_wxyz, timestamps=None, **kw) -> Trajectory:
@@ -132,7 +179,8 @@ class Trajectory:
 
     # ------------------------------------------------------------------ views
     def __len__(self) -> int:
-        return int(self.poses.shape[0])
+        state = self.__dict__  # a deferred trajectory's length without building its poses
+        return int((state["poses"] if "poses" in state else state["_positions"]).shape[0])
 
     @property
     def has_timestamps(self) -> bool:
@@ -140,13 +188,23 @@ class Trajectory:
 
     @property
     def positions(self) -> np.ndarray:
-        """Positions ``(N, 3)`` of the body origin in the world frame (m)."""
-        return self.poses[:, :3, 3]
+        """Positions ``(N, 3)`` of the body origin in the world frame (m), read-only."""
+        positions = self.__dict__.get("_positions")
+        return self.poses[:, :3, 3] if positions is None else positions
 
     @property
     def rotations(self) -> np.ndarray:
-        """Rotation matrices ``(N, 3, 3)`` world <- body."""
-        return self.poses[:, :3, :3]
+        """Rotation matrices ``(N, 3, 3)`` world <- body, read-only."""
+        state = self.__dict__
+        if state.get("_rotations") is not None:
+            return state["_rotations"]
+        if state.get("_rotations_fn") is None:
+            return self.poses[:, :3, :3]
+        rotations = np.asarray(state["_rotations_fn"](), dtype=np.float64)
+        rotations.flags.writeable = False
+        object.__setattr__(self, "_rotations", rotations)
+        object.__setattr__(self, "_rotations_fn", None)
+        return rotations
 
     @property
     def quat_wxyz(self) -> np.ndarray:
@@ -326,6 +384,9 @@ def _take(traj: Trajectory, idx) -> Trajectory:
                                                      and np.all(np.diff(idx) == 1))):
         return traj  # every pose in order (equal stamps, the common case): no copy of the poses
     stamps = None if traj.timestamps is None else traj.timestamps[idx]
+    if "poses" not in traj.__dict__:  # deferred and not built yet: the subset stays deferred
+        return Trajectory._deferred(traj.positions[idx], stamps, rotations=lambda: traj.rotations[idx],
+                                    frame=traj.frame, name=traj.name)
     return Trajectory._unchecked(traj.poses[idx], stamps, traj.frame, traj.name)
 
 
@@ -402,6 +463,24 @@ def sim3_matrix(rotation, translation, scale: float) -> np.ndarray:
     return out
 
 
+#: rows per BLAS product in _similarity_positions: small enough that OpenBLAS keeps the product on
+#: one thread (waking its pool costs more CPU than the product itself)
+_SIMILARITY_ROWS = 16_384
+
+
+def _similarity_positions(positions: np.ndarray, rotation: np.ndarray, translation: np.ndarray,
+                          scale: float) -> np.ndarray:
+    """``scale * rotation @ p + translation`` for positions ``(N, 3)`` (m): ``(N, 3)`` float64."""
+    out = np.empty((len(positions), 3))
+    scaled = np.empty((min(len(positions), _SIMILARITY_ROWS), 3))  # one work buffer, reused
+    for lo in range(0, len(positions), _SIMILARITY_ROWS):
+        hi = min(lo + _SIMILARITY_ROWS, len(positions))
+        block = np.multiply(positions[lo:hi], scale, out=scaled[:hi - lo])
+        np.matmul(block, rotation.T, out=out[lo:hi])
+    out += translation
+    return out
+
+
 def align(est: Trajectory, ref: Trajectory, mode: str = "sim3", n_to_align: int = -1) -> Alignment:
     """Align ``est`` to ``ref`` (same length, already associated) as evo's ``-a``/``-as``/``-s``/``--align_origin``.
 
@@ -427,10 +506,22 @@ def align(est: Trajectory, ref: Trajectory, mode: str = "sim3", n_to_align: int 
     r, t, c = umeyama(est.positions[:n], ref.positions[:n], with_scale=mode in ("sim3", "scale"))
     if mode == "scale":
         return Alignment(est.scale(c), mode, np.eye(3), np.zeros(3), c, n)
-    # evo: scale the translations by c, then left-multiply by the SE(3) [R | t] (same operation
-    # order, so the aligned poses are bit-identical to evo's).
-    poses = np.array(est.poses)
-    poses[:, :3, 3] *= c
-    poses = np.matmul(geometry.make_poses(r, t), poses)
+    # evo: scale the translations by c, then left-multiply by the SE(3) [R | t]. The positions of
+    # that product, c R p_k + t, are computed at once from the positions alone (an APE of the
+    # translation part needs nothing else): as (n, 3) x (3, 3) BLAS products plus t, the same
+    # multiply-adds as the last column of the 4x4 products (bit-identical with OpenBLAS; a BLAS that
+    # orders them differently moves the last bit). The rotations R R_k come with the poses, built
+    # only when asked for, by evo's 4x4 products (bit-identical to evo's), their translation column
+    # then set to those positions so that the two always agree.
+    positions = _similarity_positions(est.positions, r, t, c)
+
+    def aligned_poses():
+        poses = np.array(est.poses)
+        poses[:, :3, 3] *= c
+        poses = np.matmul(geometry.make_poses(r, t), poses)
+        poses[:, :3, 3] = positions
+        return poses
+
     # R @ R_k is a rotation up to rounding: no re-validation (1M poses: ~0.3 s saved).
-    return Alignment(Trajectory._unchecked(poses, est.timestamps, est.frame, est.name), mode, r, t, c, n)
+    aligned = Trajectory._deferred(positions, est.timestamps, poses=aligned_poses, frame=est.frame, name=est.name)
+    return Alignment(aligned, mode, r, t, c, n)

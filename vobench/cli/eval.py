@@ -101,15 +101,17 @@ def _format_table(res, ref_name: str, est_name: str, n_ref: int, n_est: int) -> 
 
 def run(args: argparse.Namespace) -> int:
     from vobench.errors import AssociationError, ConfigError
-    from vobench.evaluate import evaluate
+    from vobench.evaluate import evaluate, uses_rotations
     from vobench.formats import read_trajectory
 
     if args.n_to_align != -1 and args.n_to_align < 1:
         raise ConfigError(f"--n-to-align must be -1 (all poses) or a number of poses >= 1, got {args.n_to_align}")
     if not 0.0 <= args.min_coverage <= 1.0:
         raise ConfigError(f"--min-coverage must be a fraction in [0, 1], got {args.min_coverage}")
-    ref = read_trajectory(args.ref, args.ref_format)
-    est = read_trajectory(args.est, args.est_format)
+    # an APE of the positions reads no rotation: their text is then checked, not converted
+    defer = not uses_rotations(args.metric, args.relation, args.align)
+    ref = read_trajectory(args.ref, args.ref_format, defer_rotations=defer)
+    est = read_trajectory(args.est, args.est_format, defer_rotations=defer)
     res = evaluate(ref, est, metric=args.metric, relation=args.relation, delta=args.delta, unit=args.unit,
                    all_pairs=args.all_pairs, pairs_from_reference=args.pairs_from_reference, align=args.align,
                    n_to_align=args.n_to_align, t_max_diff=args.t_max_diff, t_offset=args.t_offset,
