@@ -13,7 +13,6 @@ Reads ORB's ``status.json`` (``info``) and ``metrics.json`` under ``orb/`` and
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -24,12 +23,13 @@ COUNTERS = ("losses", "reinitialisations", "frames_static_or_held", "keyframes")
 
 def read_run(folder: Path) -> dict:
     """``sequence -> (info, rpe rmse or None)`` of one ORB results folder."""
+    from vobench.records import read_metrics, read_status_file
+
     out = {}
     for status_path in sorted(folder.glob("*/status.json")):
-        status = json.loads(status_path.read_text())
         metrics_path = status_path.parent / "metrics.json"
-        rmse = json.loads(metrics_path.read_text())["rpe"]["rmse"] if metrics_path.is_file() else None
-        out[status_path.parent.name] = (status.get("info") or {}, rmse)
+        rmse = read_metrics(metrics_path).rpe.rmse if metrics_path.is_file() else None
+        out[status_path.parent.name] = (read_status_file(status_path).get("info") or {}, rmse)
     return out
 
 
@@ -49,6 +49,8 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=Path("results"))
     p.add_argument("--faults", nargs="+")
     args = p.parse_args(argv)
+    from vobench.errors import VobenchError
+
     if not (args.results / "orb").is_dir():
         print(f"fault_orb_tracking: {args.results / 'orb'}: no clean ORB run", file=sys.stderr)
         return 2
@@ -59,7 +61,7 @@ def main(argv=None) -> int:
     try:
         clean = read_run(args.results / "orb")
         rows = {name: compare(clean, read_run(args.results / "faults" / name / "orb")) for name in names}
-    except (OSError, KeyError, ValueError) as exc:
+    except (OSError, VobenchError) as exc:
         print(f"fault_orb_tracking: {exc}", file=sys.stderr)
         return 2
     print("ORB, clean -> under the fault: counters summed over sequences; inliers: median over sequences of "

@@ -169,6 +169,14 @@ def _blocks(ends: np.ndarray, lengths: np.ndarray):
         yield block, ends[block].T.copy().reshape(-1), lengths[block].T.copy().reshape(-1)
 
 
+def _word_blocks(raw, ends: np.ndarray, lengths: np.ndarray):
+    """:func:`_blocks` of ``ends`` / ``lengths`` (as :func:`_prepared` gives them), each with the
+    text as bytes and the block's token words (:func:`_words`): ``(rows, e, n, u8, a, b, c)``."""
+    tails, u8 = _token_tails(raw), np.frombuffer(raw, dtype=np.uint8)
+    for rows, e, n in _blocks(ends, lengths):
+        yield (rows, e, n, u8, *_words(tails, e))
+
+
 def parse_e18_tokens(raw, ends: np.ndarray, lengths: np.ndarray | None = None, *,
                      checked: bool = False) -> np.ndarray | None:
     """float64 values of the tokens of ``raw`` that end (exclusive) at ``ends``, or None unless
@@ -191,12 +199,9 @@ def parse_e18_tokens(raw, ends: np.ndarray, lengths: np.ndarray | None = None, *
     prepared = _prepared(raw, ends, lengths)
     if prepared is None:
         return None
-    ends2, lengths2 = prepared
-    tails, u8 = _token_tails(raw), np.frombuffer(raw, dtype=np.uint8)
-    k = ends2.shape[1]
-    out = np.empty((k, ends2.shape[0]))  # column after column, as the blocks come
-    for rows, e, n in _blocks(ends2, lengths2):
-        a, b, c = _words(tails, e)
+    k, m = prepared[0].shape[1], prepared[0].shape[0]
+    out = np.empty((k, m))  # column after column, as the blocks come
+    for rows, e, n, u8, a, b, c in _word_blocks(raw, *prepared):
         if not checked and not _layout_ok(u8, e, n, a, b, c):
             return None
         bits, undecided = _block_bits(a, b, c, n == 25)
@@ -224,12 +229,9 @@ def check_e18_tokens(raw, ends: np.ndarray, lengths: np.ndarray | None = None):
     prepared = _prepared(raw, ends, lengths)
     if prepared is None:
         return None
-    ends2, lengths2 = prepared
-    tails, u8 = _token_tails(raw), np.frombuffer(raw, dtype=np.uint8)
-    k = ends2.shape[1]
-    lead, exponent = np.empty((k, ends2.shape[0]), dtype=np.int8), np.empty((k, ends2.shape[0]), dtype=np.int16)
-    for rows, e, n in _blocks(ends2, lengths2):
-        a, b, c = _words(tails, e)
+    k, m = prepared[0].shape[1], prepared[0].shape[0]
+    lead, exponent = np.empty((k, m), dtype=np.int8), np.empty((k, m), dtype=np.int16)
+    for rows, e, n, u8, a, b, c in _word_blocks(raw, *prepared):
         if not _layout_ok(u8, e, n, a, b, c):
             return None
         lead[:, rows] = (a & _U(0x0F)).reshape(k, -1)

@@ -67,10 +67,10 @@ def sequence_results(results_dir, sequence: str) -> dict:
         if complete and not (seq_dir / "estimate_aligned.tum").is_file() and (seq_dir / "estimate.tum").is_file():
             if clean_truth is None:
                 clean_truth = _clean_groundtruth(Path(results_dir), sequence)
-            rebuilt = _realigned(seq_dir, clean_truth)
+            metrics = read_metrics(seq_dir / "metrics.json")
+            rebuilt = _realigned(seq_dir, metrics, clean_truth)
             if rebuilt is not None:
                 entry["estimate"], entry["groundtruth"] = rebuilt
-                metrics = read_metrics(seq_dir / "metrics.json")
                 entry.update(_metric_errors(metrics))
         elif complete and (seq_dir / "estimate_aligned.tum").is_file():
             entry["estimate"] = formats.read_tum(seq_dir / "estimate_aligned.tum")
@@ -107,19 +107,17 @@ def _clean_groundtruth(fault_root: Path, sequence: str):
     return Trajectory(poses[first], stamps)
 
 
-def _realigned(seq_dir: Path, truth):
+def _realigned(seq_dir: Path, metrics, truth):
     """``(aligned estimate, matched ground truth)`` of a sequence folder that keeps only
-    ``estimate.tum``: matched to ``truth`` as the scoring matched it, then moved by the stored
-    alignment ``sim3`` (scale on the positions, then ``[R | t]``, as :func:`vobench.trajectory.align`);
-    None when ``truth`` does not hold every scored frame at its own stamp."""
+    ``estimate.tum``: matched to ``truth`` as the scoring matched it, then moved by the alignment
+    ``sim3`` its ``metrics`` (:class:`~vobench.records.SequenceMetrics`) stored (scale on the
+    positions, then ``[R | t]``, as :func:`vobench.trajectory.align`); None when ``truth`` does
+    not hold every scored frame at its own stamp."""
     from vobench import geometry
     from vobench.errors import VobenchError
     from vobench.trajectory import associate
 
-    if truth is None:
-        return None
-    metrics = read_metrics(seq_dir / "metrics.json")
-    if metrics.sim3 is None:
+    if truth is None or metrics.sim3 is None:
         return None
     try:
         gt, est = associate(truth, formats.read_tum(seq_dir / "estimate.tum"))
