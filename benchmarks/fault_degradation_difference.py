@@ -45,10 +45,17 @@ def main(argv=None) -> int:
     try:
         names = args.faults or [name for name, _ in fault_names(args.results)]
         clean = tables.load_results(args.results)
+        unknown = [m for m in (args.a, args.b) if m not in set(clean["method"])]
+        if unknown:
+            raise VobenchError(f"{args.results}: no clean results of {', '.join(unknown)} (methods there: "
+                               f"{', '.join(sorted(set(clean['method'])))})")
         rows = []
         for name in names:
             faulted = tables.load_results(args.results / "faults" / name)
             da, db = (increases(clean, faulted, m, _COLUMN[args.part]) for m in (args.a, args.b))
+            if not set(da) & set(db):
+                raise VobenchError(f"{args.results / 'faults' / name}: no sequence that both {args.a} and {args.b} "
+                                   "finished clean and under the fault")
             rows.append((name, stats.paired_comparison(da, db, args.a, args.b)))
     except (OSError, VobenchError) as exc:
         print(f"fault_degradation_difference: {exc}", file=sys.stderr)

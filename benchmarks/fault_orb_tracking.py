@@ -58,6 +58,11 @@ def main(argv=None) -> int:
     if not names:
         print(f"fault_orb_tracking: {args.results / 'faults'}: no ORB fault runs", file=sys.stderr)
         return 2
+    missing = [n for n in names if not (args.results / "faults" / n / "orb").is_dir()]
+    if missing:
+        print(f"fault_orb_tracking: no ORB run under {args.results / 'faults'} for {', '.join(missing)}",
+              file=sys.stderr)
+        return 2
     try:
         clean = read_run(args.results / "orb")
         rows = {name: compare(clean, read_run(args.results / "faults" / name / "orb")) for name in names}

@@ -105,3 +105,17 @@ def test_a_missing_results_folder_is_one_line_and_exit_2(name, tmp_path, capsys)
     assert _script(name).main(["--results", str(tmp_path / "nowhere")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith(f"{name}: ")
+
+
+def test_degradation_difference_refuses_a_method_without_results(capsys):
+    _committed_faults()
+    script = _script("fault_degradation_difference")
+    assert script.main(["--results", str(RESULTS), "--a", "nosuch", "--faults", "noise-all"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "no clean results of nosuch" in err
+
+
+def test_orb_tracking_refuses_a_fault_without_an_orb_run(capsys):
+    _committed_faults()
+    assert _script("fault_orb_tracking").main(["--results", str(RESULTS), "--faults", "nosuch"]) == 2
+    assert "nosuch" in capsys.readouterr().err
