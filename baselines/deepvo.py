@@ -8,7 +8,7 @@ roll, pitch, yaw rad; :mod:`vobench.learning.labels`). Loss
 
 Presets: ``paper`` (184x608 input, full-width encoder, LSTM 2x1000, Adagrad 5e-4, batch 8,
 windows of 7 frames: DeepVO-pytorch) and the CPU-sized ``default`` (64x192, encoder width 0.25,
-LSTM 2x256, Adam 3e-4, light dropout, zero-initialised output layer; meant to start from the
+LSTM 2x256, Adam 1e-3, light dropout, zero-initialised output layer; meant to start from the
 flow-pretrained encoder of ``vobench pretrain``, as the benchmark does). Every size is a
 :class:`DeepVOConfig` field.
 
@@ -111,13 +111,13 @@ class DeepVOConfig(TrainConfig):
 
 PRESETS: dict[str, DeepVOConfig] = {
     # CPU-sized: ~2.5M parameters at 64x192; see benchmarks/deepvo.py for its throughput. Dropout
-    # and learning rate for fine-tuning a pretrained encoder: DeepVO-pytorch's 0.2 per conv layer,
-    # 0.5 after conv6 and 0.5 in the LSTM, at Adam 1e-3, kept the validation error at the level of
-    # predicting the mean motion on the default data (with or without pretraining).
-    # Constant learning rate (lr_factor 1.0): ReduceLROnPlateau with the paper's patience of 8 can
-    # hardly act in 15 epochs (it never did in the committed run: 3e-4 throughout), and no shorter
-    # patience was measured; the paper preset keeps the schedule over its 250 epochs.
-    "default": DeepVOConfig(name="default", lr=3e-4, stride=2, epochs=15, conv_dropout=(0.0,) * 8 + (0.2,),
+    # for fine-tuning a pretrained encoder: DeepVO-pytorch's 0.2 per conv layer, 0.5 after conv6
+    # and 0.5 in the LSTM kept the validation error at the level of predicting the mean motion on
+    # v1's default data (with or without pretraining). Learning rate and epochs chosen on v2's val
+    # split (benchmarks/learned_val_choice.md: Adam 1e-3 ahead of 3e-4 and 1e-4 at every epoch;
+    # best epoch 3 of 8). Constant learning rate (lr_factor 1.0): ReduceLROnPlateau with the
+    # paper's patience of 8 cannot act in 8 epochs; the paper preset keeps it over its 250 epochs.
+    "default": DeepVOConfig(name="default", lr=1e-3, stride=2, epochs=8, conv_dropout=(0.0,) * 8 + (0.2,),
                             lstm_dropout=0.2, zero_head=True, lr_factor=1.0),
     # DeepVO-pytorch's settings (184x608, full encoder, LSTM 2x1000, Adagrad 5e-4, batch 8, 7 frames).
     "paper": DeepVOConfig(name="paper", image_size=(184, 608), encoder_width=1.0, lstm_hidden=1000,

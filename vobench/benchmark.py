@@ -175,7 +175,7 @@ def run_benchmark(config: BenchmarkConfig = FULL, progress: bool = True, log=pri
                 log(f"[benchmark] {method}: needs {spec.depends_on} in the same benchmark, skipped")
                 continue
             fitted[method] = stage(f"fit {method}", lambda m=method, u=upstream: _fit(m, dataset, config, progress, u,
-                                                                               encoder_weights))
+                                                                               encoder_weights, log))
         elif spec.needs_checkpoint:
             log(f"[benchmark] {method}: needs a checkpoint and has no fit hook, skipped")
             continue
@@ -269,16 +269,37 @@ def _pretrain(dataset, config: BenchmarkConfig, progress: bool) -> dict:
             **{k: last[k] for k in ("train_epe", "val_epe_conv6", "val_zero_flow_epe_conv6") if k in last}}
 
 
-def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None, encoder_weights=None) -> dict:
+def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoint=None, encoder_weights=None,
+         log=print) -> dict:
     """Train / tune ``method`` into ``runs/<method>``; resume=True continues a killed run and
-    returns at once when it already finished."""
+    returns at once when it already finished.
+
+    A run folder trained with another config (a preset changed since, or other
+    ``train_overrides``) is moved aside to ``<folder>.replaced-<UTC time>``, never deleted, and
+    trained afresh: the benchmark owns its runs folder as it owns its results folder. For a
+    two-stage method only the stage folder whose stored config differs is moved.
+    """
+    from vobench.errors import ConfigChangedError
+
     spec = get_method(method)
     overrides = dict(config.train_overrides.get(method) or {})
     if encoder_weights and spec.encoder_weights_field:
         overrides.setdefault(spec.encoder_weights_field, str(encoder_weights))
-    return spec.fit(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
-                           Path(config.runs) / method,
-                           overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
+    moved = set()
+    while True:
+        try:
+            return spec.fit(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
+                            Path(config.runs) / method,
+                            overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
+        except ConfigChangedError as exc:
+            run_dir = Path(exc.run_dir)
+            if run_dir in moved:  # the fresh run itself differs: not a stale folder
+                raise
+            moved.add(run_dir)
+            stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+            aside = run_dir.with_name(f"{run_dir.name}.replaced-{stamp}")
+            run_dir.rename(aside)
+            log(f"[benchmark] {method}: {exc}; moved that run to {aside} and training afresh")
 
 
 def write_tables(results) -> list:

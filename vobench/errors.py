@@ -68,3 +68,15 @@ class ConfigError(VobenchError):
 
 class CheckpointError(VobenchError):
     """A checkpoint is missing, corrupt or belongs to another method or configuration."""
+
+
+class ConfigChangedError(CheckpointError):
+    """A run folder's ``last.pt`` was trained with another config than the one asked to resume it.
+
+    ``run_dir`` is that folder: ``vobench benchmark`` moves it aside and trains afresh (a changed
+    preset), where ``vobench train --resume`` reports it.
+    """
+
+    def __init__(self, message: str, run_dir):
+        super().__init__(message)
+        self.run_dir = run_dir

@@ -126,19 +126,40 @@ def fit(train_sequences, val_sequences, out_dir, *, config=None, overrides=None,
         progress=True, **_unused) -> dict:
     """What the built-in method's :meth:`vobench.method_api.Method.fit` calls: tune on train + val.
 
-    ``checkpoint`` is the MC-Fusion checkpoint whose per-camera outputs the EKF fuses. With
-    ``resume=True`` an existing ``out_dir/config.json`` is reused. Returns
-    ``{"config": out_dir/config.json, "checkpoint": checkpoint}``.
+    ``checkpoint`` is the MC-Fusion checkpoint whose per-camera outputs the EKF fuses; its SHA-256
+    is recorded in ``out_dir/upstream.json``. With ``resume=True`` an existing
+    ``out_dir/config.json`` is reused only when it was tuned on that same checkpoint and with the
+    same base config; otherwise (MC-Fusion retrained, or a folder without the record) the EKF is
+    tuned again, saying why on stderr. Returns ``{"config": out_dir/config.json, "checkpoint":
+    checkpoint}``.
     """
+    import sys
     from pathlib import Path
+
+    from vobench.formats import atomic_write_text
+    from vobench.provenance import file_sha256
 
     if checkpoint is None:
         raise ConfigError("ekf tuning needs the MC-Fusion checkpoint whose outputs it fuses (--checkpoint)")
-    config_path = Path(out_dir) / "config.json"
-    if not (resume and config_path.is_file()):
-        base = load_config(config) if isinstance(config, (str, Path)) else (config or EkfConfig())
-        if overrides:
-            base = base.replace(**overrides)
-        _, config_path = tune_on_sequences(list(train_sequences) + list(val_sequences), checkpoint, out_dir,
-                                           TuneSpec(base=base), progress=progress)
+    out_dir = Path(out_dir)
+    config_path, upstream_path = out_dir / "config.json", out_dir / "upstream.json"
+    base = load_config(config) if isinstance(config, (str, Path)) else (config or EkfConfig())
+    if overrides:
+        base = base.replace(**overrides)
+    upstream = {"checkpoint": str(checkpoint), "checkpoint_sha256": file_sha256(checkpoint),
+                "base_config": json.loads(json.dumps(base.to_dict()))}  # as read back from the file
+    if resume and config_path.is_file():
+        try:
+            stored = json.loads(upstream_path.read_text())
+        except (OSError, ValueError):
+            stored = None
+        if stored is not None and all(stored.get(k) == upstream[k] for k in ("checkpoint_sha256", "base_config")):
+            return {"config": str(config_path), "checkpoint": str(checkpoint)}
+        reason = ("has no record of the checkpoint it was tuned on" if stored is None else
+                  "was tuned on another MC-Fusion checkpoint" if stored.get("checkpoint_sha256")
+                  != upstream["checkpoint_sha256"] else "was tuned from another base config")
+        print(f"ekf: {config_path} {reason}; tuning again", file=sys.stderr)
+    _, config_path = tune_on_sequences(list(train_sequences) + list(val_sequences), checkpoint, out_dir,
+                                       TuneSpec(base=base), progress=progress)
+    atomic_write_text(upstream_path, json.dumps(upstream, indent=2) + "\n")
     return {"config": str(config_path), "checkpoint": str(checkpoint)}

@@ -616,3 +616,39 @@ def test_consistency_table_nees_equals_direct_computation(tmp_path):
     assert table.loc["all", "mean_nees"] == pytest.approx(everything.mean(), rel=1e-6)
     assert table.loc["all", "rejected_fraction"] == pytest.approx(rejected / tested)
     assert table.loc["all", "within_3x"] == bool(2 <= everything.mean() <= 18)
+
+
+def test_resumed_tuning_is_redone_when_the_mcfusion_checkpoint_changed(tiny_benchmark, tmp_path, monkeypatch, capsys):
+    """``fit(resume=True)`` reuses config.json only when upstream.json names the same checkpoint
+    (by SHA-256) and base config; a retrained MC-Fusion, or a folder tuned before the record
+    existed, is tuned again."""
+    import shutil
+
+    from baselines.ekf import method as ekf_method
+
+    config, _ = tiny_benchmark
+    out = tmp_path / "ekf"
+    shutil.copytree(config.runs / "ekf", out)
+    checkpoint = config.runs / "mcfusion" / "fusion" / "best.pt"
+    assert json.loads((out / "upstream.json").read_text())["checkpoint_sha256"]
+    calls = []
+
+    def fake_tune(sequences, ckpt, out_dir, spec, progress=True):
+        calls.append(str(ckpt))
+        (out_dir / "config.json").write_text(json.dumps(spec.base.to_dict()))
+        return None, out_dir / "config.json"
+
+    monkeypatch.setattr(ekf_method, "tune_on_sequences", fake_tune)
+    ekf_method.fit([], [], out, resume=True, checkpoint=checkpoint, progress=False)
+    assert calls == []  # the benchmark's own checkpoint: reused
+    retrained = tmp_path / "retrained.pt"
+    retrained.write_bytes(checkpoint.read_bytes() + b"\0")
+    ekf_method.fit([], [], out, resume=True, checkpoint=retrained, progress=False)
+    assert calls == [str(retrained)] and "tuned on another MC-Fusion checkpoint" in capsys.readouterr().err
+    ekf_method.fit([], [], out, resume=True, checkpoint=retrained, progress=False)
+    assert len(calls) == 1  # recorded now
+    ekf_method.fit([], [], out, resume=True, checkpoint=retrained, overrides={"gate_probability": 0.9}, progress=False)
+    assert len(calls) == 2 and "another base config" in capsys.readouterr().err
+    (out / "upstream.json").unlink()
+    ekf_method.fit([], [], out, resume=True, checkpoint=retrained, progress=False)
+    assert len(calls) == 3 and "has no record" in capsys.readouterr().err

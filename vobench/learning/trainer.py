@@ -29,7 +29,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from vobench.configs import config_differences, config_from_json, config_to_dict, config_to_json, load_config
-from vobench.errors import CheckpointError, ConfigError, VobenchError
+from vobench.errors import ConfigChangedError, ConfigError, VobenchError
 from vobench.formats import atomic_write_text
 from vobench.learning import distributed as ddp_util
 from vobench.learning.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
@@ -191,7 +191,8 @@ def train(method, train_sequences, val_sequences, out_dir, *, config=None, overr
     Raises:
         ConfigError: ``out_dir`` already holds a run and ``resume`` is False, or a training
             sequence's ``split`` is ``"test"`` (names it).
-        CheckpointError: ``last.pt`` is of another method or an incompatible config (also for
+        CheckpointError: ``last.pt`` is of another method or an incompatible config
+            (:class:`~vobench.errors.ConfigChangedError` when its config differs; also for
             ``overrides`` of non-resumable fields when resuming with ``config=None``).
         DataError: no training window (every stream shorter than the window).
         TrainingError: non-finite loss (names the step; the last good checkpoint is kept).
@@ -225,9 +226,10 @@ def train(method, train_sequences, val_sequences, out_dir, *, config=None, overr
             diffs = [f for f in config_differences(saved, wanted)
                      if f not in cls.RESUMABLE_FIELDS and f != "name" and getattr(wanted, f) is not None]
             if diffs:
-                raise CheckpointError(
+                raise ConfigChangedError(
                     f"{last_path}: cannot resume with another config; differing field(s): "
-                    + ", ".join(f"{f} (saved {getattr(saved, f)!r}, requested {getattr(wanted, f)!r})" for f in diffs))
+                    + ", ".join(f"{f} (saved {getattr(saved, f)!r}, requested {getattr(wanted, f)!r})" for f in diffs),
+                    out_dir)
             config = dataclasses.replace(saved, **{f: getattr(wanted, f) for f in cls.RESUMABLE_FIELDS})
         else:
             config = load_config(cls, module.PRESETS, config, overrides)
