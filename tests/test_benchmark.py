@@ -261,27 +261,34 @@ def test_a_reference_only_benchmark_completes_with_its_plots(tmp_path):
     assert (config.results / "tables" / "table2_rpe.md").is_file()
 
 
-def test_a_changed_preset_moves_the_stale_run_aside_and_trains_afresh(tiny_benchmark, tmp_path):
-    """A rerun whose training config differs from the one in runs/<method> (a preset changed since)
-    keeps the old folder under <folder>.replaced-<time>, byte for byte, and trains the new config;
-    a rerun with the same config moves nothing."""
+def test_a_changed_preset_moves_the_stale_run_aside_and_trains_afresh(tiny_benchmark, tmp_path, monkeypatch):
+    """A rerun after the method's default preset changed (or with other train_overrides) keeps the
+    old run folder under <folder>.replaced-<time>, byte for byte, and trains the new config; a
+    rerun with the same config moves nothing."""
     import dataclasses
     import shutil
 
+    import baselines.deepvo
     from vobench import benchmark as bench
 
     config, _ = tiny_benchmark
     runs = tmp_path / "runs"
     shutil.copytree(config.runs / "deepvo", runs / "deepvo")
     old_last = (runs / "deepvo" / "last.pt").read_bytes()
-    changed = dataclasses.replace(config, runs=runs, train_overrides={
-        **config.train_overrides, "deepvo": {**config.train_overrides["deepvo"], "lr": 5e-4}})
+    changed = dataclasses.replace(config, runs=runs)
+    preset = baselines.deepvo.PRESETS["default"]
+    monkeypatch.setitem(baselines.deepvo.PRESETS, "default", dataclasses.replace(preset, lr=preset.lr / 2))
     dataset, logs = open_dataset(config.data), []
     encoder = config.runs / "encoder" / "encoder.pt"
     bench._fit("deepvo", dataset, changed, False, None, encoder, log=logs.append)
     aside = sorted(runs.glob("deepvo.replaced-*"))
     assert len(aside) == 1 and (aside[0] / "last.pt").read_bytes() == old_last
     assert len(logs) == 1 and "lr (saved" in logs[0] and str(aside[0]) in logs[0]
-    assert json.loads((runs / "deepvo" / "run.json").read_text())["config"]["lr"] == 5e-4
+    assert json.loads((runs / "deepvo" / "run.json").read_text())["config"]["lr"] == preset.lr / 2
     bench._fit("deepvo", dataset, changed, False, None, encoder, log=logs.append)
     assert len(logs) == 1 and len(list(runs.glob("deepvo.replaced-*"))) == 1
+    # other train_overrides than the stored run's: moved aside as well
+    other = dataclasses.replace(changed, train_overrides={
+        **config.train_overrides, "deepvo": {**config.train_overrides["deepvo"], "lstm_dropout": 0.3}})
+    bench._fit("deepvo", dataset, other, False, None, encoder, log=logs.append)
+    assert len(logs) == 2 and "lstm_dropout (saved" in logs[1] and len(list(runs.glob("deepvo.replaced-*"))) == 2

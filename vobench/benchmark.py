@@ -285,11 +285,14 @@ def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoi
     overrides = dict(config.train_overrides.get(method) or {})
     if encoder_weights and spec.encoder_weights_field:
         overrides.setdefault(spec.encoder_weights_field, str(encoder_weights))
+    # the shared trainer resumes a config=None run with the config stored in it; naming the preset
+    # makes it compare the stored config with today's preset, so a changed preset is seen
+    preset = "default" if spec.trainer_module else None
     moved = set()
     while True:
         try:
             return spec.fit(_sequences(dataset, "train", config), _sequences(dataset, "val", config),
-                            Path(config.runs) / method,
+                            Path(config.runs) / method, config=preset,
                             overrides=overrides or None, resume=True, checkpoint=checkpoint, progress=progress)
         except ConfigChangedError as exc:
             run_dir = Path(exc.run_dir)
@@ -298,6 +301,10 @@ def _fit(method: str, dataset, config: BenchmarkConfig, progress: bool, checkpoi
             moved.add(run_dir)
             stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
             aside = run_dir.with_name(f"{run_dir.name}.replaced-{stamp}")
+            for n in range(2, 100):
+                if not aside.exists():
+                    break
+                aside = run_dir.with_name(f"{run_dir.name}.replaced-{stamp}-{n}")
             run_dir.rename(aside)
             log(f"[benchmark] {method}: {exc}; moved that run to {aside} and training afresh")
 
