@@ -25,18 +25,17 @@ import json
 import sys
 from pathlib import Path
 
+from vobench.errors import VobenchError
+
 
 def _parse_set(items) -> dict:
-    out = {}
-    for item in items or ():
-        field, sep, value = item.partition("=")
-        if not sep:
-            raise SystemExit(f"learned_val_search: --set {item!r}: expected FIELD=VALUE")
-        try:
-            out[field] = json.loads(value)
-        except json.JSONDecodeError:
-            out[field] = value
-    return out
+    from vobench.configs import parse_field_values
+    from vobench.errors import ConfigError
+
+    try:
+        return parse_field_values(items)
+    except ConfigError as exc:
+        raise SystemExit(f"learned_val_search: {exc}") from None
 
 
 def train_fusion(data: str, out: Path, *, stage2: Path | None, overrides: dict, epochs: int | None,
@@ -46,6 +45,7 @@ def train_fusion(data: str, out: Path, *, stage2: Path | None, overrides: dict, 
     continue the run in ``out`` (a copy of such a folder) to ``epochs``."""
     from vobench.configs import config_from_dict
     from vobench.data import open_dataset
+    from vobench.errors import ConfigError
     from vobench.learning.trainer import train
     from vobench.mcfusion.config import McFusionConfig
 
@@ -58,7 +58,10 @@ def train_fusion(data: str, out: Path, *, stage2: Path | None, overrides: dict, 
         config, overrides = None, {**overrides, **({"epochs": epochs} if epochs else {})}
     else:
         record = Path(stage2) / "run.json"
-        stored = json.loads(record.read_text())["config"]
+        try:
+            stored = json.loads(record.read_text())["config"]
+        except (json.JSONDecodeError, KeyError, TypeError) as exc:
+            raise ConfigError(f"{record}: not a run record with a config ({exc!r})") from None
         if stored.get("stage") != "fusion":
             raise SystemExit(f"learned_val_search: {record} is not a stage-2 (fusion) run")
         config = config_from_dict(McFusionConfig, stored, str(record))
@@ -106,6 +109,14 @@ def main(argv=None) -> int:
     report.add_argument("--run", action="append", required=True, metavar="LABEL=DIR")
     report.add_argument("--max-epochs", type=int)
     args = parser.parse_args(argv)
+    try:
+        return _command(parser, args)
+    except (VobenchError, OSError) as exc:  # a wrong path, an --out that already holds a run
+        print(f"learned_val_search: {exc}", file=sys.stderr)
+        return 2
+
+
+def _command(parser, args) -> int:
     if args.command == "fusion":
         if not args.resume and args.stage2 is None:
             parser.error("fusion: give --stage2 (a fresh run) or --resume")

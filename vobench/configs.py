@@ -67,6 +67,21 @@ def config_from_json(config_class, text: str, source: str = "config"):
     return config_from_dict(config_class, values, source)
 
 
+def parse_field_values(items) -> dict:
+    """``FIELD=VALUE`` strings (``--set``) -> ``{field: value}``, VALUE parsed as JSON, else kept
+    as a string; raises :class:`ConfigError` for an item without ``=``."""
+    out = {}
+    for item in items or ():
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE")
+        key, value = item.split("=", 1)
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value
+    return out
+
+
 def load_config(config_class, presets: dict, spec=None, overrides: dict | None = None):
     """Resolve a config from a preset name, a JSON file path, or a config instance.
 

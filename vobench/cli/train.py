@@ -15,7 +15,6 @@ multi-node torchrun) with DistributedDataParallel; see :mod:`vobench.learning.tr
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 __all__ = ["add_parser", "run"]
@@ -70,17 +69,10 @@ def add_parser(parser) -> None:
 
 
 def _overrides(args) -> dict:
+    from vobench.configs import parse_field_values
     from vobench.errors import ConfigError
 
-    out = {}
-    for item in args.set:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected FIELD=VALUE")
-        key, value = item.split("=", 1)
-        try:
-            out[key.strip()] = json.loads(value)
-        except json.JSONDecodeError:
-            out[key.strip()] = value
+    out = parse_field_values(args.set)
     if args.epochs is not None:
         out["epochs"] = args.epochs
         if getattr(args, "method", None) == "mcfusion":
